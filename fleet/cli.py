@@ -1,0 +1,64 @@
+"""The ``boxpush`` command: one subcommand per role and tool.
+
+Each subcommand lives in a module exposing ``add_arguments(parser)`` and ``run(args) -> int``;
+modules are imported only when their subcommand runs, so ``boxpush --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, one-line help). Only roles that exist are listed.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "router": ("fleet.router", "run a Zenoh router (a Python session in router mode)"),
+}
+
+# `boxpush bench NAME`: name -> (module, one-line help).
+BENCHES: dict[str, tuple[str, str]] = {}
+
+
+def build_parser(argv: list[str]) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="boxpush",
+        description="Multi-robot box perception over Eclipse Zenoh.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    wanted = argv[0] if argv else None
+    for name, (module, help_) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_, description=help_)
+        if name == wanted:
+            mod = importlib.import_module(module)
+            mod.add_arguments(p)
+            p.set_defaults(func=mod.run)
+    if BENCHES:
+        pb = sub.add_parser("bench", help="run a benchmark (tables, or JSON with --json)")
+        bsub = pb.add_subparsers(dest="bench", metavar="BENCH", required=True)
+        bwanted = argv[1] if wanted == "bench" and len(argv) > 1 else None
+        for name, (module, help_) in BENCHES.items():
+            p = bsub.add_parser(name, help=help_, description=help_)
+            if name == bwanted:
+                mod = importlib.import_module(module)
+                mod.add_arguments(p)
+                p.set_defaults(func=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
+    args = parser.parse_args(argv)
+    func = getattr(args, "func", None)
+    if func is None:
+        parser.error(f"nothing to run for {argv!r}")
+    try:
+        return int(func(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

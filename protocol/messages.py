@@ -1,0 +1,310 @@
+"""Every boxpush message, as frozen dataclasses with documented, checked fields.
+
+Each message carries a schema name and version (class attributes ``SCHEMA``, ``VERSION`` and the
+versions its decoder accepts, ``ACCEPTS``), a ``stamp`` (simulation seconds: the world's clock,
+never wall time), a per-publisher sequence number ``seq`` (for loss and reorder detection), and
+its ``source`` (the publisher's id). Messages tied to a frame carry ``frame_id``.
+
+Units are SI; poses are ``(x, y, theta)`` in metres and radians with a 3x3 row-major covariance
+(:class:`PoseCov`). Frames follow protocol/frames.py. docs/protocol.md lists every field.
+
+Construction validates (protocol/schema.py): a message that exists is a valid message. Arrays
+are read-only numpy arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from .frames import as_pose
+from .schema import (
+    Angle,
+    Array,
+    Bool,
+    Covariance,
+    Dict,
+    FieldError,
+    Float,
+    Int,
+    List,
+    Nested,
+    Record,
+    Str,
+    fld,
+)
+
+NAME = Str(name=True, allow_empty=False)
+FRAME = Str(max_len=128, allow_empty=False)
+DEFAULT_FACE_COLOURS = ("red", "green", "blue", "yellow")  # +x, +y, -x, -y faces
+SPEED_LIMIT_M_S = 20.0
+MAX_SEQ = 2**63 - 1
+
+# --- nested value types --------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class Pose2D(Record):
+    """A pose without uncertainty (a sensor mount, a ground-truth pose)."""
+
+    x: float = fld(Float(unit="m"), doc="position x")
+    y: float = fld(Float(unit="m"), doc="position y")
+    theta: float = fld(Angle(), doc="heading, counter-clockwise from the parent x axis")
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.theta])
+
+    @classmethod
+    def from_array(cls, p) -> "Pose2D":
+        x, y, t = as_pose(p)
+        return cls(x=x, y=y, theta=t)
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class PoseCov(Record):
+    """A pose with its 3x3 covariance over (x, y, theta), row-major on the wire."""
+
+    x: float = fld(Float(unit="m"), doc="position x")
+    y: float = fld(Float(unit="m"), doc="position y")
+    theta: float = fld(Angle(), doc="heading, counter-clockwise from the parent x axis")
+    covariance: np.ndarray = fld(Covariance(), doc="3x3 covariance of (x, y, theta), m^2/rad^2")
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.theta])
+
+    @classmethod
+    def from_arrays(cls, p, P) -> "PoseCov":
+        x, y, t = as_pose(p)
+        P = np.asarray(P, dtype=np.float64).reshape(3, 3)
+        return cls(x=x, y=y, theta=t, covariance=0.5 * (P + P.T))
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class TruthRobot(Record):
+    robot_id: str = fld(NAME, doc="robot id")
+    pose: Pose2D = fld(Nested(Pose2D), doc="true pose of the robot base in map")
+    radius_m: float = fld(Float(0.0, 10.0, "m"), doc="footprint radius")
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class TruthBox(Record):
+    box_id: str = fld(NAME, doc="stable box id from the scenario")
+    pose: Pose2D = fld(Nested(Pose2D), doc="true pose of the box centre in map (x along length)")
+    length_m: float = fld(Float(0.0, 100.0, "m"), doc="size along the box x axis")
+    width_m: float = fld(Float(0.0, 100.0, "m"), doc="size along the box y axis")
+    faces: tuple[str, ...] = fld(
+        List(NAME, max_len=4), default=DEFAULT_FACE_COLOURS, doc="label colours of +x, +y, -x, -y"
+    )
+
+    def _check(self) -> None:
+        if len(self.faces) != 4:
+            raise FieldError("faces", f"needs 4 colours (+x, +y, -x, -y), got {len(self.faces)}")
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class BoxObservation(Record):
+    """One box measured by one robot from one scan."""
+
+    pose: PoseCov = fld(Nested(PoseCov), doc="box centre pose in map, covariance propagated")
+    relative: PoseCov = fld(Nested(PoseCov), doc="box centre pose in the robot base frame")
+    robot_pose: PoseCov = fld(Nested(PoseCov), doc="the robot pose in map used for the transform")
+    face: str = fld(Str(name=True), default="", doc="label colour seen ('' if none)")
+    n_faces: int = fld(Int(0, 2), default=0, doc="box faces seen by the laser (1 or 2)")
+    n_points: int = fld(Int(0, 100_000), default=0, doc="laser points used in the fit")
+    residual_m: float = fld(Float(0.0, unit="m"), default=0.0, doc="RMS point-to-model residual")
+    method: str = fld(Str(max_len=32), default="", doc="fit method, e.g. 'rect-ml' or 'paper'")
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class Message(Record):
+    """Header shared by every message."""
+
+    SCHEMA: ClassVar[str] = ""
+    VERSION: ClassVar[int] = 1
+    ACCEPTS: ClassVar[tuple[int, ...]] = (1,)
+
+    stamp: float = fld(Float(0.0, unit="s"), doc="simulation time of the data, s")
+    seq: int = fld(Int(0, MAX_SEQ), doc="per-publisher sequence number")
+    source: str = fld(NAME, doc="id of the publisher")
+
+
+# --- world ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class Clock(Message):
+    SCHEMA: ClassVar[str] = "boxpush.Clock"
+    realtime_factor: float = fld(Float(0.0, unit="1"), doc="target sim/wall speed (0: max)")
+    measured_factor: float = fld(Float(0.0, unit="1"), default=0.0, doc="measured sim/wall speed")
+    step_s: float = fld(Float(1e-6, 10.0, "s"), default=0.01, doc="physics step")
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class Encoders(Message):
+    SCHEMA: ClassVar[str] = "boxpush.Encoders"
+    robot_id: str = fld(NAME, doc="robot id")
+    left_ticks: int = fld(Int(-(2**62), 2**62), doc="cumulative left wheel ticks")
+    right_ticks: int = fld(Int(-(2**62), 2**62), doc="cumulative right wheel ticks")
+    ticks_per_rev: int = fld(Int(1, 10**9), doc="encoder ticks per wheel revolution")
+    wheel_radius_m: float = fld(Float(1e-4, 10.0, "m"), doc="nominal wheel radius")
+    wheel_separation_m: float = fld(Float(1e-3, 100.0, "m"), doc="nominal wheel separation")
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class Scan(Message):
+    """A 2D laser scan; beam i is at ``angle_min_rad + i * angle_increment_rad`` in the laser
+    frame (0 straight ahead, counter-clockwise positive). A range of ``range_max_m`` is a miss."""
+
+    SCHEMA: ClassVar[str] = "boxpush.Scan"
+    robot_id: str = fld(NAME, doc="robot id")
+    frame_id: str = fld(FRAME, doc="laser frame, '<robot>/laser'")
+    mount: Pose2D = fld(Nested(Pose2D), doc="laser pose in the robot base frame")
+    angle_min_rad: float = fld(Angle(), doc="angle of the first beam")
+    angle_max_rad: float = fld(Angle(), doc="angle of the last beam")
+    angle_increment_rad: float = fld(Float(1e-6, math.pi, "rad"), doc="angle between beams")
+    range_min_m: float = fld(Float(0.0, 1000.0, "m"), doc="shortest measurable range")
+    range_max_m: float = fld(Float(0.0, 1000.0, "m"), doc="longest range; misses read this")
+    ranges: np.ndarray = fld(
+        Array("<f4", (None,), lo=0.0, max_items=100_000), doc="ranges, float32, m"
+    )
+
+    def _check(self) -> None:
+        if self.angle_max_rad < self.angle_min_rad:
+            raise FieldError("angle_max_rad", "is less than angle_min_rad")
+        n = round((self.angle_max_rad - self.angle_min_rad) / self.angle_increment_rad) + 1
+        if len(self.ranges) != n:
+            raise FieldError("ranges", f"has {len(self.ranges)} beams; the geometry gives {n}")
+        if self.range_max_m <= self.range_min_m:
+            raise FieldError("range_max_m", "must exceed range_min_m")
+        if len(self.ranges) and float(self.ranges.max()) > self.range_max_m * (1 + 1e-6):
+            raise FieldError("ranges", f"values above range_max_m {self.range_max_m}")
+
+    @property
+    def angles(self) -> np.ndarray:
+        return self.angle_min_rad + self.angle_increment_rad * np.arange(len(self.ranges))
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class CameraFrame(Message):
+    """A pinhole camera image, rows top to bottom, 8-bit BGR, with its intrinsics."""
+
+    SCHEMA: ClassVar[str] = "boxpush.CameraFrame"
+    robot_id: str = fld(NAME, doc="robot id")
+    frame_id: str = fld(FRAME, doc="camera frame, '<robot>/camera'")
+    mount: Pose2D = fld(Nested(Pose2D), doc="camera pose in the robot base frame (optical axis x)")
+    mount_height_m: float = fld(Float(0.0, 100.0, "m"), doc="camera height above the floor")
+    width: int = fld(Int(1, 8192), doc="image width, px")
+    height: int = fld(Int(1, 8192), doc="image height, px")
+    encoding: str = fld(Str(choices=("bgr8",)), default="bgr8", doc="pixel layout")
+    fx: float = fld(Float(1e-6, unit="px"), doc="focal length x, px")
+    fy: float = fld(Float(1e-6, unit="px"), doc="focal length y, px")
+    cx: float = fld(Float(unit="px"), doc="principal point x, px")
+    cy: float = fld(Float(unit="px"), doc="principal point y, px")
+    image: np.ndarray = fld(Array("|u1", (None, None, 3), max_items=8192 * 8192 * 3), doc="HxWx3")
+
+    def _check(self) -> None:
+        if self.image.shape != (self.height, self.width, 3):
+            raise FieldError(
+                "image", f"shape {self.image.shape} is not ({self.height}, {self.width}, 3)"
+            )
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class Truth(Message):
+    """Ground truth, for evaluation only: robots never read it."""
+
+    SCHEMA: ClassVar[str] = "boxpush.Truth"
+    frame_id: str = fld(FRAME, default="map", doc="frame of the poses")
+    robots: tuple[TruthRobot, ...] = fld(List(Nested(TruthRobot), 1000), doc="every robot")
+    boxes: tuple[TruthBox, ...] = fld(List(Nested(TruthBox), 1000), doc="every box")
+
+
+# --- robots --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class WheelCommand(Message):
+    SCHEMA: ClassVar[str] = "boxpush.WheelCommand"
+    robot_id: str = fld(NAME, doc="robot id")
+    left_m_s: float = fld(Float(-SPEED_LIMIT_M_S, SPEED_LIMIT_M_S, "m/s"), doc="left rim speed")
+    right_m_s: float = fld(Float(-SPEED_LIMIT_M_S, SPEED_LIMIT_M_S, "m/s"), doc="right rim speed")
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class RobotPose(Message):
+    SCHEMA: ClassVar[str] = "boxpush.RobotPose"
+    robot_id: str = fld(NAME, doc="robot id")
+    frame_id: str = fld(FRAME, default="map", doc="frame of the pose")
+    pose: PoseCov = fld(Nested(PoseCov), doc="robot base pose and covariance")
+    linear_m_s: float = fld(Float(unit="m/s"), default=0.0, doc="forward speed estimate")
+    angular_rad_s: float = fld(Float(unit="rad/s"), default=0.0, doc="turn rate estimate")
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class BoxObservations(Message):
+    """The boxes a robot measured in one scan (stamp: the scan's time)."""
+
+    SCHEMA: ClassVar[str] = "boxpush.BoxObservations"
+    robot_id: str = fld(NAME, doc="robot id")
+    frame_id: str = fld(FRAME, default="map", doc="frame of the global poses")
+    observations: tuple[BoxObservation, ...] = fld(
+        List(Nested(BoxObservation), 1000), doc="one entry per box measured"
+    )
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class RobotStatus(Message):
+    SCHEMA: ClassVar[str] = "boxpush.RobotStatus"
+    robot_id: str = fld(NAME, doc="robot id")
+    state: str = fld(Str(max_len=32, allow_empty=False), doc="behaviour state")
+    sensors_ok: bool = fld(Bool(), default=True, doc="every sensor recently heard from")
+    counters: dict[str, int] = fld(Dict(Int(0)), default={}, doc="health counters by name")
+    latency_s: float = fld(Float(0.0, unit="s"), default=0.0, doc="median processing latency")
+    faults: tuple[str, ...] = fld(List(Str(max_len=256), 100), default=(), doc="active faults")
+
+
+# --- coordinator ---------------------------------------------------------------------------
+
+TRACK_STATES = ("tentative", "confirmed", "stale")
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class FusedBox(Message):
+    """One box of the shared map. ``stamp`` is the sim time of the last observation fused."""
+
+    SCHEMA: ClassVar[str] = "boxpush.FusedBox"
+    box_id: str = fld(NAME, doc="stable track id")
+    frame_id: str = fld(FRAME, default="map", doc="frame of the pose")
+    pose: PoseCov = fld(Nested(PoseCov), doc="fused box centre pose and covariance")
+    state: str = fld(Str(choices=TRACK_STATES), doc="track life-cycle state")
+    robots: tuple[str, ...] = fld(List(NAME, 1000), default=(), doc="robots that contributed")
+    n_observations: int = fld(Int(0), default=0, doc="observations fused")
+    faces: tuple[str, ...] = fld(List(NAME, 16), default=(), doc="label colours seen")
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class BoxMap(Message):
+    SCHEMA: ClassVar[str] = "boxpush.BoxMap"
+    frame_id: str = fld(FRAME, default="map", doc="frame of the poses")
+    boxes: tuple[FusedBox, ...] = fld(List(Nested(FusedBox), 10_000), doc="every track")
+    robots_alive: tuple[str, ...] = fld(List(NAME, 1000), default=(), doc="robots alive now")
+    robots_gone: tuple[str, ...] = fld(List(NAME, 1000), default=(), doc="robots that left")
+
+
+MESSAGE_TYPES: tuple[type[Message], ...] = (
+    Clock,
+    Encoders,
+    Scan,
+    CameraFrame,
+    Truth,
+    WheelCommand,
+    RobotPose,
+    BoxObservations,
+    RobotStatus,
+    FusedBox,
+    BoxMap,
+)
+BY_SCHEMA: dict[str, type[Message]] = {m.SCHEMA: m for m in MESSAGE_TYPES}

@@ -1,0 +1,434 @@
+"""Field specifications: how a message field looks on the wire and what values it may take.
+
+Each dataclass field of a :class:`Record` carries a :class:`Spec` in its metadata (made with
+:func:`fld`). A spec converts a value to its msgpack form (``to_wire``), back from it with type
+checks (``from_wire``), and checks a value's range, shape and finiteness (``check``). Records run
+the checks in ``__post_init__``, so a message that exists is a valid message, whether it was
+built in code or decoded from the wire. Every violation raises :class:`FieldError` naming the
+field's path (``observations[2].pose.covariance``).
+
+Arrays travel as ``{"dtype": "<f4", "shape": [361], "data": <raw little-endian bytes>}``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import MISSING, dataclass
+from typing import Any
+
+import numpy as np
+
+from . import keys
+
+
+class FieldError(ValueError):
+    """A field value that is not allowed: wrong type, shape, range or a broken invariant."""
+
+    def __init__(self, path: str, problem: str):
+        self.path = path
+        self.problem = problem
+        super().__init__(f"{path}: {problem}" if path else problem)
+
+    def under(self, prefix: str) -> "FieldError":
+        return FieldError(f"{prefix}.{self.path}" if self.path else prefix, self.problem)
+
+
+def _type_name(v: Any) -> str:
+    return type(v).__name__
+
+
+class Spec:
+    """Base spec: values pass through unchanged."""
+
+    doc_type = "any"
+
+    def coerce(self, v: Any) -> Any:
+        return v
+
+    def check(self, v: Any, path: str) -> None:
+        pass
+
+    def to_wire(self, v: Any) -> Any:
+        return v
+
+    def from_wire(self, w: Any, path: str) -> Any:
+        return w
+
+
+@dataclass(frozen=True)
+class Float(Spec):
+    lo: float | None = None
+    hi: float | None = None
+    unit: str = ""
+    doc_type = "float"
+
+    def coerce(self, v):
+        if isinstance(v, (int, float, np.floating, np.integer)) and not isinstance(v, bool):
+            return float(v)
+        return v
+
+    def check(self, v, path):
+        if not isinstance(v, float):
+            raise FieldError(path, f"expected a number, got {_type_name(v)}")
+        if not math.isfinite(v):
+            raise FieldError(path, f"must be finite, got {v}")
+        if self.lo is not None and v < self.lo:
+            raise FieldError(path, f"must be >= {self.lo}, got {v}")
+        if self.hi is not None and v > self.hi:
+            raise FieldError(path, f"must be <= {self.hi}, got {v}")
+
+    def from_wire(self, w, path):
+        if isinstance(w, bool) or not isinstance(w, (int, float)):
+            raise FieldError(path, f"expected a number, got {_type_name(w)}")
+        return float(w)
+
+
+_ANGLE_TOL = 1e-9
+
+
+def Angle(unit: str = "rad") -> Float:
+    """A heading in radians, wrapped to (-pi, pi] (a tolerance of 1e-9 rad is allowed)."""
+    return Float(-math.pi - _ANGLE_TOL, math.pi + _ANGLE_TOL, unit)
+
+
+@dataclass(frozen=True)
+class Int(Spec):
+    lo: int | None = None
+    hi: int | None = None
+    doc_type = "int"
+
+    def coerce(self, v):
+        if isinstance(v, np.integer):
+            return int(v)
+        return v
+
+    def check(self, v, path):
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise FieldError(path, f"expected an integer, got {_type_name(v)}")
+        if self.lo is not None and v < self.lo:
+            raise FieldError(path, f"must be >= {self.lo}, got {v}")
+        if self.hi is not None and v > self.hi:
+            raise FieldError(path, f"must be <= {self.hi}, got {v}")
+
+    def from_wire(self, w, path):
+        if isinstance(w, bool) or not isinstance(w, int):
+            raise FieldError(path, f"expected an integer, got {_type_name(w)}")
+        return w
+
+
+@dataclass(frozen=True)
+class Bool(Spec):
+    doc_type = "bool"
+
+    def check(self, v, path):
+        if not isinstance(v, bool):
+            raise FieldError(path, f"expected a bool, got {_type_name(v)}")
+
+    def from_wire(self, w, path):
+        self.check(w, path)
+        return w
+
+
+@dataclass(frozen=True)
+class Str(Spec):
+    """A string; ``name=True`` requires a valid key chunk (ids), ``choices`` a closed set."""
+
+    name: bool = False
+    choices: tuple[str, ...] | None = None
+    max_len: int = 256
+    allow_empty: bool = True
+    doc_type = "str"
+
+    def check(self, v, path):
+        if not isinstance(v, str):
+            raise FieldError(path, f"expected a string, got {_type_name(v)}")
+        if len(v) > self.max_len:
+            raise FieldError(path, f"longer than {self.max_len} characters")
+        if self.choices is not None:
+            if v not in self.choices:
+                raise FieldError(path, f"must be one of {self.choices}, got {v!r}")
+        elif self.name and not (self.allow_empty and v == ""):
+            try:
+                keys.check_name(v)
+            except keys.KeyError_ as e:
+                raise FieldError(path, str(e)) from None
+        elif not self.allow_empty and v == "":
+            raise FieldError(path, "must not be empty")
+
+    def from_wire(self, w, path):
+        if not isinstance(w, str):
+            raise FieldError(path, f"expected a string, got {_type_name(w)}")
+        return w
+
+
+@dataclass(frozen=True)
+class Array(Spec):
+    """A numpy array of a fixed dtype; ``shape`` entries of ``None`` are free."""
+
+    dtype: str = "<f8"
+    shape: tuple[int | None, ...] = (None,)
+    finite: bool = True
+    lo: float | None = None
+    hi: float | None = None
+    max_items: int = 1 << 26
+    doc_type = "array"
+
+    @property
+    def np_dtype(self) -> np.dtype:
+        return np.dtype(self.dtype)
+
+    def coerce(self, v):
+        if isinstance(v, (np.ndarray, list, tuple)):
+            a = np.asarray(v)
+            if a.dtype != self.np_dtype and a.dtype.kind in "fiub" and a.size:
+                a = a.astype(self.np_dtype)
+            elif a.size == 0:
+                a = a.astype(self.np_dtype)
+            if a.flags.writeable:
+                a = a.copy()
+                a.setflags(write=False)
+            return a
+        return v
+
+    def _check_shape(self, shape: tuple[int, ...], path: str) -> None:
+        if len(shape) != len(self.shape) or any(
+            want is not None and got != want for got, want in zip(shape, self.shape)
+        ):
+            want = tuple("N" if s is None else s for s in self.shape)
+            raise FieldError(path, f"shape {tuple(shape)} does not match {want}")
+
+    def check(self, v, path):
+        if not isinstance(v, np.ndarray):
+            raise FieldError(path, f"expected an array, got {_type_name(v)}")
+        if v.dtype != self.np_dtype:
+            raise FieldError(path, f"dtype {v.dtype.str} is not {self.dtype}")
+        self._check_shape(v.shape, path)
+        if v.dtype.kind == "f" and self.finite and v.size and not np.isfinite(v).all():
+            raise FieldError(path, "contains NaN or infinite values")
+        if self.lo is not None and v.size and v.min() < self.lo:
+            raise FieldError(path, f"values must be >= {self.lo}, min is {v.min()}")
+        if self.hi is not None and v.size and v.max() > self.hi:
+            raise FieldError(path, f"values must be <= {self.hi}, max is {v.max()}")
+
+    def to_wire(self, v):
+        a = np.ascontiguousarray(v, dtype=self.np_dtype.newbyteorder("<"))
+        return {"dtype": a.dtype.str, "shape": list(a.shape), "data": a.tobytes()}
+
+    def from_wire(self, w, path):
+        if not isinstance(w, dict):
+            raise FieldError(path, f"expected an array map, got {_type_name(w)}")
+        dt, shape, data = w.get("dtype"), w.get("shape"), w.get("data")
+        if dt != self.np_dtype.newbyteorder("<").str and not (
+            self.np_dtype.itemsize == 1 and dt == self.np_dtype.str
+        ):
+            raise FieldError(path, f"dtype {dt!r} is not {self.dtype}")
+        if not isinstance(shape, list) or not all(
+            isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape
+        ):
+            raise FieldError(path, "shape must be a list of non-negative integers")
+        if not isinstance(data, bytes):
+            raise FieldError(path, f"data must be bytes, got {_type_name(data)}")
+        self._check_shape(tuple(shape), path)
+        n = math.prod(shape)
+        if n > self.max_items:
+            raise FieldError(path, f"{n} items is more than the limit {self.max_items}")
+        if len(data) != n * self.np_dtype.itemsize:
+            raise FieldError(
+                path, f"{len(data)} bytes do not match shape {tuple(shape)} of {self.dtype}"
+            )
+        a = np.frombuffer(data, dtype=np.dtype(dt)).reshape(shape)
+        if a.dtype != self.np_dtype:
+            a = a.astype(self.np_dtype)
+        return a
+
+
+PSD_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class Covariance(Array):
+    """A 3x3 float64 covariance over (x, y, theta): symmetric and positive semi-definite."""
+
+    dtype: str = "<f8"
+    shape: tuple[int | None, ...] = (3, 3)
+    doc_type = "covariance"
+
+    def check(self, v, path):
+        super().check(v, path)
+        scale = max(1.0, float(np.abs(v).max()))
+        if not np.allclose(v, v.T, rtol=0.0, atol=1e-9 * scale):
+            raise FieldError(path, "covariance is not symmetric")
+        if float(np.linalg.eigvalsh(0.5 * (v + v.T)).min()) < -PSD_TOL * scale:
+            raise FieldError(path, "covariance is not positive semi-definite")
+
+
+@dataclass(frozen=True)
+class Nested(Spec):
+    cls: type = object
+    doc_type = "record"
+
+    def check(self, v, path):
+        if not isinstance(v, self.cls):
+            raise FieldError(path, f"expected {self.cls.__name__}, got {_type_name(v)}")
+
+    def coerce(self, v):
+        if isinstance(v, dict):
+            return self.cls(**v)
+        return v
+
+    def to_wire(self, v):
+        return record_to_wire(v)
+
+    def from_wire(self, w, path):
+        return record_from_wire(self.cls, w, path)
+
+
+@dataclass(frozen=True)
+class List(Spec):
+    item: Spec = Spec()
+    max_len: int = 100_000
+    doc_type = "list"
+
+    def coerce(self, v):
+        if isinstance(v, (list, tuple)):
+            return tuple(self.item.coerce(x) for x in v)
+        return v
+
+    def check(self, v, path):
+        if not isinstance(v, tuple):
+            raise FieldError(path, f"expected a list, got {_type_name(v)}")
+        if len(v) > self.max_len:
+            raise FieldError(path, f"more than {self.max_len} items")
+        for i, x in enumerate(v):
+            self.item.check(x, f"{path}[{i}]")
+
+    def to_wire(self, v):
+        return [self.item.to_wire(x) for x in v]
+
+    def from_wire(self, w, path):
+        if not isinstance(w, list):
+            raise FieldError(path, f"expected a list, got {_type_name(w)}")
+        if len(w) > self.max_len:
+            raise FieldError(path, f"more than {self.max_len} items")
+        return tuple(self.item.from_wire(x, f"{path}[{i}]") for i, x in enumerate(w))
+
+
+@dataclass(frozen=True)
+class Dict(Spec):
+    """A map from names to values of one spec; returned as a plain dict."""
+
+    value: Spec = Spec()
+    max_len: int = 1000
+    doc_type = "map"
+
+    def coerce(self, v):
+        if isinstance(v, dict):
+            return {k: self.value.coerce(x) for k, x in v.items()}
+        return v
+
+    def check(self, v, path):
+        if not isinstance(v, dict):
+            raise FieldError(path, f"expected a map, got {_type_name(v)}")
+        if len(v) > self.max_len:
+            raise FieldError(path, f"more than {self.max_len} entries")
+        for k, x in v.items():
+            if not isinstance(k, str):
+                raise FieldError(path, f"keys must be strings, got {_type_name(k)}")
+            self.value.check(x, f"{path}.{k}")
+
+    def to_wire(self, v):
+        return {k: self.value.to_wire(x) for k, x in v.items()}
+
+    def from_wire(self, w, path):
+        if not isinstance(w, dict):
+            raise FieldError(path, f"expected a map, got {_type_name(w)}")
+        if len(w) > self.max_len:
+            raise FieldError(path, f"more than {self.max_len} entries")
+        out = {}
+        for k, x in w.items():
+            if not isinstance(k, str):
+                raise FieldError(path, f"keys must be strings, got {_type_name(k)}")
+            out[k] = self.value.from_wire(x, f"{path}.{k}")
+        return out
+
+
+def fld(spec: Spec, default: Any = MISSING, doc: str = "") -> Any:
+    """A dataclass field carrying its spec (and a one-line description for docs)."""
+    meta = {"spec": spec, "doc": doc}
+    if default is MISSING:
+        return dataclasses.field(metadata=meta)
+    if isinstance(default, (list, dict, np.ndarray)):
+        return dataclasses.field(default_factory=lambda d=default: spec.coerce(d), metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def specs(cls: type) -> list[tuple[dataclasses.Field, Spec]]:
+    return [(f, f.metadata["spec"]) for f in dataclasses.fields(cls) if "spec" in f.metadata]
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class Record:
+    """A frozen value type whose fields are checked on construction.
+
+    Subclasses may define ``_check(self)`` for invariants across fields (raise FieldError).
+    Equality compares every field, arrays element-wise.
+    """
+
+    def __post_init__(self) -> None:
+        for f, spec in specs(type(self)):
+            v = spec.coerce(getattr(self, f.name))
+            object.__setattr__(self, f.name, v)
+            spec.check(v, f.name)
+        self._check()
+
+    def _check(self) -> None:
+        pass
+
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        return all(_equal(getattr(self, f.name), getattr(other, f.name)) for f, _ in specs(type(self)))
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def replace(self, **changes: Any) -> "Record":
+        return dataclasses.replace(self, **changes)
+
+
+def _equal(a: Any, b: Any) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return (
+            isinstance(a, np.ndarray)
+            and isinstance(b, np.ndarray)
+            and a.dtype == b.dtype
+            and a.shape == b.shape
+            and bool(np.array_equal(a, b))
+        )
+    if isinstance(a, tuple) and isinstance(b, tuple):
+        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
+    return a == b
+
+
+def record_to_wire(rec: Record) -> dict[str, Any]:
+    return {f.name: spec.to_wire(getattr(rec, f.name)) for f, spec in specs(type(rec))}
+
+
+def record_from_wire(cls: type, w: Any, path: str = "") -> Any:
+    """Build ``cls`` from its wire map: unknown keys are ignored, missing ones take defaults."""
+    if not isinstance(w, dict):
+        raise FieldError(path, f"expected a map, got {_type_name(w)}")
+    kwargs = {}
+    for f, spec in specs(cls):
+        sub = f"{path}.{f.name}" if path else f.name
+        if f.name in w:
+            kwargs[f.name] = spec.from_wire(w[f.name], sub)
+        elif f.default is MISSING and f.default_factory is MISSING:
+            raise FieldError(sub, "missing")
+    try:
+        return cls(**kwargs)
+    except FieldError as e:
+        raise (e.under(path) if path else e) from None
+
