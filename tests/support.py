@@ -1,0 +1,94 @@
+"""Helpers for tests that start real boxpush processes.
+
+Every process is started in its own process group and tracked by pid; :class:`Procs` ends them
+all (SIGTERM, then SIGKILL) even when the test fails.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_port(port: int, timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.05)
+    raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
+
+
+def child_env(**extra: str) -> dict[str, str]:
+    env = dict(os.environ)
+    env.pop("ZENOH_CONFIG", None)
+    env.pop("BOXPUSH_CONNECT", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    env.setdefault("BOXPUSH_LOG", "INFO")
+    env.update(extra)
+    return env
+
+
+class Procs:
+    """Starts processes and guarantees they end."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.procs: list[tuple[str, subprocess.Popen]] = []
+
+    def start(self, name: str, argv: list[str], env: dict[str, str] | None = None) -> subprocess.Popen:
+        log = open(self.log_dir / f"{name}.log", "ab")
+        p = subprocess.Popen(
+            argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            env=env or child_env(), cwd=REPO, start_new_session=True,
+        )
+        log.close()
+        self.procs.append((name, p))
+        return p
+
+    def boxpush(self, name: str, *args: str, env: dict[str, str] | None = None) -> subprocess.Popen:
+        return self.start(name, [sys.executable, "-m", "fleet.cli", *args], env)
+
+    def log(self, name: str) -> str:
+        path = self.log_dir / f"{name}.log"
+        return path.read_text(errors="replace") if path.exists() else ""
+
+    @staticmethod
+    def stop(p: subprocess.Popen, timeout: float = 5.0) -> int:
+        if p.poll() is None:
+            try:
+                os.kill(p.pid, signal.SIGTERM)
+                return p.wait(timeout)
+            except subprocess.TimeoutExpired:
+                pass
+            except ProcessLookupError:
+                return p.wait()
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+        return p.wait()
+
+    def stop_all(self) -> None:
+        for _, p in reversed(self.procs):
+            self.stop(p)
+
+
+def router_endpoint(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
