@@ -13,6 +13,8 @@ import sys
 # name -> (module, one-line help). Only roles that exist are listed.
 COMMANDS: dict[str, tuple[str, str]] = {
     "router": ("fleet.router", "run a Zenoh router (a Python session in router mode)"),
+    "watch": ("fleet.watch", "print decoded boxpush messages live"),
+    "map": ("fleet.mapquery", "ask the coordinator for the shared box map once"),
 }
 
 # `boxpush bench NAME`: name -> (module, one-line help).
@@ -52,8 +54,13 @@ def main(argv: list[str] | None = None) -> int:
     func = getattr(args, "func", None)
     if func is None:
         parser.error(f"nothing to run for {argv!r}")
+    from protocol.errors import SetupError
+
     try:
         return int(func(args) or 0)
+    except SetupError as e:
+        print(f"boxpush {args.command}: {e}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:

@@ -32,6 +32,7 @@ from typing import TypeVar
 import zenoh
 
 from . import codec
+from .errors import SetupError
 from .keys import DEFAULT_FLEET, check_name
 from .messages import Message
 
@@ -81,13 +82,13 @@ def make_config(
     """Build a zenoh.Config from explicit values and the environment (see module doc)."""
     env = os.environ if env is None else env
     if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        raise SetupError(f"mode must be one of {MODES}, got {mode!r}")
     path = config_file or env.get("ZENOH_CONFIG")
     if path:
         try:
             conf = zenoh.Config.from_file(path)
         except Exception as e:
-            raise ValueError(f"cannot load zenoh config {path!r}: {e}") from None
+            raise SetupError(f"cannot load zenoh config {path!r}: {e}") from None
     else:
         conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
@@ -122,7 +123,12 @@ def config_from_args(args: argparse.Namespace) -> zenoh.Config:
 @contextlib.contextmanager
 def open_session(conf: zenoh.Config) -> Iterator[zenoh.Session]:
     """Open a session and always close it, so callback threads never keep a process alive."""
-    session = zenoh.open(conf)
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as e:
+        where = conf.get_json("connect/endpoints") if json.loads(conf.get_json("mode")) != "router" \
+            else conf.get_json("listen/endpoints")
+        raise SetupError(f"cannot open a zenoh session ({where}): {e}") from None
     try:
         yield session
     finally:

@@ -6,6 +6,7 @@ import json
 import pytest
 
 from protocol import session
+from protocol.errors import SetupError
 
 
 def _get(conf, path):
@@ -45,7 +46,7 @@ def test_config_file_from_env_and_flag(tmp_path):
 
 
 def test_bad_config_file_is_a_clear_error(tmp_path):
-    with pytest.raises(ValueError, match="cannot load zenoh config"):
+    with pytest.raises(SetupError, match="cannot load zenoh config"):
         session.make_config(config_file=str(tmp_path / "missing.json5"), env={})
 
 

@@ -1,0 +1,90 @@
+"""Human and JSON views of boxpush messages, for the command-line tools."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from protocol import messages as m
+from protocol.schema import Record, specs
+
+MAX_LIST = 16
+
+
+def to_jsonable(value: Any, *, max_array: int = 1000) -> Any:
+    """A message or record as plain JSON types; arrays larger than ``max_array`` items are
+    summarised (dtype, shape, min, max) instead of listed."""
+    if isinstance(value, Record):
+        out = {f.name: to_jsonable(getattr(value, f.name), max_array=max_array)
+               for f, _ in specs(type(value))}
+        if isinstance(value, m.Message):
+            out = {"schema": value.SCHEMA, "version": value.VERSION, **out}
+        return out
+    if isinstance(value, np.ndarray):
+        if value.size <= max_array:
+            return value.tolist()
+        return {"dtype": value.dtype.str, "shape": list(value.shape),
+                "min": float(value.min()), "max": float(value.max())}
+    if isinstance(value, tuple):
+        return [to_jsonable(v, max_array=max_array) for v in value]
+    if isinstance(value, dict):
+        return {k: to_jsonable(v, max_array=max_array) for k, v in value.items()}
+    return value
+
+
+def pose_cells(p: m.PoseCov) -> str:
+    P = p.covariance
+    return (f"x={p.x:8.3f} y={p.y:8.3f} th={math.degrees(p.theta):7.1f}deg "
+            f"sd=({math.sqrt(max(P[0, 0], 0)):.3f},{math.sqrt(max(P[1, 1], 0)):.3f} m,"
+            f"{math.degrees(math.sqrt(max(P[2, 2], 0))):.1f}deg)")
+
+
+def summary(msg: m.Message) -> str:
+    """One line describing a message."""
+    head = f"t={msg.stamp:9.2f} seq={msg.seq:<7d} {msg.source:<12s} {type(msg).__name__:<16s}"
+    match msg:
+        case m.RobotPose():
+            body = f"{msg.robot_id:<6s} {pose_cells(msg.pose)}"
+        case m.Scan():
+            r = msg.ranges
+            body = f"{msg.robot_id:<6s} {len(r)} beams, min {float(r.min()):.2f} m"
+        case m.CameraFrame():
+            body = f"{msg.robot_id:<6s} {msg.width}x{msg.height} {msg.encoding}"
+        case m.Encoders():
+            body = f"{msg.robot_id:<6s} ticks L={msg.left_ticks} R={msg.right_ticks}"
+        case m.WheelCommand():
+            body = f"{msg.robot_id:<6s} L={msg.left_m_s:+.3f} R={msg.right_m_s:+.3f} m/s"
+        case m.BoxObservations():
+            body = f"{msg.robot_id:<6s} " + "; ".join(
+                f"{o.face or '?'} {pose_cells(o.pose)} n={o.n_points}" for o in msg.observations)
+        case m.RobotStatus():
+            body = f"{msg.robot_id:<6s} {msg.state} ok={msg.sensors_ok} " + " ".join(
+                f"{k}={v}" for k, v in sorted(msg.counters.items()))
+        case m.FusedBox():
+            body = f"{msg.box_id:<6s} {msg.state:<9s} {pose_cells(msg.pose)} n={msg.n_observations}"
+        case m.BoxMap():
+            body = f"{len(msg.boxes)} boxes, robots alive: {','.join(msg.robots_alive) or '-'}"
+        case m.Truth():
+            body = f"{len(msg.robots)} robots, {len(msg.boxes)} boxes"
+        case m.Clock():
+            body = f"rtf target {msg.realtime_factor:g} measured {msg.measured_factor:.2f}"
+        case _:
+            body = ""
+    return f"{head} {body}"
+
+
+def map_table(bm: m.BoxMap) -> str:
+    rows = [f"map at t={bm.stamp:.2f} s: {len(bm.boxes)} boxes; robots alive: "
+            f"{', '.join(bm.robots_alive) or '-'}; gone: {', '.join(bm.robots_gone) or '-'}"]
+    rows.append(f"{'box':<8s}{'state':<11s}{'x m':>9s}{'y m':>9s}{'th deg':>9s}{'sd_x':>8s}"
+                f"{'sd_y':>8s}{'sd_th':>7s}{'obs':>6s}  robots / faces")
+    for b in bm.boxes:
+        P = b.pose.covariance
+        rows.append(
+            f"{b.box_id:<8s}{b.state:<11s}{b.pose.x:9.3f}{b.pose.y:9.3f}"
+            f"{math.degrees(b.pose.theta):9.1f}{math.sqrt(max(P[0, 0], 0)):8.3f}"
+            f"{math.sqrt(max(P[1, 1], 0)):8.3f}{math.degrees(math.sqrt(max(P[2, 2], 0))):7.1f}"
+            f"{b.n_observations:6d}  {','.join(b.robots)} / {','.join(b.faces)}")
+    return "\n".join(rows)

@@ -1,0 +1,73 @@
+"""``boxpush watch [KEYEXPR]``: print decoded boxpush messages live.
+
+By default everything under ``boxpush/<fleet>/**`` except camera frames and scans (name a key
+expression to see those). Robot poses are shown as a compact table, refreshed as they arrive.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+
+import zenoh
+
+from protocol import codec, keys
+from protocol import messages as m
+from protocol.session import Shutdown, add_zenoh_arguments, config_from_args, open_session
+
+from .format import pose_cells, summary, to_jsonable
+
+NOISY = ("/camera", "/scan", "/encoders")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_zenoh_arguments(parser)
+    parser.add_argument("keyexpr", nargs="?", help="key expression (default boxpush/<fleet>/**)")
+    parser.add_argument("--json", action="store_true", help="one JSON object per message")
+    parser.add_argument("--count", type=int, default=0, help="exit after N messages")
+    parser.add_argument("--poses", action="store_true", help="only the robot pose table")
+
+
+def run(args: argparse.Namespace) -> int:
+    stop = Shutdown().install()
+    expr = args.keyexpr or (keys.all_robots(args.fleet, "pose") if args.poses
+                            else keys.everything(args.fleet))
+    default_filter = args.keyexpr is None
+    lock = threading.Lock()
+    seen = [0]
+    poses: dict[str, str] = {}
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        if default_filter and key.endswith(NOISY):
+            return
+        try:
+            msg = codec.decode(sample.payload.to_bytes())
+        except codec.DecodeError as e:
+            line = f"{key}: rejected: {e}"
+            msg = None
+        else:
+            line = None
+        with lock:
+            if msg is None:
+                print(json.dumps({"key": key, "error": line}) if args.json else line, flush=True)
+            elif args.json:
+                print(json.dumps({"key": key, "message": to_jsonable(msg, max_array=16)}),
+                      flush=True)
+            elif isinstance(msg, m.RobotPose) and sys.stdout.isatty():
+                poses[msg.robot_id] = f"{msg.robot_id:<6s} t={msg.stamp:8.2f} {pose_cells(msg.pose)}"
+                sys.stdout.write("\x1b[2J\x1b[H" + "\n".join(poses[k] for k in sorted(poses)) + "\n")
+                sys.stdout.flush()
+            else:
+                print(f"{key}: {summary(msg)}", flush=True)
+            seen[0] += 1
+            if args.count and seen[0] >= args.count:
+                stop.set()
+
+    with open_session(config_from_args(args)) as session:
+        sub = session.declare_subscriber(expr, on_sample)
+        stop.wait()
+        sub.undeclare()
+    return 0
