@@ -1,0 +1,106 @@
+# The whole boxpush fleet in containers: `docker compose up fleet` (docs/compose.md).
+#
+# One image, built from ./Dockerfile for every service (no registry: nothing is pulled, no
+# `image:` key). Each service runs one role; they meet at the Zenoh router `router:7447`. The
+# router's port is published on 127.0.0.1 only, so a user on the host can run
+#   boxpush watch --connect tcp/127.0.0.1:7447
+# Settings, from the environment or an .env file beside this file:
+#   BOXPUSH_ROUTER_PORT  host port of the router (default 7447)
+#   BOXPUSH_FLEET        fleet name, the second key chunk (default "default")
+#   BOXPUSH_SCENARIO     scenario file inside the image (default scenarios/default.toml)
+#   BOXPUSH_LOG          log level of every role (default INFO)
+
+x-boxpush: &boxpush
+  build:
+    context: .
+    dockerfile: Dockerfile
+  pull_policy: never
+  # docker-init is PID 1: it reaps children and passes SIGTERM on to boxpush, whose Shutdown
+  # handler closes the Zenoh session; the grace period is short because that takes well under 1 s.
+  init: true
+  stop_signal: SIGTERM
+  stop_grace_period: 5s
+  restart: "no"
+  environment: &env
+    BOXPUSH_CONNECT: tcp/router:7447
+    BOXPUSH_CONNECT_TIMEOUT: "60"
+    BOXPUSH_FLEET: ${BOXPUSH_FLEET:-default}
+    BOXPUSH_SCENARIO: ${BOXPUSH_SCENARIO:-scenarios/default.toml}
+    BOXPUSH_LOG: ${BOXPUSH_LOG:-INFO}
+
+x-after-router: &after-router
+  router:
+    condition: service_healthy
+
+services:
+  router:
+    <<: *boxpush
+    command: ["router", "--listen", "tcp/0.0.0.0:7447"]
+    environment:
+      BOXPUSH_FLEET: ${BOXPUSH_FLEET:-default}
+      BOXPUSH_LOG: ${BOXPUSH_LOG:-INFO}
+    ports:
+      - "127.0.0.1:${BOXPUSH_ROUTER_PORT:-7447}:7447"
+    healthcheck:
+      # Healthy once the router's port accepts connections.
+      test: ["CMD", "python", "-c",
+             "import socket; socket.create_connection(('127.0.0.1', 7447), timeout=1).close()"]
+      interval: 2s
+      timeout: 3s
+      retries: 30
+      start_period: 1s
+
+  world:
+    <<: *boxpush
+    command: ["world", "--scenario", "${BOXPUSH_SCENARIO:-scenarios/default.toml}"]
+    depends_on: *after-router
+
+  coordinator:
+    <<: *boxpush
+    command: ["coordinator", "--state-dir", "/var/lib/boxpush"]
+    volumes:
+      - coordinator-state:/var/lib/boxpush
+    depends_on: *after-router
+    healthcheck:
+      # Healthy once the coordinator answers a query for the map.
+      test: ["CMD-SHELL", "boxpush map --json > /dev/null"]
+      interval: 3s
+      timeout: 10s
+      retries: 40
+      start_period: 2s
+
+  robot-r1: &robot
+    <<: *boxpush
+    command: ["robot", "--id", "r1", "--scenario", "${BOXPUSH_SCENARIO:-scenarios/default.toml}"]
+    depends_on:
+      <<: *after-router
+      world:
+        condition: service_started
+
+  robot-r2:
+    <<: *robot
+    command: ["robot", "--id", "r2", "--scenario", "${BOXPUSH_SCENARIO:-scenarios/default.toml}"]
+
+  robot-r3:
+    <<: *robot
+    command: ["robot", "--id", "r3", "--scenario", "${BOXPUSH_SCENARIO:-scenarios/default.toml}"]
+
+  fleet:
+    <<: *boxpush
+    # Connects to the running system and shows the live map (launches no children).
+    command: ["fleet", "--attach"]
+    tty: true
+    depends_on:
+      coordinator:
+        condition: service_healthy
+      world:
+        condition: service_started
+      robot-r1:
+        condition: service_started
+      robot-r2:
+        condition: service_started
+      robot-r3:
+        condition: service_started
+
+volumes:
+  coordinator-state:
