@@ -88,7 +88,7 @@ start_dockerd() {
         flags+=(--iptables=false --ip6tables=false)
     fi
     # Containers must not send bigger packets than the uplink carries (TLS stalls otherwise).
-    dev=$(ip route show default 2>/dev/null | awk '{for (i = 1; i < NF; i++) if ($i == "dev") print $(i + 1); exit}')
+    dev=$(ip route show default 2>/dev/null | awk '{for (i = 1; i < NF; i++) if ($i == "dev") print $(i + 1); exit}' || true)
     if [ -n "$dev" ] && [ -r "/sys/class/net/$dev/mtu" ]; then
         mtu=$(cat "/sys/class/net/$dev/mtu")
         if [ "$mtu" -lt 1500 ]; then flags+=(--mtu="$mtu"); fi
@@ -146,7 +146,7 @@ apt_mirror() {
     local uri
     uri=$(grep -hsE '^(URIs:|deb )' /etc/apt/sources.list /etc/apt/sources.list.d/*.list \
             /etc/apt/sources.list.d/*.sources 2>/dev/null \
-          | grep -oE 'https?://[^ ]+/debian/?( |$)' | grep -v security | head -n 1 | tr -d ' ')
+          | grep -oE 'https?://[^ ]+/debian/?( |$)' | grep -v security | head -n 1 | tr -d ' ' || true)
     echo "${uri:-http://deb.debian.org/debian}"
 }
 
