@@ -13,6 +13,7 @@ import sys
 # name -> (module, one-line help). Only roles that exist are listed.
 COMMANDS: dict[str, tuple[str, str]] = {
     "router": ("fleet.router", "run a Zenoh router (a Python session in router mode)"),
+    "fleet": ("fleet.launch", "run the whole fleet locally: router, world, coordinator, robots"),
     "watch": ("fleet.watch", "print decoded boxpush messages live"),
     "map": ("fleet.mapquery", "ask the coordinator for the shared box map once"),
 }

@@ -1,0 +1,206 @@
+"""``boxpush fleet``: the whole system on one machine, no docker.
+
+It starts a router, the world, the coordinator and one process per robot as children on
+127.0.0.1, watches them over Zenoh (sim time, robots alive, boxes in the map, the map's error
+against the world's truth), and at the end (``--duration`` sim seconds, Ctrl-C, SIGTERM, or a
+child that died) prints a report, writes a top-down PNG with ``--png``, and ends every child.
+Children also get SIGTERM from the kernel if this process dies (PR_SET_PDEATHSIG), so none is
+left behind.
+
+``--attach`` starts nothing: it watches a system that runs elsewhere (the compose ``fleet``
+service does this).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from protocol.errors import SetupError
+from protocol.session import Shutdown, add_zenoh_arguments, config_from_args, open_session
+
+from .observer import Observer
+
+log = logging.getLogger("boxpush.fleet")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from world_sim.scenario import DEFAULT_SCENARIO
+
+    add_zenoh_arguments(parser)
+    parser.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="scenario TOML file")
+    parser.add_argument("--robots", type=int, metavar="N",
+                        help="run robot processes for the first N robots of the scenario")
+    parser.add_argument("--duration", type=float, metavar="SIM_SECONDS",
+                        help="stop after this much sim time (default: until Ctrl-C)")
+    parser.add_argument("--realtime-factor", type=float, default=1.0,
+                        help="sim seconds per wall second (0: as fast as possible)")
+    parser.add_argument("--png", metavar="FILE", help="write a top-down PNG of the map at the end")
+    parser.add_argument("--json", action="store_true", help="print the final report as JSON")
+    parser.add_argument("--port", type=int, default=7447, help="router port on 127.0.0.1")
+    parser.add_argument("--state-dir", help="coordinator state directory (default: a temp dir)")
+    parser.add_argument("--log-dir", help="children's log files (default: a temp dir)")
+    parser.add_argument("--attach", action="store_true",
+                        help="start nothing; watch the system at --connect")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def _die_with_parent() -> None:
+    """Runs in the child before exec: SIGTERM it when the fleet process dies."""
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+    log_path: Path
+
+    def tail(self, n: int = 8) -> str:
+        try:
+            lines = self.log_path.read_text(errors="replace").splitlines()
+        except OSError:
+            return ""
+        return "\n".join(lines[-n:])
+
+
+class Children:
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.items: list[Child] = []
+
+    def start(self, name: str, *args: str) -> Child:
+        path = self.log_dir / f"{name}.log"
+        with open(path, "ab") as out:
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "fleet.cli", *args], stdout=out, stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        child = Child(name, proc, path)
+        self.items.append(child)
+        return child
+
+    def dead(self) -> list[Child]:
+        return [c for c in self.items if c.proc.poll() is not None]
+
+    def stop_all(self, timeout: float = 5.0) -> None:
+        for c in reversed(self.items):
+            if c.proc.poll() is None:
+                c.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout
+        for c in reversed(self.items):
+            try:
+                c.proc.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                c.proc.kill()
+                c.proc.wait()
+
+
+def _port_free(port: int) -> bool:
+    import socket
+
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def run(args: argparse.Namespace) -> int:
+    from world_sim.scenario import load
+
+    logging.basicConfig(level=os.environ.get("BOXPUSH_LOG", "WARNING").upper(),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    stop = Shutdown().install()
+    try:
+        scenario = load(args.scenario)
+    except (OSError, ValueError) as e:
+        raise SetupError(f"scenario {args.scenario}: {e}") from None
+    robot_ids = [r.robot_id for r in scenario.robots]
+    if args.robots is not None:
+        if not 0 <= args.robots <= len(robot_ids):
+            raise SetupError(f"--robots {args.robots}: the scenario has {len(robot_ids)} robots")
+        robot_ids = robot_ids[: args.robots]
+
+    children = None
+    tmp = None
+    if not args.attach:
+        if not _port_free(args.port):
+            raise SetupError(f"port {args.port} on 127.0.0.1 is in use: pass --port or stop "
+                             "whatever listens there")
+        endpoint = f"tcp/127.0.0.1:{args.port}"
+        args.connect = [endpoint]
+        tmp = Path(tempfile.mkdtemp(prefix="boxpush-fleet-"))
+        log_dir = Path(args.log_dir or tmp / "logs")
+        log_dir.mkdir(parents=True, exist_ok=True)
+        state_dir = args.state_dir or str(tmp / "state")
+        common = ["--connect", endpoint, "--fleet", args.fleet]
+        children = Children(log_dir)
+        children.start("router", "router", "--listen", endpoint, "--fleet", args.fleet)
+        children.start("coordinator", "coordinator", "--state-dir", state_dir, *common)
+        for rid in robot_ids:
+            children.start(f"robot-{rid}", "robot", "--id", rid, "--scenario", args.scenario,
+                           *common)
+        children.start("world", "world", "--scenario", args.scenario, "--realtime-factor",
+                       str(args.realtime_factor), *common)
+        if not args.quiet:
+            print(f"fleet: {len(robot_ids)} robots on {endpoint}; logs in {log_dir}",
+                  file=sys.stderr, flush=True)
+    crashed: list[dict] = []
+    try:
+        with open_session(config_from_args(args)) as session:
+            obs = Observer(session, args.fleet)
+            last_print = 0.0
+            while not stop.is_set():
+                stop.wait(0.2)
+                if children is not None:
+                    dead = children.dead()
+                    if dead:
+                        crashed = [{"name": c.name, "returncode": c.proc.returncode,
+                                    "log_tail": c.tail()} for c in dead]
+                        break
+                if args.duration is not None and obs.sim_time >= args.duration:
+                    break
+                if not args.quiet and time.monotonic() - last_print >= 1.0:
+                    last_print = time.monotonic()
+                    print(obs.progress_line(), file=sys.stderr, flush=True)
+            obs.refresh_map()
+            report = obs.report(robot_ids)
+            report["crashed"] = crashed
+            if args.png:
+                from .render import render_map_png
+
+                render_map_png(args.png, scenario, obs)
+                report["png"] = args.png
+            obs.close()
+    finally:
+        if children is not None:
+            children.stop_all()
+        if tmp is not None and not crashed:
+            shutil.rmtree(tmp, ignore_errors=True)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(Observer.report_text(report))
+    if crashed:
+        for c in crashed:
+            print(f"fleet: {c['name']} exited with code {c['returncode']}; its last lines:\n"
+                  f"{c['log_tail']}", file=sys.stderr)
+        return 1
+    return 0
+

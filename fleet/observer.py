@@ -1,0 +1,185 @@
+"""Watches a running fleet over Zenoh: clock, truth, map, robot poses, observations, liveliness.
+
+Used by ``boxpush fleet`` (progress and report), and by tests and benchmarks that need the same
+view. Callbacks only store the newest values under a lock; the caller reads them.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from collections import defaultdict
+
+import zenoh
+
+from protocol import keys
+from protocol import messages as m
+from protocol.session import ErrorCounter, subscribe
+
+from .evaluate import MapScore, nees_band, score_map
+from .mapquery import query_map
+
+log = logging.getLogger("boxpush.observer")
+MAX_TRACK_POINTS = 5000
+
+
+class Observer:
+    def __init__(self, session: zenoh.Session, fleet: str) -> None:
+        self.session = session
+        self.fleet = fleet
+        self.lock = threading.Lock()
+        self.errors = ErrorCounter(log)
+        self.sim_time = 0.0
+        self.truth: m.Truth | None = None
+        self.map: m.BoxMap | None = None
+        self.poses: dict[str, list[tuple[float, float, float]]] = defaultdict(list)
+        self.true_paths: dict[str, list[tuple[float, float]]] = defaultdict(list)
+        self.observations: dict[str, int] = defaultdict(int)
+        self.status: dict[str, m.RobotStatus] = {}
+        self.alive: set[str] = set()
+        self.gone: set[str] = set()
+        self._subs = [
+            subscribe(session, keys.clock(fleet), m.Clock, self._on_clock, self.errors),
+            subscribe(session, keys.truth(fleet), m.Truth, self._on_truth, self.errors),
+            subscribe(session, keys.map_(fleet), m.BoxMap, self._on_map, self.errors),
+            subscribe(session, keys.all_robots(fleet, "pose"), m.RobotPose, self._on_pose,
+                      self.errors),
+            subscribe(session, keys.all_robots(fleet, "boxes"), m.BoxObservations, self._on_boxes,
+                      self.errors),
+            subscribe(session, keys.all_robots(fleet, "status"), m.RobotStatus, self._on_status,
+                      self.errors),
+            session.liveliness().declare_subscriber(keys.all_alive(fleet, "robot"),
+                                                    self._on_alive, history=True),
+        ]
+
+    # --- callbacks ----------------------------------------------------------------------
+
+    def _on_clock(self, msg: m.Clock, _key: str) -> None:
+        with self.lock:
+            self.sim_time = max(self.sim_time, msg.stamp)
+
+    def _on_truth(self, msg: m.Truth, _key: str) -> None:
+        with self.lock:
+            self.truth = msg
+            self.sim_time = max(self.sim_time, msg.stamp)
+            for r in msg.robots:
+                path = self.true_paths[r.robot_id]
+                if len(path) < MAX_TRACK_POINTS:
+                    path.append((r.pose.x, r.pose.y))
+
+    def _on_map(self, msg: m.BoxMap, _key: str) -> None:
+        with self.lock:
+            if self.map is None or msg.stamp >= self.map.stamp:
+                self.map = msg
+
+    def _on_pose(self, msg: m.RobotPose, _key: str) -> None:
+        with self.lock:
+            path = self.poses[msg.robot_id]
+            if len(path) < MAX_TRACK_POINTS:
+                path.append((msg.pose.x, msg.pose.y, msg.pose.theta))
+
+    def _on_boxes(self, msg: m.BoxObservations, _key: str) -> None:
+        with self.lock:
+            self.observations[msg.robot_id] += len(msg.observations)
+
+    def _on_status(self, msg: m.RobotStatus, _key: str) -> None:
+        with self.lock:
+            self.status[msg.robot_id] = msg
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        try:
+            ident = keys.parse(str(sample.key_expr)).ident
+        except keys.KeyError_:
+            return
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(ident)
+                self.gone.discard(ident)
+            else:
+                self.alive.discard(ident)
+                self.gone.add(ident)
+
+    # --- views --------------------------------------------------------------------------
+
+    def refresh_map(self, timeout_s: float = 2.0) -> None:
+        """Ask the coordinator for its current map (the published one may lag a little)."""
+        bm = query_map(self.session, self.fleet, timeout_s)
+        if bm is not None:
+            self._on_map(bm, keys.map_(self.fleet))
+
+    def score(self) -> MapScore | None:
+        with self.lock:
+            if self.map is None or self.truth is None:
+                return None
+            return score_map(self.map.boxes, self.truth)
+
+    def progress_line(self) -> str:
+        sc = self.score()
+        with self.lock:
+            n_boxes = len(self.map.boxes) if self.map else 0
+            conf = sum(b.state == "confirmed" for b in self.map.boxes) if self.map else 0
+            alive = len(self.alive)
+            states = ",".join(f"{r}:{s.state}" for r, s in sorted(self.status.items()))
+            t = self.sim_time
+        err = "-" if sc is None or not sc.matched else f"{sc.rmse_m:.3f} m"
+        return (f"t={t:7.1f} s  robots alive {alive}  boxes {n_boxes} ({conf} confirmed)  "
+                f"map error {err}  [{states}]")
+
+    def report(self, robot_ids: list[str]) -> dict:
+        sc = self.score()
+        with self.lock:
+            out = {
+                "sim_time_s": round(self.sim_time, 3),
+                "robots": {
+                    rid: {
+                        "observations": self.observations.get(rid, 0),
+                        "alive": rid in self.alive,
+                        "state": self.status[rid].state if rid in self.status else None,
+                        "counters": dict(self.status[rid].counters) if rid in self.status else {},
+                    }
+                    for rid in sorted(set(robot_ids) | set(self.observations))
+                },
+                "n_true_boxes": len(self.truth.boxes) if self.truth else 0,
+                "n_map_boxes": len(self.map.boxes) if self.map else 0,
+                "decode_errors": dict(self.errors.counts),
+            }
+        out.update(sc.as_dict() if sc else {"boxes": [], "rmse_m": None, "mean_nees": None,
+                                            "unmatched_boxes": [], "missed_truth": []})
+        n = len(out["boxes"])
+        if n:
+            lo, hi = nees_band(n)
+            out["nees_band_95"] = [round(lo, 3), round(hi, 3)]
+        return out
+
+    @staticmethod
+    def report_text(rep: dict) -> str:
+        lines = [f"boxpush fleet report at sim time {rep['sim_time_s']:.1f} s: "
+                 f"{rep['n_map_boxes']} boxes in the map, {rep['n_true_boxes']} in the world"]
+        lines.append(f"{'box':<8s}{'truth':<8s}{'state':<11s}{'err m':>8s}{'err deg':>9s}"
+                     f"{'NEES':>8s}{'obs':>6s}  robots")
+        for b in rep["boxes"]:
+            lines.append(f"{b['box_id']:<8s}{b['truth_id']:<8s}{b['state']:<11s}"
+                         f"{b['error_m']:8.3f}{b['heading_error_deg']:9.2f}{b['nees']:8.2f}"
+                         f"{b['n_observations']:6d}  {','.join(b['robots'])}")
+        if rep.get("rmse_m") is not None:
+            band = rep.get("nees_band_95", [math.nan, math.nan])
+            lines.append(f"position RMSE {rep['rmse_m']:.3f} m; mean NEES {rep['mean_nees']:.2f} "
+                         f"(95% band for {len(rep['boxes'])} boxes: {band[0]:.2f}-{band[1]:.2f})")
+        if rep["missed_truth"]:
+            lines.append(f"not found: {', '.join(rep['missed_truth'])}")
+        if rep["unmatched_boxes"]:
+            lines.append(f"map boxes with no true box near: {', '.join(rep['unmatched_boxes'])}")
+        lines.append("observations per robot: " + ", ".join(
+            f"{r}={v['observations']}{'' if v['alive'] else ' (gone)'}"
+            for r, v in rep["robots"].items()))
+        for c in rep.get("crashed", []):
+            lines.append(f"CRASHED: {c['name']} (exit code {c['returncode']})")
+        return "\n".join(lines)
+
+    def close(self) -> None:
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except Exception:
+                pass

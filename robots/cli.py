@@ -1,0 +1,108 @@
+"""``boxpush robot --id ID [--scenario FILE | --start x,y,theta]``: one robot process.
+
+From the scenario the robot takes only what a real robot would know about itself: its start
+pose, nominal wheel geometry and noise, speed limit, footprint, the laser's noise, and the box
+size and face colours. It never reads the world's truth. With ``--start`` and no scenario,
+the wheel geometry comes from the encoder messages and the rest from defaults.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+
+from protocol import keys
+from protocol import messages as m
+from protocol.errors import SetupError
+from protocol.session import (Shutdown, add_zenoh_arguments, config_from_args, open_session,
+                              setup_logging)
+
+from .behaviour import BehaviourParams
+from .core import RobotConfig, RobotCore
+from .odometry import OdometryParams
+
+log = logging.getLogger("boxpush.robot")
+
+
+def _pose(text: str) -> tuple[float, float, float]:
+    try:
+        x, y, t = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected x,y,theta (m, m, rad), got {text!r}") from None
+    if not all(math.isfinite(v) for v in (x, y, t)):
+        raise argparse.ArgumentTypeError(f"start pose must be finite, got {text!r}")
+    return (x, y, t)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_zenoh_arguments(parser)
+    parser.add_argument("--id", required=True, type=lambda s: keys.check_name(s, "robot id"),
+                        help="robot id (as in the scenario)")
+    src = parser.add_mutually_exclusive_group()
+    src.add_argument("--scenario", help="scenario TOML the robot takes its own parameters from")
+    src.add_argument("--start", type=_pose, metavar="X,Y,THETA",
+                     help="start pose in map (m, m, rad) when no scenario is given")
+    parser.add_argument("--seed", type=int, default=None, help="seed of the robot's choices")
+
+
+def core_config_factory(args: argparse.Namespace):
+    """A function that builds the RobotConfig once the first encoder message is in."""
+    if args.scenario:
+        from world_sim.scenario import ScenarioError, load
+
+        try:
+            sc = load(args.scenario)
+        except (OSError, ScenarioError, ValueError) as e:
+            raise SetupError(f"scenario {args.scenario}: {e}") from None
+        by_id = {r.robot_id: r for r in sc.robots}
+        if args.id not in by_id:
+            raise SetupError(f"robot {args.id!r} is not in {args.scenario} "
+                             f"(robots: {', '.join(by_id)})")
+        r = by_id[args.id]
+        box = sc.boxes[0] if sc.boxes else None
+        seed = sc.seed * 1000 + sorted(by_id).index(args.id) if args.seed is None else args.seed
+
+        def make(_first: m.Encoders) -> RobotConfig:
+            return RobotConfig(
+                robot_id=args.id, start_pose=tuple(r.start_pose),
+                odometry=OdometryParams(wheel_separation_m=r.encoders.wheel_separation_m,
+                                        k_left_m=r.encoders.slip_var_m2_per_m,
+                                        k_right_m=r.encoders.slip_var_m2_per_m),
+                max_wheel_speed_m_s=r.max_wheel_speed_m_s,
+                box_length_m=box.length_m if box else 1.0,
+                box_width_m=box.width_m if box else 0.5,
+                faces=tuple(box.faces) if box else m.DEFAULT_FACE_COLOURS,
+                laser_sigma_m=max(r.laser.sigma_m, 1e-3),
+                behaviour=BehaviourParams(robot_radius_m=r.radius_m), seed=seed)
+        return make
+    if args.start is None:
+        raise SetupError("give --scenario FILE or --start x,y,theta")
+
+    def make_from_start(first: m.Encoders) -> RobotConfig:
+        return RobotConfig(robot_id=args.id, start_pose=args.start,
+                           odometry=OdometryParams(wheel_separation_m=first.wheel_separation_m,
+                                                   k_left_m=1e-5, k_right_m=1e-5),
+                           seed=args.seed or 0)
+    return make_from_start
+
+
+def run(args: argparse.Namespace) -> int:
+    from .blob import BlobDetector
+    from .node import RobotNode
+
+    setup_logging()
+    make_config = core_config_factory(args)
+    detector = BlobDetector.default()
+    stop = Shutdown().install()
+    with open_session(config_from_args(args)) as session:
+        node = RobotNode(session, args.fleet, args.id,
+                         lambda first: RobotCore(make_config(first), detector))
+        log.info("robot %s up", args.id)
+        try:
+            node.run(stop)
+        finally:
+            node.close()
+    log.info("robot %s stopped", args.id)
+    return 0
+

@@ -1,0 +1,357 @@
+"""One robot's perception and control, driven by decoded messages (no zenoh here).
+
+:class:`RobotCore` takes the world's sensor messages in (``on_encoders``, ``on_scan``,
+``on_camera``) and returns the messages to publish (wheel commands, pose, box observations,
+status). It runs odometry from the start pose, blob tracking on camera frames, the laser box fit
+when the behaviour measures, and the transform of each fit into the map frame, with covariances
+propagated all the way (protocol/frames.py).
+
+Time is the simulation time carried by the messages: ``now`` is the newest stamp seen. A stamp
+that goes back by more than ``restart_jump_s`` means the world restarted: the robot goes back to
+its start pose and searches again. Samples whose sequence number does not advance are dropped as
+duplicates or out of order. A camera or laser silent for ``sensor_timeout_s`` stops the robot and
+shows in its status.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections import Counter, deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from protocol import frames as F
+from protocol import messages as m
+
+from .behaviour import STOP, Behaviour, BehaviourParams, Command, State
+from .blob import BlobDetector
+from .laser_box import BoxFit, fit_box
+from .odometry import OdometryParams, odometry_step, ticks_to_distances
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """What a robot knows about itself and the boxes (never the truth)."""
+
+    robot_id: str
+    start_pose: tuple[float, float, float]
+    odometry: OdometryParams
+    start_sigma: tuple[float, float, float] = (0.01, 0.01, math.radians(0.5))
+    max_wheel_speed_m_s: float = 0.5
+    box_length_m: float = 1.0
+    box_width_m: float = 0.5
+    faces: tuple[str, ...] = m.DEFAULT_FACE_COLOURS
+    laser_sigma_m: float = 0.01
+    sensor_timeout_s: float = 1.0
+    restart_jump_s: float = 1.0
+    pose_period_s: float = 0.1
+    cmd_period_s: float = 0.04
+    status_period_s: float = 1.0
+    measure_scans: int = 3
+    min_points: int = 8
+    max_residual_m: float = 0.03
+    behaviour: BehaviourParams = field(default_factory=BehaviourParams)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if len(self.start_pose) != 3 or not all(math.isfinite(v) for v in self.start_pose):
+            raise ValueError(f"start_pose must be three finite numbers, got {self.start_pose!r}")
+        for name in ("max_wheel_speed_m_s", "box_length_m", "box_width_m", "laser_sigma_m",
+                     "sensor_timeout_s", "pose_period_s", "cmd_period_s", "status_period_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be > 0, got {v!r}")
+        if self.measure_scans < 1 or self.min_points < 3:
+            raise ValueError("measure_scans must be >= 1 and min_points >= 3")
+
+
+def combine_fits(fits: list[BoxFit]) -> tuple[np.ndarray, np.ndarray]:
+    """Information-weighted mean of fits of one box from one place (independent range noise)."""
+    ref = fits[0].pose
+    info = np.zeros((3, 3))
+    acc = np.zeros(3)
+    for f in fits:
+        d = F.pose_error(f.pose, ref)
+        W = np.linalg.inv(f.covariance)
+        info += W
+        acc += W @ d
+    P = np.linalg.inv(info)
+    mean = ref + P @ acc
+    mean[2] = F.wrap_angle(mean[2])
+    return mean, F.symmetrize(P)
+
+
+class RobotCore:
+    def __init__(self, config: RobotConfig, detector: BlobDetector) -> None:
+        self.cfg = config
+        self.detector = detector
+        self.counters: Counter[str] = Counter()
+        self._seq: Counter[str] = Counter()
+        self._last_seq: dict[str, tuple[int, float]] = {}
+        self._latency: deque[float] = deque(maxlen=200)
+        self.behaviour = Behaviour(config.behaviour, np.random.default_rng(config.seed))
+        self._reset_pose()
+        self.now = 0.0
+        self._last_seen = {"encoders": None, "scan": None, "camera": None}
+        self._ticks: tuple[int, int] | None = None
+        self._theta_hist: deque[tuple[float, float]] = deque(maxlen=200)
+        self._points_base = np.zeros((0, 2))
+        self._scan: m.Scan | None = None
+        self._blobs: list = []
+        self._blob_theta: float | None = None
+        self._fits: list[BoxFit] = []
+        self._rejects = 0
+        self._last_enc_stamp = 0.0
+        self._target: tuple[str, float] | None = None  # colour, bearing in laser frame
+        self._next = {"pose": 0.0, "cmd": 0.0, "status": 0.0}
+        self._cmd = STOP
+        self._v = (0.0, 0.0)
+        self.faults: list[str] = []
+        self.decode_errors = 0  # counted by the transport edge, reported in the status
+
+    # --- helpers ------------------------------------------------------------------------
+
+    def _reset_pose(self) -> None:
+        self.pose = np.array(self.cfg.start_pose, dtype=float)
+        self.pose[2] = F.wrap_angle(self.pose[2])
+        self.P = np.diag(np.square(self.cfg.start_sigma))
+
+    def _next_seq(self, topic: str) -> int:
+        s = self._seq[topic]
+        self._seq[topic] += 1
+        return s
+
+    def _fresh(self, topic: str, msg: m.Message) -> bool:
+        """Drop duplicates and out-of-order samples; detect a world restart (time going back)."""
+        if msg.robot_id != self.cfg.robot_id:
+            self.counters["wrong_robot"] += 1
+            return False
+        if msg.stamp < self.now - self.cfg.restart_jump_s:
+            self._restart(msg.stamp)
+        last = self._last_seq.get(topic)
+        if last is not None and (msg.seq <= last[0] or msg.stamp < last[1]):
+            self.counters["dropped_stale"] += 1
+            return False
+        self._last_seq[topic] = (msg.seq, msg.stamp)
+        if msg.stamp > self.now + 5.0 and self.now > 0.0:
+            self.counters["time_jumps"] += 1
+        self.now = max(self.now, msg.stamp)
+        self._last_seen[topic] = msg.stamp
+        return True
+
+    def _restart(self, stamp: float) -> None:
+        self.counters["world_restarts"] += 1
+        self._reset_pose()
+        self.now = stamp
+        self._last_seq.clear()
+        self._ticks = None
+        self._theta_hist.clear()
+        self._fits.clear()
+        self._next = {"pose": 0.0, "cmd": 0.0, "status": 0.0}
+        self.behaviour = Behaviour(self.cfg.behaviour, self.behaviour.rng)
+        self.behaviour.since = stamp
+
+    def _theta_at(self, stamp: float) -> float:
+        best = float(self.pose[2])
+        for t, th in reversed(self._theta_hist):
+            best = th
+            if t <= stamp:
+                break
+        return best
+
+    # --- inputs -------------------------------------------------------------------------
+
+    def on_encoders(self, msg: m.Encoders) -> list[m.Message]:
+        if not self._fresh("encoders", msg):
+            return []
+        self.counters["encoders"] += 1
+        t0 = time.perf_counter()
+        prev, self._ticks = self._ticks, (msg.left_ticks, msg.right_ticks)
+        if prev is not None:
+            dl, dr = msg.left_ticks - prev[0], msg.right_ticks - prev[1]
+            ds_l, ds_r = ticks_to_distances(dl, dr, msg.ticks_per_rev, msg.wheel_radius_m)
+            dt = max(msg.stamp - self._last_enc_stamp, 1e-3)
+            limit = 3.0 * self.cfg.max_wheel_speed_m_s * dt + 0.01
+            if abs(ds_l) > limit or abs(ds_r) > limit:
+                self.counters["encoder_glitches"] += 1  # counter reset or corrupt: re-baseline
+            else:
+                self.pose, self.P = odometry_step(self.pose, self.P, ds_l, ds_r, self.cfg.odometry)
+                self._v = ((ds_l + ds_r) / 2 / dt, (ds_r - ds_l) / self.cfg.odometry.wheel_separation_m / dt)
+        self._last_enc_stamp = msg.stamp
+        self._theta_hist.append((msg.stamp, float(self.pose[2])))
+        out = self._control()
+        self._latency.append(time.perf_counter() - t0)
+        return out
+
+    def on_scan(self, msg: m.Scan) -> list[m.Message]:
+        if not self._fresh("scan", msg):
+            return []
+        self.counters["scans"] += 1
+        t0 = time.perf_counter()
+        self._scan = msg
+        r = np.minimum(msg.ranges.astype(float), msg.range_max_m)
+        a = msg.angles
+        pts = np.column_stack([r * np.cos(a), r * np.sin(a)])
+        self._points_base = F.transform_points(msg.mount.as_array(), pts)
+        out = self._measure(msg)
+        self._latency.append(time.perf_counter() - t0)
+        return out
+
+    def on_camera(self, msg: m.CameraFrame) -> list[m.Message]:
+        if not self._fresh("camera", msg):
+            return []
+        self.counters["frames"] += 1
+        if self.behaviour.state not in (State.SEARCH, State.CENTRE):
+            return []
+        t0 = time.perf_counter()
+        blobs = self.detector.detect(msg.image, fx=msg.fx, cx=msg.cx)
+        # Bearings in the base frame: camera mount heading plus the bearing in the camera.
+        self._blobs = [dataclasses.replace(b, bearing_rad=F.wrap_angle(b.bearing_rad
+                                                                       + msg.mount.theta))
+                       for b in blobs]
+        self._blob_theta = self._theta_at(msg.stamp)
+        self.counters["blobs"] += len(blobs)
+        self._latency.append(time.perf_counter() - t0)
+        return []
+
+    def check_sensors(self, now: float | None = None) -> list[str]:
+        """Faults for sensors silent longer than ``sensor_timeout_s`` (sim time)."""
+        now = self.now if now is None else now
+        faults = []
+        for topic in ("scan", "camera", "encoders"):
+            seen = self._last_seen[topic]
+            if seen is None or now - seen > self.cfg.sensor_timeout_s:
+                faults.append(f"no {topic} for more than {self.cfg.sensor_timeout_s:g} s")
+        return faults
+
+    # --- control, measurement -----------------------------------------------------------
+
+    def _control(self) -> list[m.Message]:
+        now = self.now
+        out: list[m.Message] = []
+        faults = self.check_sensors(now) if now > self.cfg.sensor_timeout_s else []
+        if faults and not self.faults:
+            self.counters["sensor_losses"] += 1
+        self.faults = faults
+        if faults:
+            self.behaviour.sensors_lost(now)
+        else:
+            self.behaviour.sensors_back(now)
+        blob_theta, self._blob_theta = self._blob_theta, None
+        cmd = self.behaviour.step(now, self.pose, self._blobs, blob_theta, self._points_base)
+        if self.behaviour.state is State.MEASURE and self._target is None:
+            self._target = (self.behaviour.target_colour, 0.0)
+            self._fits.clear()
+            self._rejects = 0
+        if now >= self._next["cmd"] or cmd != self._cmd:
+            self._next["cmd"] = now + self.cfg.cmd_period_s
+            self._cmd = cmd
+            out.append(self._wheel_command(cmd))
+        if now >= self._next["pose"]:
+            self._next["pose"] = now + self.cfg.pose_period_s
+            out.append(self.pose_message())
+        if now >= self._next["status"]:
+            self._next["status"] = now + self.cfg.status_period_s
+            out.append(self.status_message())
+        return out
+
+    def _wheel_command(self, cmd: Command) -> m.WheelCommand:
+        half = 0.5 * self.cfg.odometry.wheel_separation_m
+        left = cmd.v_m_s - cmd.omega_rad_s * half
+        right = cmd.v_m_s + cmd.omega_rad_s * half
+        scale = max(1.0, abs(left) / self.cfg.max_wheel_speed_m_s,
+                    abs(right) / self.cfg.max_wheel_speed_m_s)
+        return m.WheelCommand(stamp=self.now, seq=self._next_seq("cmd"), source=self.cfg.robot_id,
+                              robot_id=self.cfg.robot_id, left_m_s=left / scale,
+                              right_m_s=right / scale)
+
+    def _window(self, scan: m.Scan) -> tuple[float, float]:
+        """Bearing window (laser frame) around the centred blob, sized by the range there."""
+        b = F.wrap_angle(-scan.mount.theta)  # the blob is centred: straight ahead of the base
+        i = int(np.clip(round((b - scan.angle_min_rad) / scan.angle_increment_rad), 0,
+                        len(scan.ranges) - 1))
+        r0 = float(np.median(scan.ranges[max(0, i - 2): i + 3]))
+        half = math.atan2(0.5 * math.hypot(self.cfg.box_length_m, self.cfg.box_width_m) + 0.1,
+                          max(r0, 0.3))
+        return (b - half, b + half)
+
+    def _measure(self, scan: m.Scan) -> list[m.Message]:
+        beh = self.behaviour
+        if beh.state is not State.MEASURE:
+            self._target = None
+            return []
+        if beh.measure_timed_out(self.now):
+            self.counters["measure_timeouts"] += 1
+            beh.measured(self.now, None, ok=False)
+            self._target = None
+            return []
+        if not beh.wants_measurement(self.now) or self._target is None:
+            return []
+        colour = self._target[0]
+        window = self._window(scan)
+        fit = fit_box(scan.ranges, scan.angles, window, colour or None,
+                      length_m=self.cfg.box_length_m, width_m=self.cfg.box_width_m,
+                      sigma_r=self.cfg.laser_sigma_m, faces=self.cfg.faces,
+                      range_max_m=scan.range_max_m, range_min_m=scan.range_min_m)
+        self.counters["fits"] += 1
+        if (fit is None or fit.n_points < self.cfg.min_points
+                or fit.residual_m > self.cfg.max_residual_m):
+            self.counters["rejected_fits"] += 1
+            self._rejects += 1
+            if self._rejects >= 2:  # this face does not give a good fit from here: move on
+                beh.measured(self.now, self._guess_xy(scan, window), ok=False)
+                self._target = None
+            return []
+        self._fits.append(fit)
+        if len(self._fits) < self.cfg.measure_scans:
+            return []
+        rel_laser, P_laser = combine_fits(self._fits)
+        fit0 = self._fits[-1]
+        self._fits = []
+        mount = scan.mount.as_array()
+        rel, P_rel = F.compose_with_cov(mount, np.zeros((3, 3)), rel_laser, P_laser)
+        glob, P_glob = F.compose_with_cov(self.pose, self.P, rel, P_rel)
+        obs = m.BoxObservation(
+            pose=m.PoseCov.from_arrays(glob, P_glob),
+            relative=m.PoseCov.from_arrays(rel, P_rel),
+            robot_pose=m.PoseCov.from_arrays(self.pose, self.P),
+            face=fit0.face if fit0.heading_resolved else "",
+            n_faces=fit0.n_faces, n_points=int(fit0.n_points),
+            residual_m=float(fit0.residual_m), method=fit0.method)
+        beh.measured(self.now, (float(glob[0]), float(glob[1])), ok=True)
+        self._target = None
+        self.counters["observations"] += 1
+        return [m.BoxObservations(stamp=scan.stamp, seq=self._next_seq("boxes"),
+                                  source=self.cfg.robot_id, robot_id=self.cfg.robot_id,
+                                  observations=[obs])]
+
+    def _guess_xy(self, scan: m.Scan, window) -> tuple[float, float] | None:
+        b = 0.5 * (window[0] + window[1])
+        i = int(np.clip(round((b - scan.angle_min_rad) / scan.angle_increment_rad), 0,
+                        len(scan.ranges) - 1))
+        r = float(scan.ranges[i])
+        if r >= scan.range_max_m:
+            return None
+        p = F.transform_points(F.compose(self.pose, scan.mount.as_array()),
+                               [[r * math.cos(b), r * math.sin(b)]])[0]
+        return (float(p[0]), float(p[1]))
+
+    # --- outputs ------------------------------------------------------------------------
+
+    def pose_message(self) -> m.RobotPose:
+        return m.RobotPose(stamp=self.now, seq=self._next_seq("pose"), source=self.cfg.robot_id,
+                           robot_id=self.cfg.robot_id, pose=m.PoseCov.from_arrays(self.pose, self.P),
+                           linear_m_s=float(self._v[0]), angular_rad_s=float(self._v[1]))
+
+    def status_message(self, extra_faults: tuple[str, ...] = ()) -> m.RobotStatus:
+        counters = dict(self.counters)
+        counters["decode_errors"] = self.decode_errors
+        lat = float(np.median(self._latency)) if self._latency else 0.0
+        faults = tuple(self.faults) + tuple(extra_faults)
+        return m.RobotStatus(stamp=self.now, seq=self._next_seq("status"),
+                             source=self.cfg.robot_id, robot_id=self.cfg.robot_id,
+                             state=self.behaviour.state.value, sensors_ok=not faults,
+                             counters=counters, latency_s=lat, faults=faults)
