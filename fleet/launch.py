@@ -39,7 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from world_sim.scenario import DEFAULT_SCENARIO
 
     add_zenoh_arguments(parser)
-    parser.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="scenario TOML file")
+    parser.add_argument("--scenario", default=os.environ.get("BOXPUSH_SCENARIO",
+                                                             str(DEFAULT_SCENARIO)),
+                        help="scenario TOML file (env BOXPUSH_SCENARIO)")
     parser.add_argument("--robots", type=int, metavar="N",
                         help="run robot processes for the first N robots of the scenario")
     parser.add_argument("--duration", type=float, metavar="SIM_SECONDS",
@@ -127,12 +129,14 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=os.environ.get("BOXPUSH_LOG", "WARNING").upper(),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     stop = Shutdown().install()
-    try:
-        scenario = load(args.scenario)
-    except (OSError, ValueError) as e:
-        raise SetupError(f"scenario {args.scenario}: {e}") from None
-    robot_ids = [r.robot_id for r in scenario.robots]
-    if args.robots is not None:
+    scenario, robot_ids = None, []
+    if not args.attach or args.png:
+        try:
+            scenario = load(args.scenario)
+        except (OSError, ValueError) as e:
+            raise SetupError(f"scenario {args.scenario}: {e}") from None
+        robot_ids = [r.robot_id for r in scenario.robots]
+    if args.robots is not None and not args.attach:
         if not 0 <= args.robots <= len(robot_ids):
             raise SetupError(f"--robots {args.robots}: the scenario has {len(robot_ids)} robots")
         robot_ids = robot_ids[: args.robots]
