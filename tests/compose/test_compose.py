@@ -44,6 +44,7 @@ POS_TOL_M = 0.15
 HEADING_TOL_RAD = math.radians(10.0)
 MIN_BOXES = 2
 STOP_GRACE_S = 10
+CACHE_TAG = "boxpush-compose-test:cache"  # keeps the dependency layers between runs
 
 
 def _run(argv: list[str], timeout: float, env: dict[str, str] | None = None):
@@ -112,13 +113,33 @@ class Compose:
         return [json.loads(line) for line in text.splitlines() if line.strip()]
 
     def down(self) -> None:
-        """Remove containers, network and volumes; untag the project's images, keep the cache."""
+        """Remove containers, network, volumes and the project's images; keep the build cache."""
         images = self.run("config", "--images", timeout=60).stdout.split()
         down = self.run("down", "-v", "--remove-orphans", "--timeout", str(STOP_GRACE_S),
                         timeout=180)
-        if images:  # --no-prune keeps the layers, so the next build hits the cache
-            _run(["docker", "image", "rm", "--no-prune", *images], timeout=60)
+        _keep_build_cache(images)
         assert down.returncode == 0, f"docker compose down failed: {down.stderr}"
+
+
+def _image_id(ref: str) -> str | None:
+    out = _run(["docker", "image", "inspect", "--format", "{{.Id}}", ref], timeout=60)
+    return out.stdout.strip() if out.returncode == 0 else None
+
+
+def _keep_build_cache(images: list[str]) -> None:
+    """Tag one of this run's images CACHE_TAG, then remove the run's images and the old cache.
+
+    The tag keeps the dependency layers, so the next run rebuilds only what changed, and no
+    untagged images pile up from run to run.
+    """
+    built = [i for i in images if _image_id(i)]
+    if not built:
+        return
+    old, new = _image_id(CACHE_TAG), _image_id(built[0])
+    _run(["docker", "image", "tag", built[0], CACHE_TAG], timeout=60)
+    _run(["docker", "image", "rm", *built], timeout=120)
+    if old and old != new:
+        _run(["docker", "image", "rm", old], timeout=120)
 
 
 @pytest.fixture
