@@ -1,0 +1,166 @@
+"""The coordinator's pure core, assembled from an associator, a fuser (inside the track manager)
+and a track manager passed in. No Zenoh here: node.py feeds it decoded messages.
+
+Conventions: map frame, metres, radians; time is simulation time from the observations' stamps.
+The core's clock ``now_s`` is the latest stamp seen. An observation older than a track's last
+update is fused without process noise (boxes are slow; reordering between robots is small). If
+the stamps jump back by more than ``clock_reset_s`` (a restarted world), every track's stamps are
+shifted by the same amount so that ages are kept and nothing times out at once.
+
+Per batch (one robot, one scan): age the tracks to the batch stamp, predict every track to it,
+associate, update the matched tracks, create tentative tracks for the rest, then merge duplicates
+and re-identify moved boxes among the tracks that changed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field, replace
+
+from protocol import messages as msgs
+
+from .association import GatedAssociator
+from .fusion import observation_estimate
+from .tracks import Measurement, Track, TrackManager
+
+
+@dataclass
+class Changes:
+    """What one call changed: ids updated or created (``updated``) and ids removed."""
+
+    updated: set[str] = field(default_factory=set)
+    removed: set[str] = field(default_factory=set)
+    ids_changed: bool = False  # an id was issued or retired (persist before publishing)
+
+    def add(self, other: "Changes") -> None:
+        self.updated |= other.updated
+        self.removed |= other.removed
+        self.updated -= self.removed
+        self.ids_changed |= other.ids_changed
+
+    def __bool__(self) -> bool:
+        return bool(self.updated or self.removed)
+
+
+def measurements_from(batch: msgs.BoxObservations, min_var=(1e-8, 1e-8, 1e-10)) -> list[Measurement]:
+    """The measurements of one BoxObservations message (robot id and stamp from the message)."""
+    out = []
+    for o in batch.observations:
+        est = observation_estimate(
+            batch.robot_id, o.pose.as_array(), o.pose.covariance, o.robot_pose.as_array(),
+            o.robot_pose.covariance, o.relative.as_array(), o.relative.covariance, min_var=min_var,
+        )
+        out.append(Measurement(batch.robot_id, batch.stamp, est, o.face))
+    return out
+
+
+class Coordinator:
+    """``process(robot_id, stamp_s, measurements) -> Changes``; ``tracks`` is the map."""
+
+    def __init__(self, associator: GatedAssociator, manager: TrackManager, *,
+                 tracks: Iterable[Track] = (), now_s: float = 0.0,
+                 clock_reset_s: float = 30.0) -> None:
+        self.associator = associator
+        self.manager = manager
+        self.tracks: dict[str, Track] = {t.track_id: t for t in tracks}
+        for t in self.tracks.values():
+            self.manager.ids.reserve_past(t.serial)
+        self.now_s = float(now_s)
+        self.clock_reset_s = clock_reset_s
+        self.n_measurements = 0
+        self.events: list[str] = []  # human-readable life-cycle events, drained by the node
+
+    def process(self, robot_id: str, stamp_s: float, ms: Sequence[Measurement]) -> Changes:
+        ch = Changes()
+        self._advance_clock(stamp_s)
+        ch.add(self.tick(self.now_s))
+        order = list(self.tracks.values())
+        predicted = [self.manager.predict(t, stamp_s) for t in order]
+        result = self.associator.associate(predicted, ms)
+        by_id = {t.track_id: t for t in predicted}
+        confirmed_now = set()
+        for p in result.pairs:
+            t = self.manager.update(by_id[p.track_id], ms[p.index], p.flipped)
+            before = self.tracks[t.track_id].state
+            if t.state != before:
+                self.events.append(f"{t.track_id} {t.state} ({robot_id})")
+                if before == "tentative":
+                    confirmed_now.add(t.track_id)
+            self.tracks[t.track_id] = t
+            ch.updated.add(t.track_id)
+        for i in result.unassigned:
+            t = self.manager.birth(ms[i])
+            if t.state == "confirmed":
+                confirmed_now.add(t.track_id)
+            self.tracks[t.track_id] = t
+            ch.updated.add(t.track_id)
+            ch.ids_changed = True
+            self.events.append(f"{t.track_id} born ({robot_id})")
+        self.n_measurements += len(ms)
+        ch.add(self._tidy(ch.updated, confirmed_now))
+        return ch
+
+    def process_batch(self, batch: msgs.BoxObservations) -> Changes:
+        return self.process(batch.robot_id, batch.stamp, measurements_from(batch))
+
+    def tick(self, now_s: float) -> Changes:
+        """Age every track to sim time ``now_s`` (stale, removed)."""
+        ch = Changes()
+        changed, removed = self.manager.age(self.tracks, now_s)
+        for t in changed:
+            self.tracks[t.track_id] = t
+            ch.updated.add(t.track_id)
+            self.events.append(f"{t.track_id} {t.state}")
+        for i in removed:
+            del self.tracks[i]
+            ch.removed.add(i)
+            ch.ids_changed = True
+            self.events.append(f"{i} removed")
+        return ch
+
+    def _advance_clock(self, stamp_s: float) -> None:
+        if stamp_s < self.now_s - self.clock_reset_s:
+            shift = stamp_s - self.now_s
+            self.tracks = {
+                i: replace(t, born_s=t.born_s + shift, stamp_s=t.stamp_s + shift)
+                for i, t in self.tracks.items()
+            }
+            self.events.append(f"sim clock went back {-shift:.1f} s: track ages kept")
+            self.now_s = stamp_s
+        self.now_s = max(self.now_s, stamp_s)
+
+    def _tidy(self, ids: set[str], confirmed_now: set[str]) -> Changes:
+        """Merge duplicates among ``ids``; a track confirmed just now that is an older, unseen
+        track moved (tracks.TrackManager.find_relocation) takes that track's id."""
+        ch = Changes()
+        for keep_id, drop_id in self.manager.find_duplicates(self.tracks, ids):
+            merged = self.manager.merge(self.tracks[keep_id], self.tracks[drop_id])
+            self.tracks[keep_id] = merged
+            del self.tracks[drop_id]
+            ch.updated.add(keep_id)
+            ch.removed.add(drop_id)
+            ch.ids_changed = True
+            self.events.append(f"{drop_id} merged into {keep_id}")
+        for i in sorted(confirmed_now - ch.removed):
+            new = self.tracks.get(i)
+            if new is None or new.state != "confirmed":
+                continue
+            old = self.manager.find_relocation(self.tracks, new)
+            if old is not None:
+                self.tracks[old.track_id] = self.manager.relocate(old, new)
+                del self.tracks[i]
+                ch.updated.add(old.track_id)
+                ch.removed.add(i)
+                ch.ids_changed = True
+                self.events.append(f"{old.track_id} moved {_dist(old, new):.2f} m (was {i})")
+        ch.updated -= ch.removed
+        return ch
+
+    def drain_events(self) -> list[str]:
+        ev, self.events = self.events, []
+        return ev
+
+
+def _dist(a: Track, b: Track) -> float:
+    return math.hypot(*(a.mean[:2] - b.mean[:2]))

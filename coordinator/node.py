@@ -1,0 +1,367 @@
+"""``boxpush coordinator``: the shared box map over Zenoh (the thin edge around core.py).
+
+Keys (``<f>`` is the fleet):
+
+* subscribes ``boxpush/<f>/robots/*/boxes`` (BoxObservations); a payload that does not decode,
+  whose ``robot_id`` is not the key's robot, or whose ``frame_id`` is not ``map`` is counted and
+  logged, never fatal;
+* publishes each fused box as FusedBox on ``boxpush/<f>/map/boxes/<box>`` when it changes, and a
+  delete on that key when the box is removed or merged;
+* publishes the whole BoxMap on ``boxpush/<f>/map`` on change, at most once per
+  ``--map-interval`` wall seconds (transport rate limit; track timeouts run on sim time);
+* answers ``get`` on ``boxpush/<f>/map`` (the current BoxMap) and on ``boxpush/<f>/map/boxes/*``
+  (each matching FusedBox; an error reply for a box id it does not know);
+* follows liveliness tokens ``boxpush/<f>/alive/robot/*`` (history on): BoxMap.robots_alive and
+  robots_gone; holds its own token ``boxpush/<f>/alive/coordinator/<id>``.
+
+Threads: Zenoh callbacks only decode and enqueue (or read an immutable snapshot for queries);
+one loop owns the core, persists (store.py) and publishes. A new or retired id is saved before it
+is published, so a restart never reissues an id anyone has seen; pose-only changes are saved at
+most every ``--save-interval`` wall seconds and at shutdown.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import queue
+import threading
+import time
+
+import zenoh
+
+from protocol import codec, keys
+from protocol import messages as msgs
+from protocol.session import (
+    ErrorCounter,
+    MessagePublisher,
+    Shutdown,
+    add_zenoh_arguments,
+    config_from_args,
+    open_session,
+    setup_logging,
+    subscribe,
+)
+
+from .association import CHI2_3_999, AssociationConfig, GatedAssociator
+from .core import Changes, Coordinator
+from .fusion import FusionConfig, SplitCIFuser
+from .store import State, StateError, StateStore
+from .tracks import IdAllocator, Track, TrackConfig, TrackManager
+
+log = logging.getLogger("boxpush.coordinator")
+QUEUE_SIZE = 10_000
+STATS_EVERY_S = 30.0
+
+
+def fused_box(t: Track, source: str, seq: int) -> msgs.FusedBox:
+    return msgs.FusedBox(
+        stamp=max(0.0, t.stamp_s), seq=seq, source=source, box_id=t.track_id,
+        pose=msgs.PoseCov.from_arrays(t.mean, t.covariance), state=t.state, robots=t.robots,
+        n_observations=t.n_obs, faces=t.faces[:16],
+    )
+
+
+class CoordinatorNode:
+    """Zenoh I/O around a :class:`Coordinator`; ``start()``, ``run(stop)``, ``close()``."""
+
+    def __init__(self, session: zenoh.Session, fleet: str, ident: str, core: Coordinator,
+                 store: StateStore | None, *, robots_gone=(), map_interval_s: float = 0.2,
+                 save_interval_s: float = 1.0) -> None:
+        self.session, self.fleet, self.ident = session, fleet, ident
+        self.core, self.store = core, store
+        self.map_interval_s, self.save_interval_s = map_interval_s, save_interval_s
+        self.errors = ErrorCounter(log)
+        self._q: queue.Queue = queue.Queue(QUEUE_SIZE)
+        self._lock = threading.Lock()
+        self._boxes: dict[str, msgs.FusedBox] = {}
+        self._alive: set[str] = set()
+        self._gone: set[str] = set(robots_gone)
+        self._box_pubs: dict[str, MessagePublisher] = {}
+        self._decl: list = []
+        self._map_pub: MessagePublisher | None = None
+        self._map_dirty = self._save_dirty = False
+        self._map_seq = 0  # seq of the last BoxMap published (query replies carry it too)
+        self._last_map = self._last_save = self._last_stats = 0.0
+        self.n_batches = 0
+
+    # --- Zenoh callbacks (short: enqueue, or read the snapshot) ---------------------------
+
+    def _on_boxes(self, m: msgs.BoxObservations, key: str) -> None:
+        rid = keys.parse(key).ident
+        if m.robot_id != rid:
+            self.errors.add("robot_id", ValueError(f"robot_id {m.robot_id!r} on key {key}"))
+        elif m.frame_id != "map":
+            self.errors.add("frame_id", ValueError(f"frame_id {m.frame_id!r} is not 'map'"))
+        else:
+            self._enqueue(("boxes", m))
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        try:
+            rid = keys.parse(str(sample.key_expr)).ident
+        except keys.KeyError_ as e:
+            self.errors.add("liveliness", e)
+            return
+        self._enqueue(("alive", rid, sample.kind == zenoh.SampleKind.PUT))
+
+    def _enqueue(self, item) -> None:
+        try:
+            self._q.put_nowait(item)
+        except queue.Full:
+            self.errors.add("queue_full", RuntimeError("coordinator input queue full: dropped"))
+
+    def _on_map_query(self, query: zenoh.Query) -> None:
+        try:
+            with self._lock:
+                snap = self._map_message(self._map_seq)
+            query.reply(keys.map_(self.fleet), codec.encode(snap),
+                        encoding=zenoh.Encoding(codec.encoding_of(snap)))
+        except Exception as e:
+            self.errors.add("query", e)
+        finally:
+            query.drop()
+
+    def _on_box_query(self, query: zenoh.Query) -> None:
+        try:
+            asked = query.key_expr
+            with self._lock:
+                hits = [b for b in self._boxes.values()
+                        if zenoh.KeyExpr(keys.map_box(self.fleet, b.box_id)).intersects(asked)]
+            for b in hits:
+                query.reply(keys.map_box(self.fleet, b.box_id), codec.encode(b),
+                            encoding=zenoh.Encoding(codec.encoding_of(b)))
+            if not hits and not any(c in str(asked) for c in "*$"):
+                query.reply_err(f"unknown box: {asked}".encode())
+        except Exception as e:
+            self.errors.add("query", e)
+        finally:
+            query.drop()
+
+    # --- life --------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        s, f = self.session, self.fleet
+        with self._lock:
+            for t in self.core.tracks.values():
+                self._boxes[t.track_id] = fused_box(t, self.ident, 0)
+        self._map_pub = MessagePublisher(s, keys.map_(f), msgs.BoxMap)
+        self._decl.append(subscribe(s, keys.all_robots(f, "boxes"), msgs.BoxObservations,
+                                    self._on_boxes, self.errors, handler_error_log=log))
+        self._decl.append(s.liveliness().declare_subscriber(
+            keys.all_alive(f, "robot"), self._on_alive, history=True))
+        self._decl.append(s.declare_queryable(keys.map_(f), self._on_map_query, complete=True))
+        self._decl.append(s.declare_queryable(keys.all_map_boxes(f), self._on_box_query,
+                                              complete=True))
+        self._decl.append(s.liveliness().declare_token(keys.alive(f, "coordinator", self.ident)))
+        self._publish_boxes(set(self.core.tracks), set())
+        self._map_dirty = True
+        log.info("coordinator %s up: fleet %s, %d boxes restored, state %s", self.ident, f,
+                 len(self.core.tracks), self.store.path if self.store else "not persisted")
+
+    def run(self, stop: Shutdown) -> None:
+        while not stop.is_set():
+            self.step(timeout_s=0.05)
+        self.step(timeout_s=0.0)
+
+    def step(self, timeout_s: float) -> None:
+        """Handle what is queued (waiting up to ``timeout_s``), then save and publish."""
+        ch, alive_changed = Changes(), False
+        for item in self._drain(timeout_s):
+            if item[0] == "boxes":
+                ch.add(self.core.process_batch(item[1]))
+                self.n_batches += 1
+            else:
+                alive_changed |= self._robot_seen(item[1], item[2])
+        for e in self.core.drain_events():
+            log.info("track %s", e)
+        now = time.monotonic()
+        if ch.ids_changed or alive_changed:
+            self.save()  # before anyone sees a new id
+        elif ch:
+            self._save_dirty = True
+        if self._save_dirty and now - self._last_save >= self.save_interval_s:
+            self.save()
+        if ch:
+            self._publish_boxes(ch.updated, ch.removed)
+        self._map_dirty |= bool(ch) or alive_changed
+        if self._map_dirty and now - self._last_map >= self.map_interval_s:
+            self._publish_map()
+        if now - self._last_stats >= STATS_EVERY_S:
+            self._last_stats = now
+            self._log_stats()
+
+    def _drain(self, timeout_s: float, limit: int = 256) -> list:
+        items = []
+        try:
+            items.append(self._q.get(timeout=timeout_s) if timeout_s > 0 else self._q.get_nowait())
+            while len(items) < limit:
+                items.append(self._q.get_nowait())
+        except queue.Empty:
+            pass
+        return items
+
+    def _robot_seen(self, rid: str, alive: bool) -> bool:
+        with self._lock:
+            before = (rid in self._alive, rid in self._gone)
+            if alive:
+                self._alive.add(rid)
+                self._gone.discard(rid)
+            elif rid in self._alive:
+                self._alive.discard(rid)
+                self._gone.add(rid)
+            changed = before != (rid in self._alive, rid in self._gone)
+        if changed:
+            log.info("robot %s %s", rid, "joined" if alive else "left")
+        return changed
+
+    # --- output ------------------------------------------------------------------------------
+
+    def _publish_boxes(self, updated: set[str], removed: set[str]) -> None:
+        for i in sorted(removed):
+            pub = self._box_pubs.pop(i, None)
+            if pub is not None:
+                pub.undeclare()
+            with self._lock:
+                self._boxes.pop(i, None)
+            self.session.delete(keys.map_box(self.fleet, i))
+        for i in sorted(updated):
+            t = self.core.tracks.get(i)
+            if t is None:
+                continue
+            pub = self._box_pubs.get(i)
+            if pub is None:
+                pub = self._box_pubs[i] = MessagePublisher(
+                    self.session, keys.map_box(self.fleet, i), msgs.FusedBox)
+            b = fused_box(t, self.ident, pub.next_seq())
+            with self._lock:
+                self._boxes[i] = b
+            pub.put(b)
+
+    def _map_message(self, seq: int) -> msgs.BoxMap:
+        """The current snapshot (call with the lock held)."""
+        boxes = tuple(sorted(self._boxes.values(), key=lambda b: (len(b.box_id), b.box_id)))
+        return msgs.BoxMap(stamp=max(0.0, self.core.now_s), seq=seq, source=self.ident,
+                           boxes=boxes, robots_alive=tuple(sorted(self._alive)),
+                           robots_gone=tuple(sorted(self._gone)))
+
+    def _publish_map(self) -> None:
+        assert self._map_pub is not None
+        with self._lock:
+            self._map_seq = self._map_pub.next_seq()
+            m = self._map_message(self._map_seq)
+        self._map_pub.put(m)
+        self._map_dirty = False
+        self._last_map = time.monotonic()
+
+    def state(self) -> State:
+        tracks = tuple(sorted(self.core.tracks.values(), key=lambda t: t.serial))
+        with self._lock:
+            gone = tuple(sorted(self._gone))
+        return State(tracks, self.core.manager.ids.next_serial, max(0.0, self.core.now_s), gone)
+
+    def save(self) -> None:
+        self._save_dirty = False
+        self._last_save = time.monotonic()
+        if self.store is None:
+            return
+        try:
+            self.store.save(self.state())
+        except OSError as e:
+            self.errors.add("save", e)
+            self._save_dirty = True
+
+    def _log_stats(self) -> None:
+        states = [t.state for t in self.core.tracks.values()]
+        log.info("%d tracks (%d confirmed, %d stale), %d batches, %d measurements, "
+                 "rejected %s", len(states), states.count("confirmed"), states.count("stale"),
+                 self.n_batches, self.core.n_measurements, dict(self.errors.counts))
+
+    def close(self) -> None:
+        if self._save_dirty:
+            self.save()
+        for d in reversed(self._decl):
+            try:
+                d.undeclare()
+            except Exception:
+                pass
+        for p in self._box_pubs.values():
+            p.undeclare()
+        if self._map_pub is not None:
+            self._map_pub.undeclare()
+        self._log_stats()
+
+
+# --- command line --------------------------------------------------------------------------
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_zenoh_arguments(parser)
+    name = lambda s: keys.check_name(s, "coordinator id")  # noqa: E731
+    parser.add_argument("--id", default="coordinator", type=name,
+                        help="coordinator id (liveliness key, message source)")
+    parser.add_argument("--state-dir", default=os.environ.get("BOXPUSH_STATE_DIR"), metavar="DIR",
+                        help="persist the map here and resume from it (env BOXPUSH_STATE_DIR); "
+                             "without it the map lives in memory only")
+    parser.add_argument("--map-interval", type=float, default=0.2, metavar="S",
+                        help="least wall time between BoxMap publications (default 0.2)")
+    parser.add_argument("--save-interval", type=float, default=1.0, metavar="S",
+                        help="least wall time between saves of pose-only changes (default 1.0)")
+    g = parser.add_argument_group("tracking")
+    g.add_argument("--gate-chi2", type=float, default=CHI2_3_999,
+                   help=f"association gate, chi-square 3 dof (default {CHI2_3_999})")
+    g.add_argument("--confirm-hits", type=int, default=TrackConfig.confirm_hits,
+                   help="observations that confirm a track seen by one robot (default 3)")
+    g.add_argument("--stale-after", type=float, default=TrackConfig.stale_after_s, metavar="S",
+                   help="sim seconds without observation before a track is stale")
+    g.add_argument("--remove-after", type=float, default=TrackConfig.remove_after_s, metavar="S",
+                   help="sim seconds without observation before a track is removed")
+    g.add_argument("--q-xy", type=float, default=FusionConfig.q_xy_m2_s, metavar="M2_S",
+                   help="box position process noise, m^2 per sim second")
+    g.add_argument("--q-theta", type=float, default=FusionConfig.q_theta_rad2_s, metavar="RAD2_S",
+                   help="box heading process noise, rad^2 per sim second")
+
+
+def build_core(args: argparse.Namespace, state: State | None) -> Coordinator:
+    """A Coordinator from the command-line settings, resumed from ``state`` if given."""
+    fuser = SplitCIFuser(FusionConfig(q_xy_m2_s=args.q_xy, q_theta_rad2_s=args.q_theta))
+    tc = TrackConfig(confirm_hits=args.confirm_hits, stale_after_s=args.stale_after,
+                     remove_after_s=max(args.remove_after, args.stale_after))
+    state = state or State()
+    manager = TrackManager(fuser, tc, IdAllocator(state.next_serial))
+    return Coordinator(GatedAssociator(AssociationConfig(gate_chi2=args.gate_chi2)), manager,
+                       tracks=state.tracks, now_s=state.now_s)
+
+
+def run(args: argparse.Namespace) -> int:
+    setup_logging()
+    stop = Shutdown().install()
+    store = None
+    try:
+        state = None
+        if args.state_dir:
+            store = StateStore(args.state_dir).lock()
+            state = store.load()
+        core = build_core(args, state)
+    except (StateError, ValueError) as e:
+        log.error("cannot start: %s", e)
+        if store is not None:
+            store.unlock()
+        return 2
+    try:
+        with open_session(config_from_args(args)) as session:
+            node = CoordinatorNode(session, args.fleet, args.id, core, store,
+                                   robots_gone=state.robots_gone if state else (),
+                                   map_interval_s=args.map_interval,
+                                   save_interval_s=args.save_interval)
+            try:
+                node.start()
+                print("coordinator ready", flush=True)
+                node.run(stop)
+            finally:
+                node.close()
+    finally:
+        if store is not None:
+            store.unlock()
+    log.info("coordinator stopped")
+    return 0

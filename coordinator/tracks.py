@@ -1,0 +1,300 @@
+"""Box tracks and their life cycle: birth, update with heading resolution, confirmation,
+staleness, removal, duplicate merging and re-initialisation of a box that was moved.
+
+Conventions: poses ``[x, y, theta]`` in map (metres, radians); every time is simulation time in
+seconds taken from the observations' stamps, never the wall clock. A box is a rectangle, so a
+pose without a face colour is ambiguous by pi: a track's heading is *known* once an observation
+with a face colour has been fused, and until then its branch is arbitrary.
+
+Life cycle (:class:`TrackConfig` holds every threshold)::
+
+    tentative --(confirm_hits observations, or 2 robots)--> confirmed
+    tentative --(no observation for tentative_timeout_s)--> removed
+    confirmed --(no observation for stale_after_s)--------> stale --(observed)--> confirmed
+    stale     --(no observation for remove_after_s)-------> removed
+
+Ids are ``b<serial>`` from an :class:`IdAllocator`; a serial is never issued twice, so ids of
+removed or merged tracks are never reused.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from protocol.frames import mahalanobis2, pose_error, wrap_angle
+
+from .fusion import Estimate
+
+FACE_ORDER = ("red", "green", "blue", "yellow")
+
+
+@dataclass(frozen=True, eq=False)
+class Measurement:
+    """One box observation ready for association: its estimate (see fusion.Estimate), the robot
+    that made it, its stamp (sim s), and the face colour seen ('' when the heading is ambiguous
+    by pi)."""
+
+    robot_id: str
+    stamp_s: float
+    estimate: Estimate
+    face: str = ""
+
+    @property
+    def heading_known(self) -> bool:
+        return self.face != ""
+
+
+@dataclass(frozen=True, eq=False)
+class Track:
+    """One box of the map.
+
+    ``estimate``: fused pose with its split covariance; ``state``: tentative, confirmed or stale;
+    ``born_s`` / ``stamp_s``: sim time of the first and of the last fused observation;
+    ``robots``: contributing robot ids (sorted); ``n_obs``: observations fused; ``faces``: face
+    colours reported; ``heading_known``: a face colour fixed the heading branch;
+    ``face_agree`` / ``face_conflict``: observations whose face colour agreed or disagreed (by pi)
+    with the track's branch.
+    """
+
+    track_id: str
+    estimate: Estimate
+    state: str
+    born_s: float
+    stamp_s: float
+    robots: tuple[str, ...] = ()
+    n_obs: int = 1
+    faces: tuple[str, ...] = ()
+    heading_known: bool = False
+    face_agree: int = 0
+    face_conflict: int = 0
+
+    @property
+    def mean(self) -> np.ndarray:
+        return self.estimate.mean
+
+    @property
+    def covariance(self) -> np.ndarray:
+        return self.estimate.covariance
+
+    @property
+    def serial(self) -> int:
+        return id_serial(self.track_id)
+
+
+def id_serial(track_id: str) -> int:
+    """The serial number of a ``b<serial>`` id (-1 for an id of another form)."""
+    return int(track_id[1:]) if track_id[:1] == "b" and track_id[1:].isdigit() else -1
+
+
+def sorted_faces(faces) -> tuple[str, ...]:
+    known = [f for f in FACE_ORDER if f in faces]
+    return tuple(known + sorted(set(faces) - set(FACE_ORDER)))
+
+
+class IdAllocator:
+    """Issues ``b1``, ``b2``, ... ; ``next_serial`` is persisted so a restart never reuses one."""
+
+    def __init__(self, next_serial: int = 1) -> None:
+        self.next_serial = max(1, int(next_serial))
+
+    def issue(self) -> str:
+        s = self.next_serial
+        self.next_serial += 1
+        return f"b{s}"
+
+    def reserve_past(self, serial: int) -> None:
+        self.next_serial = max(self.next_serial, serial + 1)
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """Life-cycle and merging thresholds (sim seconds, metres, chi-square values)."""
+
+    confirm_hits: int = 3
+    tentative_timeout_s: float = 10.0
+    stale_after_s: float = 30.0
+    remove_after_s: float = 300.0
+    merge_distance_m: float = 0.35   # two boxes' centres cannot be closer (0.5 m wide boxes)
+    merge_gate_chi2: float = 11.34   # chi-square(3) 99 %
+    relocate_radius_m: float = 1.5   # how far a box may be pushed unseen and keep its id
+
+    def __post_init__(self) -> None:
+        if self.confirm_hits < 1:
+            raise ValueError(f"confirm_hits: must be >= 1, got {self.confirm_hits}")
+        for name in ("tentative_timeout_s", "stale_after_s", "remove_after_s", "merge_distance_m",
+                     "merge_gate_chi2", "relocate_radius_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{name}: must be finite and >= 0, got {v}")
+        if self.remove_after_s < self.stale_after_s:
+            raise ValueError("remove_after_s: must be >= stale_after_s")
+
+
+def branch_distance2(a: Estimate, b: Estimate) -> tuple[float, bool]:
+    """Smallest squared Mahalanobis distance between ``a`` and ``b`` over b's two heading
+    branches (b and b turned by pi), using Cov(a) + Cov(b); returns it and whether b is turned."""
+    S = a.covariance + b.covariance
+    best = (math.inf, False)
+    for flip in (False, True):
+        mb = np.array(b.mean)
+        if flip:
+            mb[2] = wrap_angle(mb[2] + math.pi)
+        d2 = mahalanobis2(pose_error(mb, a.mean), S)
+        best = min(best, (d2, flip))
+    return best
+
+
+class TrackManager:
+    """Creates, updates, ages and merges tracks; the fuser is passed in."""
+
+    def __init__(self, fuser, config: TrackConfig | None = None,
+                 ids: IdAllocator | None = None) -> None:
+        self.fuser = fuser
+        self.config = config or TrackConfig()
+        self.ids = ids or IdAllocator()
+
+    # --- birth and update ----------------------------------------------------------------
+
+    def birth(self, m: Measurement) -> Track:
+        return Track(
+            track_id=self.ids.issue(), estimate=m.estimate, state=self._state_for(1, 1, None),
+            born_s=m.stamp_s, stamp_s=m.stamp_s, robots=(m.robot_id,), n_obs=1,
+            faces=sorted_faces({m.face} - {""}), heading_known=m.heading_known,
+            face_agree=int(m.heading_known),
+        )
+
+    def predict(self, t: Track, stamp_s: float) -> Track:
+        """The track with process noise up to ``stamp_s`` (no change for an older stamp)."""
+        return replace(t, estimate=self.fuser.predict(t.estimate, stamp_s - t.stamp_s))
+
+    def update(self, t: Track, m: Measurement, flipped: bool) -> Track:
+        """Fuse ``m`` into ``t`` (already predicted to ``m.stamp_s``). ``flipped``: the association
+        matched m's heading turned by pi. A face colour fixes the branch: it turns an unresolved
+        track, and it turns a resolved one only when conflicting faces outnumber agreeing ones
+        (so one wrong face colour cannot flip a well-observed box)."""
+        est, z = t.estimate, m.estimate.flipped() if flipped else m.estimate
+        known, agree, conflict = t.heading_known, t.face_agree, t.face_conflict
+        if m.heading_known:
+            if not known:
+                known, agree = True, 1
+                if flipped:  # the track's branch was arbitrary: take the face's
+                    est, z = est.flipped(), m.estimate
+            elif not flipped:
+                agree += 1
+            else:
+                conflict += 1
+                if conflict > agree:
+                    est, z = est.flipped(), m.estimate
+                    agree, conflict = conflict, agree
+        fused = self.fuser.update(est, z)
+        robots = tuple(sorted(set(t.robots) | {m.robot_id}))
+        n = t.n_obs + 1
+        return replace(
+            t, estimate=fused, stamp_s=max(t.stamp_s, m.stamp_s), robots=robots, n_obs=n,
+            faces=sorted_faces(set(t.faces) | ({m.face} - {""})), heading_known=known,
+            face_agree=agree, face_conflict=conflict,
+            state=self._state_for(n, len(robots), t.state),
+        )
+
+    def _state_for(self, n_obs: int, n_robots: int, state: str | None) -> str:
+        if state in ("confirmed", "stale"):
+            return "confirmed"
+        if n_obs >= self.config.confirm_hits or n_robots >= 2:
+            return "confirmed"
+        return "tentative"
+
+    # --- ageing --------------------------------------------------------------------------
+
+    def age(self, tracks: dict[str, Track], now_s: float) -> tuple[list[Track], list[str]]:
+        """Tracks whose state changes at sim time ``now_s`` (new values) and ids to remove."""
+        c = self.config
+        changed, removed = [], []
+        for t in tracks.values():
+            idle = now_s - t.stamp_s
+            if t.state == "tentative":
+                if idle > c.tentative_timeout_s:
+                    removed.append(t.track_id)
+            elif idle > c.remove_after_s:
+                removed.append(t.track_id)
+            elif t.state == "confirmed" and idle > c.stale_after_s:
+                changed.append(replace(t, state="stale"))
+        return changed, removed
+
+    # --- duplicates and moved boxes -------------------------------------------------------
+
+    def merge(self, keep: Track, drop: Track) -> Track:
+        """One track from two tracks of the same box (plain CI: their errors may share anything)."""
+        d2, flip = branch_distance2(keep.estimate, drop.estimate)
+        other = drop.estimate.flipped() if flip else drop.estimate
+        est = keep.estimate
+        known = keep.heading_known or drop.heading_known
+        agree, conflict = keep.face_agree, keep.face_conflict
+        if drop.heading_known and (not keep.heading_known or drop.face_agree > keep.face_agree):
+            if flip:  # the better-resolved track decides the branch
+                est, other = est.flipped(), drop.estimate
+            agree, conflict = drop.face_agree, drop.face_conflict
+        robots = tuple(sorted(set(keep.robots) | set(drop.robots)))
+        n = keep.n_obs + drop.n_obs
+        return replace(
+            keep, estimate=self.fuser.merge(est, other), born_s=min(keep.born_s, drop.born_s),
+            stamp_s=max(keep.stamp_s, drop.stamp_s), robots=robots, n_obs=n,
+            faces=sorted_faces(set(keep.faces) | set(drop.faces)), heading_known=known,
+            face_agree=agree, face_conflict=conflict,
+            state=self._state_for(n, len(robots), keep.state),
+        )
+
+    def find_duplicates(self, tracks: dict[str, Track], ids) -> list[tuple[str, str]]:
+        """(keep, drop) pairs among ``ids`` and all tracks: centres closer than two boxes can be
+        and statistically the same pose. The confirmed, then older, track keeps its id."""
+        c = self.config
+        pairs, used = [], set()
+        for i in sorted(ids, key=id_serial):
+            a = tracks.get(i)
+            if a is None or i in used:
+                continue
+            for j, b in sorted(tracks.items(), key=lambda kv: id_serial(kv[0])):
+                if j == i or j in used:
+                    continue
+                if np.hypot(*(a.mean[:2] - b.mean[:2])) > c.merge_distance_m:
+                    continue
+                if branch_distance2(a.estimate, b.estimate)[0] > c.merge_gate_chi2:
+                    continue
+                keep, drop = sorted((a, b), key=_seniority)
+                pairs.append((keep.track_id, drop.track_id))
+                used.update((i, j))
+                break
+        return pairs
+
+    def find_relocation(self, tracks: dict[str, Track], new: Track) -> Track | None:
+        """The one older confirmed or stale track a just-confirmed track may be, moved: within
+        ``relocate_radius_m`` and not observed since the new track was born. None when there is
+        no such track or more than one."""
+        c = self.config
+        cands = [
+            t for t in tracks.values()
+            if t.track_id != new.track_id and t.state in ("confirmed", "stale")
+            and t.serial < new.serial and t.stamp_s < new.born_s
+            and np.hypot(*(t.mean[:2] - new.mean[:2])) <= c.relocate_radius_m
+        ]
+        return cands[0] if len(cands) == 1 else None
+
+    def relocate(self, old: Track, new: Track) -> Track:
+        """``old``'s id with ``new``'s pose: the box was moved; what was known of its old place
+        is discarded rather than fused."""
+        est = new.estimate
+        if old.heading_known and not new.heading_known:  # an arbitrary branch: keep old's
+            if abs(wrap_angle(est.mean[2] - old.mean[2])) > math.pi / 2:
+                est = est.flipped()
+        robots = tuple(sorted(set(old.robots) | set(new.robots)))
+        return replace(
+            new, track_id=old.track_id, estimate=est, born_s=old.born_s, robots=robots,
+            n_obs=old.n_obs + new.n_obs, faces=sorted_faces(set(old.faces) | set(new.faces)),
+            state="confirmed",
+        )
+
+
+def _seniority(t: Track) -> tuple[int, int]:
+    return (0 if t.state != "tentative" else 1, t.serial)
