@@ -87,9 +87,9 @@ services:
 
   fleet:
     <<: *boxpush
-    # Connects to the running system and shows the live map (launches no children).
+    # Connects to the running system and prints its progress (sim time, robots alive, boxes in
+    # the map, error against the truth) every second; a report when it stops. Launches nothing.
     command: ["fleet", "--attach"]
-    tty: true
     depends_on:
       coordinator:
         condition: service_healthy
