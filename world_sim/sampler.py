@@ -97,18 +97,18 @@ class Sampler:
         self._r: dict[str, _RobotSensors] = {}
         t0 = world.time
         for i, r in enumerate(sc.robots):
-            lag = i / n
+            lag = (i + 1) / n
             self._r[r.robot_id] = _RobotSensors(
                 index=i,
-                encoders=Schedule(1 / r.encoders.rate_hz, t0),
+                encoders=Schedule(1 / r.encoders.rate_hz, t0 + 1 / r.encoders.rate_hz),
                 laser=Schedule(1 / r.laser.rate_hz, t0 + lag / r.laser.rate_hz),
                 camera=Schedule(1 / r.camera.rate_hz, t0 + lag / r.camera.rate_hz),
                 enc_rng=np.random.default_rng(streams[2 * i]),
                 laser_rng=np.random.default_rng(streams[2 * i + 1]),
                 last_wheels=world.wheel_angles(r.robot_id),
             )
-        self._clock = Schedule(1 / sc.clock_rate_hz, t0)
-        self._truth = Schedule(1 / sc.truth_rate_hz, t0)
+        self._clock = Schedule(1 / sc.clock_rate_hz, t0 + 1 / sc.clock_rate_hz)
+        self._truth = Schedule(1 / sc.truth_rate_hz, t0 + 1 / sc.truth_rate_hz)
         self._seq: dict[tuple[str, str], int] = {}
 
     def seq(self, robot_id: str, topic: str) -> int:

@@ -25,6 +25,7 @@ Example::
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -38,7 +39,21 @@ from .sensors.encoders import EncoderSpec
 from .sensors.laser import LaserSpec
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-SCENARIO_DIR = REPO_ROOT / "scenarios"
+
+
+def _scenario_dir() -> Path:
+    """``$BOXPUSH_SCENARIOS``, else the repo's scenarios/ (editable install), else ./scenarios
+    (an image that installed a copy of the repo into site-packages and runs from the copy)."""
+    env = os.environ.get("BOXPUSH_SCENARIOS")
+    if env:
+        return Path(env)
+    for d in (REPO_ROOT / "scenarios", Path.cwd() / "scenarios"):
+        if (d / "default.toml").is_file():
+            return d.resolve()
+    return REPO_ROOT / "scenarios"
+
+
+SCENARIO_DIR = _scenario_dir()
 DEFAULT_SCENARIO = SCENARIO_DIR / "default.toml"
 DENSE_SCENARIO = SCENARIO_DIR / "dense.toml"
 GRAVITY_M_S2 = 9.81
@@ -411,9 +426,21 @@ def _check_inside(sc: Scenario) -> None:
                                        f"[{x0}, {x1}] x [{y0}, {y1}]", sc.source)
 
 
+def resolve(path: str | Path) -> Path:
+    """``path`` as given if it exists, else (if relative) under the scenarios folder or the
+    folder that holds it, so ``dense.toml`` and ``scenarios/dense.toml`` work from anywhere."""
+    p = Path(path)
+    if p.exists() or p.is_absolute():
+        return p
+    for cand in (SCENARIO_DIR / p, SCENARIO_DIR.parent / p):
+        if cand.exists():
+            return cand
+    return p
+
+
 def load(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file (see the module docstring)."""
-    p = Path(path)
+    p = resolve(path)
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as e:
