@@ -1,0 +1,52 @@
+"""The box in the map frame: ``T_map_box = T_map_base * T_base_laser * T_laser_box``.
+
+Conventions (protocol/frames.py): poses are ``[x, y, theta]`` (m, rad, REP-103); ``robot`` is
+the base frame's pose in ``map`` with covariance ``P_robot`` (3x3, from odometry); ``mount`` is
+the laser's pose in ``base`` (a calibrated constant, covariance ``P_mount``, zero by default);
+``box_in_laser`` is the fitted box pose in the laser frame with covariance ``P_box``
+(robots/laser_box.py). The three are independent; covariances propagate to first order through
+:func:`protocol.frames.compose_with_cov`.
+
+Usage::
+
+    box_map, P_map = box_in_map(robot, P_robot, mount, fit.pose, fit.covariance)
+    box_base, P_base = box_in_base(mount, fit.pose, fit.covariance)
+
+Nothing here imports zenoh.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from protocol.frames import compose_with_cov
+
+ZERO = np.zeros((3, 3))
+
+
+def _check(name: str, p, P) -> None:
+    p = np.asarray(p, float)
+    P = np.asarray(P, float)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise ValueError(f"{name}: a pose needs 3 finite numbers, got {p!r}")
+    if P.shape != (3, 3) or not np.all(np.isfinite(P)):
+        raise ValueError(f"{name} covariance: needs a finite 3x3 matrix, got shape {P.shape}")
+    if not np.allclose(P, P.T, atol=1e-12 + 1e-9 * np.abs(P).max()):
+        raise ValueError(f"{name} covariance: is not symmetric")
+    if np.linalg.eigvalsh(0.5 * (P + P.T)).min() < -1e-12 * max(1.0, np.abs(P).max()):
+        raise ValueError(f"{name} covariance: is not positive semi-definite")
+
+
+def box_in_base(mount, box_in_laser, P_box, P_mount=ZERO) -> tuple[np.ndarray, np.ndarray]:
+    """The box pose in the robot base frame and its covariance."""
+    _check("mount", mount, P_mount)
+    _check("box_in_laser", box_in_laser, P_box)
+    return compose_with_cov(mount, P_mount, box_in_laser, P_box)
+
+
+def box_in_map(robot, P_robot, mount, box_in_laser, P_box,
+               P_mount=ZERO) -> tuple[np.ndarray, np.ndarray]:
+    """The box pose in ``map`` and its covariance (robot, mount and fit independent)."""
+    _check("robot", robot, P_robot)
+    base, P_base = box_in_base(mount, box_in_laser, P_box, P_mount)
+    return compose_with_cov(robot, P_robot, base, P_base)
