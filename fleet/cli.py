@@ -17,6 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "watch": ("fleet.watch", "print decoded boxpush messages live"),
     "map": ("fleet.mapquery", "ask the coordinator for the shared box map once"),
     "world": ("world_sim.node", "run the pymunk world: sensors, ground truth and clock over Zenoh"),
+    "robot": ("robots.cli", "run one robot: odometry, blob tracking, laser box fit, behaviour"),
     "coordinator": ("coordinator.node", "fuse every robot's box observations into the shared map"),
 }
 

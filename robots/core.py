@@ -29,6 +29,7 @@ from protocol import messages as m
 from .behaviour import STOP, Behaviour, BehaviourParams, Command, State
 from .blob import BlobDetector
 from .laser_box import BoxFit, fit_box
+from .localisation import box_in_base, box_in_map
 from .odometry import OdometryParams, odometry_step, ticks_to_distances
 
 
@@ -312,8 +313,8 @@ class RobotCore:
         fit0 = self._fits[-1]
         self._fits = []
         mount = scan.mount.as_array()
-        rel, P_rel = F.compose_with_cov(mount, np.zeros((3, 3)), rel_laser, P_laser)
-        glob, P_glob = F.compose_with_cov(self.pose, self.P, rel, P_rel)
+        rel, P_rel = box_in_base(mount, rel_laser, P_laser)
+        glob, P_glob = box_in_map(self.pose, self.P, mount, rel_laser, P_laser)
         obs = m.BoxObservation(
             pose=m.PoseCov.from_arrays(glob, P_glob),
             relative=m.PoseCov.from_arrays(rel, P_rel),
