@@ -147,13 +147,18 @@ class Coordinator:
             if new is None or new.state != "confirmed":
                 continue
             old = self.manager.find_relocation(self.tracks, new)
-            if old is not None:
+            if old is None:
+                continue
+            if self.manager.same_box(old, new):
+                self.tracks[old.track_id] = self.manager.merge(old, new)
+                self.events.append(f"{i} merged into {old.track_id} ({_dist(old, new):.2f} m)")
+            else:
                 self.tracks[old.track_id] = self.manager.relocate(old, new)
-                del self.tracks[i]
-                ch.updated.add(old.track_id)
-                ch.removed.add(i)
-                ch.ids_changed = True
                 self.events.append(f"{old.track_id} moved {_dist(old, new):.2f} m (was {i})")
+            del self.tracks[i]
+            ch.updated.add(old.track_id)
+            ch.removed.add(i)
+            ch.ids_changed = True
         ch.updated -= ch.removed
         return ch
 

@@ -152,11 +152,27 @@ def _face_seen(box: np.ndarray, robot_xy: np.ndarray) -> int:
     return int(round(phi / (math.pi / 2))) % 4
 
 
+def observation(robot_est, P_robot, rel, R, face: str = "") -> msgs.BoxObservation:
+    """A BoxObservation as a robot builds it: the measured relative pose ``rel`` (covariance
+    ``R``, robot frame) composed with the robot's estimated pose ``robot_est`` (covariance
+    ``P_robot``, map)."""
+    box_map, P_map = F.compose_with_cov(robot_est, P_robot, rel, R)
+    return msgs.BoxObservation(
+        pose=msgs.PoseCov.from_arrays(box_map, P_map), relative=msgs.PoseCov.from_arrays(rel, R),
+        robot_pose=msgs.PoseCov.from_arrays(robot_est, P_robot), face=face, n_faces=1,
+        n_points=30, method="synthetic",
+    )
+
+
+def batch(robot_id: str, stamp: float, observations, seq: int = 0) -> msgs.BoxObservations:
+    return msgs.BoxObservations(stamp=stamp, seq=seq, source=robot_id, robot_id=robot_id,
+                                observations=tuple(observations))
+
+
 def _observe(r: _Robot, cfg: SyntheticConfig, boxes: np.ndarray, stamp: float,
              rng: np.random.Generator) -> msgs.BoxObservations | None:
     est = r.pose + r.err
     est[2] = F.wrap_angle(est[2])
-    robot_pc = msgs.PoseCov.from_arrays(est, r.P)
     obs = []
     for b in boxes:
         rel = F.relative(r.pose, b)
@@ -176,17 +192,11 @@ def _observe(r: _Robot, cfg: SyntheticConfig, boxes: np.ndarray, stamp: float,
             face = FACE_ORDER[(FACE_ORDER.index(face) + 2) % 4]
             z[2] += math.pi
         z[2] = F.wrap_angle(z[2])
-        box_map, P_map = F.compose_with_cov(est, r.P, z, R)
-        obs.append(msgs.BoxObservation(
-            pose=msgs.PoseCov.from_arrays(box_map, P_map),
-            relative=msgs.PoseCov.from_arrays(z, R),
-            robot_pose=robot_pc, face=face, n_faces=1, n_points=30, method="synthetic",
-        ))
+        obs.append(observation(est, r.P, z, R, face))
     if not obs:
         return None
     r.seq += 1
-    return msgs.BoxObservations(stamp=stamp, seq=r.seq - 1, source=r.robot_id,
-                                robot_id=r.robot_id, observations=tuple(obs))
+    return batch(r.robot_id, stamp, obs, r.seq - 1)
 
 
 def generate(cfg: SyntheticConfig, rng: np.random.Generator) -> Scenario:

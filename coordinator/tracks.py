@@ -3,8 +3,11 @@ staleness, removal, duplicate merging and re-initialisation of a box that was mo
 
 Conventions: poses ``[x, y, theta]`` in map (metres, radians); every time is simulation time in
 seconds taken from the observations' stamps, never the wall clock. A box is a rectangle, so a
-pose without a face colour is ambiguous by pi: a track's heading is *known* once an observation
-with a face colour has been fused, and until then its branch is arbitrary.
+pose without a face colour is ambiguous by pi. Face colours vote for a track's heading branch:
+a face that agrees with the branch counts for it, one that says the opposite (pi away) against
+it, and the track turns by pi when the votes against outnumber those for. Its heading is *known*
+once the votes for exceed those against by ``heading_votes``; until then it is treated as
+ambiguous (a single wrong face colour cannot make a wrong heading look certain).
 
 Life cycle (:class:`TrackConfig` holds every threshold)::
 
@@ -119,13 +122,17 @@ class TrackConfig:
     remove_after_s: float = 300.0
     merge_distance_m: float = 0.35   # two boxes' centres cannot be closer (0.5 m wide boxes)
     merge_gate_chi2: float = 11.34   # chi-square(3) 99 %
+    heading_votes: int = 2           # net face votes that make a heading known
     relocate_radius_m: float = 1.5   # how far a box may be pushed unseen and keep its id
+    same_box_chi2: float = 21.11     # chi-square(3) 99.99 %: below, a "moved" box is merged
 
     def __post_init__(self) -> None:
         if self.confirm_hits < 1:
             raise ValueError(f"confirm_hits: must be >= 1, got {self.confirm_hits}")
+        if self.heading_votes < 1:
+            raise ValueError(f"heading_votes: must be >= 1, got {self.heading_votes}")
         for name in ("tentative_timeout_s", "stale_after_s", "remove_after_s", "merge_distance_m",
-                     "merge_gate_chi2", "relocate_radius_m"):
+                     "merge_gate_chi2", "relocate_radius_m", "same_box_chi2"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"{name}: must be finite and >= 0, got {v}")
@@ -162,7 +169,8 @@ class TrackManager:
         return Track(
             track_id=self.ids.issue(), estimate=m.estimate, state=self._state_for(1, 1, None),
             born_s=m.stamp_s, stamp_s=m.stamp_s, robots=(m.robot_id,), n_obs=1,
-            faces=sorted_faces({m.face} - {""}), heading_known=m.heading_known,
+            faces=sorted_faces({m.face} - {""}),
+            heading_known=int(m.heading_known) >= self.config.heading_votes,
             face_agree=int(m.heading_known),
         )
 
@@ -170,25 +178,23 @@ class TrackManager:
         """The track with process noise up to ``stamp_s`` (no change for an older stamp)."""
         return replace(t, estimate=self.fuser.predict(t.estimate, stamp_s - t.stamp_s))
 
+    def _vote(self, est: Estimate, agree: int, conflict: int):
+        """Turn ``est`` by pi if the votes against its branch outnumber those for it; returns
+        (estimate, agree, conflict, heading_known, turned)."""
+        turned = conflict > agree
+        if turned:
+            est, agree, conflict = est.flipped(), conflict, agree
+        return est, agree, conflict, agree - conflict >= self.config.heading_votes, turned
+
     def update(self, t: Track, m: Measurement, flipped: bool) -> Track:
         """Fuse ``m`` into ``t`` (already predicted to ``m.stamp_s``). ``flipped``: the association
-        matched m's heading turned by pi. A face colour fixes the branch: it turns an unresolved
-        track, and it turns a resolved one only when conflicting faces outnumber agreeing ones
-        (so one wrong face colour cannot flip a well-observed box)."""
-        est, z = t.estimate, m.estimate.flipped() if flipped else m.estimate
-        known, agree, conflict = t.heading_known, t.face_agree, t.face_conflict
+        matched m's heading turned by pi. m's face colour (if any) votes for or against the
+        track's branch (see the module doc); m is fused on the branch the track ends up on."""
+        agree, conflict = t.face_agree, t.face_conflict
         if m.heading_known:
-            if not known:
-                known, agree = True, 1
-                if flipped:  # the track's branch was arbitrary: take the face's
-                    est, z = est.flipped(), m.estimate
-            elif not flipped:
-                agree += 1
-            else:
-                conflict += 1
-                if conflict > agree:
-                    est, z = est.flipped(), m.estimate
-                    agree, conflict = conflict, agree
+            conflict, agree = (conflict + 1, agree) if flipped else (conflict, agree + 1)
+        est, agree, conflict, known, turned = self._vote(t.estimate, agree, conflict)
+        z = m.estimate.flipped() if flipped != turned else m.estimate
         fused = self.fuser.update(est, z)
         robots = tuple(sorted(set(t.robots) | {m.robot_id}))
         n = t.n_obs + 1
@@ -227,19 +233,18 @@ class TrackManager:
 
     def merge(self, keep: Track, drop: Track) -> Track:
         """One track from two tracks of the same box (plain CI: their errors may share anything)."""
-        d2, flip = branch_distance2(keep.estimate, drop.estimate)
+        _, flip = branch_distance2(keep.estimate, drop.estimate)
         other = drop.estimate.flipped() if flip else drop.estimate
-        est = keep.estimate
-        known = keep.heading_known or drop.heading_known
-        agree, conflict = keep.face_agree, keep.face_conflict
-        if drop.heading_known and (not keep.heading_known or drop.face_agree > keep.face_agree):
-            if flip:  # the better-resolved track decides the branch
-                est, other = est.flipped(), drop.estimate
-            agree, conflict = drop.face_agree, drop.face_conflict
+        # drop's votes, counted on keep's branch
+        d_for, d_against = (drop.face_conflict, drop.face_agree) if flip else (
+            drop.face_agree, drop.face_conflict)
+        merged = self.fuser.merge(keep.estimate, other)
+        est, agree, conflict, known, _ = self._vote(
+            merged, keep.face_agree + d_for, keep.face_conflict + d_against)
         robots = tuple(sorted(set(keep.robots) | set(drop.robots)))
         n = keep.n_obs + drop.n_obs
         return replace(
-            keep, estimate=self.fuser.merge(est, other), born_s=min(keep.born_s, drop.born_s),
+            keep, estimate=est, born_s=min(keep.born_s, drop.born_s),
             stamp_s=max(keep.stamp_s, drop.stamp_s), robots=robots, n_obs=n,
             faces=sorted_faces(set(keep.faces) | set(drop.faces)), heading_known=known,
             face_agree=agree, face_conflict=conflict,
@@ -269,9 +274,10 @@ class TrackManager:
         return pairs
 
     def find_relocation(self, tracks: dict[str, Track], new: Track) -> Track | None:
-        """The one older confirmed or stale track a just-confirmed track may be, moved: within
-        ``relocate_radius_m`` and not observed since the new track was born. None when there is
-        no such track or more than one."""
+        """The one older confirmed or stale track a just-confirmed track may be, moved or merely
+        out of the association gate: within ``relocate_radius_m`` and not observed since the new
+        track was born. None when there is no such track or more than one. The caller merges the
+        two when :meth:`same_box` holds, else relocates."""
         c = self.config
         cands = [
             t for t in tracks.values()
@@ -281,18 +287,26 @@ class TrackManager:
         ]
         return cands[0] if len(cands) == 1 else None
 
+    def same_box(self, old: Track, new: Track) -> bool:
+        """True if the two estimates agree within the loose ``same_box_chi2`` gate: the box need
+        not have moved (two robots' errors happened to disagree beyond the association gate)."""
+        return branch_distance2(old.estimate, new.estimate)[0] <= self.config.same_box_chi2
+
     def relocate(self, old: Track, new: Track) -> Track:
         """``old``'s id with ``new``'s pose: the box was moved; what was known of its old place
         is discarded rather than fused."""
-        est = new.estimate
-        if old.heading_known and not new.heading_known:  # an arbitrary branch: keep old's
-            if abs(wrap_angle(est.mean[2] - old.mean[2])) > math.pi / 2:
-                est = est.flipped()
+        # A push seldom turns a box by more than 90 deg: old's face votes still count, on the
+        # branch of new nearer old's heading.
+        opposite = abs(wrap_angle(new.mean[2] - old.mean[2])) > math.pi / 2
+        o_for, o_against = (old.face_conflict, old.face_agree) if opposite else (
+            old.face_agree, old.face_conflict)
+        est, agree, conflict, known, _ = self._vote(
+            new.estimate, new.face_agree + o_for, new.face_conflict + o_against)
         robots = tuple(sorted(set(old.robots) | set(new.robots)))
         return replace(
             new, track_id=old.track_id, estimate=est, born_s=old.born_s, robots=robots,
             n_obs=old.n_obs + new.n_obs, faces=sorted_faces(set(old.faces) | set(new.faces)),
-            state="confirmed",
+            state="confirmed", heading_known=known, face_agree=agree, face_conflict=conflict,
         )
 
 
