@@ -18,8 +18,7 @@ from protocol.errors import SetupError
 from protocol.session import (Shutdown, add_zenoh_arguments, config_from_args, open_session,
                               setup_logging)
 
-from .behaviour import BehaviourParams
-from .core import RobotConfig, RobotCore
+from .core import RobotConfig, RobotCore, config_from_scenario
 from .odometry import OdometryParams
 
 log = logging.getLogger("boxpush.robot")
@@ -55,27 +54,11 @@ def core_config_factory(args: argparse.Namespace):
             sc = load(args.scenario)
         except (OSError, ScenarioError, ValueError) as e:
             raise SetupError(f"scenario {args.scenario}: {e}") from None
-        by_id = {r.robot_id: r for r in sc.robots}
-        if args.id not in by_id:
+        if args.id not in {r.robot_id for r in sc.robots}:
             raise SetupError(f"robot {args.id!r} is not in {args.scenario} "
-                             f"(robots: {', '.join(by_id)})")
-        r = by_id[args.id]
-        box = sc.boxes[0] if sc.boxes else None
-        seed = sc.seed * 1000 + sorted(by_id).index(args.id) if args.seed is None else args.seed
-
-        def make(_first: m.Encoders) -> RobotConfig:
-            return RobotConfig(
-                robot_id=args.id, start_pose=tuple(r.start_pose),
-                odometry=OdometryParams(wheel_separation_m=r.encoders.wheel_separation_m,
-                                        k_left_m=r.encoders.slip_var_m2_per_m,
-                                        k_right_m=r.encoders.slip_var_m2_per_m),
-                max_wheel_speed_m_s=r.max_wheel_speed_m_s,
-                box_length_m=box.length_m if box else 1.0,
-                box_width_m=box.width_m if box else 0.5,
-                faces=tuple(box.faces) if box else m.DEFAULT_FACE_COLOURS,
-                laser_sigma_m=max(r.laser.sigma_m, 1e-3),
-                behaviour=BehaviourParams(robot_radius_m=r.radius_m), seed=seed)
-        return make
+                             f"(robots: {', '.join(r.robot_id for r in sc.robots)})")
+        cfg = config_from_scenario(sc, args.id, args.seed)
+        return lambda _first: cfg
     if args.start is None:
         raise SetupError("give --scenario FILE or --start x,y,theta")
 

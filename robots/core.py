@@ -40,7 +40,7 @@ class RobotConfig:
     robot_id: str
     start_pose: tuple[float, float, float]
     odometry: OdometryParams
-    start_sigma: tuple[float, float, float] = (0.01, 0.01, math.radians(0.5))
+    start_sigma: tuple[float, float, float] = (1e-3, 1e-3, 1e-3)  # the start pose is given
     max_wheel_speed_m_s: float = 0.5
     box_length_m: float = 1.0
     box_width_m: float = 0.5
@@ -67,6 +67,27 @@ class RobotConfig:
                 raise ValueError(f"{name} must be > 0, got {v!r}")
         if self.measure_scans < 1 or self.min_points < 3:
             raise ValueError("measure_scans must be >= 1 and min_points >= 3")
+
+
+def config_from_scenario(sc, robot_id: str, seed: int | None = None) -> RobotConfig:
+    """What robot ``robot_id`` of scenario ``sc`` (world_sim.scenario.Scenario) knows of itself:
+    start pose, nominal wheels and slip noise, limits, footprint, laser noise, box size and face
+    colours. Never the truth, nor the systematic wheel errors the world simulates."""
+    ids = [r.robot_id for r in sc.robots]
+    r = sc.robots[ids.index(robot_id)]
+    box = sc.boxes[0] if sc.boxes else None
+    return RobotConfig(
+        robot_id=robot_id, start_pose=tuple(r.start_pose),
+        odometry=OdometryParams(wheel_separation_m=r.encoders.wheel_separation_m,
+                                k_left_m=r.encoders.slip_var_m2_per_m,
+                                k_right_m=r.encoders.slip_var_m2_per_m),
+        max_wheel_speed_m_s=r.max_wheel_speed_m_s,
+        box_length_m=box.length_m if box else 1.0,
+        box_width_m=box.width_m if box else 0.5,
+        faces=tuple(box.faces) if box else m.DEFAULT_FACE_COLOURS,
+        laser_sigma_m=max(r.laser.sigma_m, 1e-3),
+        behaviour=BehaviourParams(robot_radius_m=r.radius_m),
+        seed=sc.seed * 1000 + ids.index(robot_id) if seed is None else seed)
 
 
 def combine_fits(fits: list[BoxFit]) -> tuple[np.ndarray, np.ndarray]:

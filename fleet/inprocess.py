@@ -1,0 +1,129 @@
+"""World and robots in one process, with no transport: the closed loop for tests and benchmarks.
+
+The world steps physics and samples sensors (world_sim.sampler), each robot's
+:class:`robots.core.RobotCore` consumes the same messages the robot process gets over Zenoh, and
+its wheel commands go straight back into the world. Every observation is recorded with the true
+box poses at its stamp, and contacts (a robot touching a box, a wall or another robot) are
+counted from the true poses, so accuracy and safety can be judged on the very same code path.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from protocol import messages as m
+from protocol.frames import mahalanobis2, pose_error
+from robots.blob import BlobDetector
+from robots.core import RobotCore, config_from_scenario
+from world_sim.sampler import Sampler
+from world_sim.world import World
+
+
+@dataclass(frozen=True)
+class ObservationCheck:
+    """One box observation against the truth at its stamp."""
+
+    robot_id: str
+    stamp: float
+    obs: m.BoxObservation
+    truth_id: str
+    error: np.ndarray  # (x, y, theta) estimate - truth
+    nees: float
+
+    @property
+    def error_m(self) -> float:
+        return float(math.hypot(self.error[0], self.error[1]))
+
+
+@dataclass
+class InProcessRun:
+    world: World
+    cores: dict[str, RobotCore]
+    checks: list[ObservationCheck] = field(default_factory=list)
+    messages: list[m.BoxObservations] = field(default_factory=list)
+    contacts: dict[str, int] = field(default_factory=dict)
+    min_clearance_m: dict[str, float] = field(default_factory=dict)
+
+
+def _rect_distance(px: float, py: float, pose, length: float, width: float) -> float:
+    """Distance from a point to a rectangle (0 inside)."""
+    x, y, t = pose
+    c, s = math.cos(t), math.sin(t)
+    lx, ly = c * (px - x) + s * (py - y), -s * (px - x) + c * (py - y)
+    dx, dy = max(abs(lx) - length / 2, 0.0), max(abs(ly) - width / 2, 0.0)
+    return math.hypot(dx, dy)
+
+
+def clearances(world: World) -> dict[str, float]:
+    """Per robot: the gap (m) between its footprint and the nearest box, wall or robot."""
+    sc = world.scenario
+    a = sc.arena
+    out = {}
+    poses = {rid: world.robot_pose(rid) for rid in world.robots}
+    for rid, rb in world.robots.items():
+        x, y, _ = poses[rid]
+        rad = rb.cfg.radius_m
+        gaps = [x - a.origin[0], a.origin[0] + a.width_m - x, y - a.origin[1],
+                a.origin[1] + a.depth_m - y]
+        for b in sc.boxes:
+            gaps.append(_rect_distance(x, y, world.box_pose(b.box_id), b.length_m, b.width_m))
+        for other, (ox, oy, _) in poses.items():
+            if other != rid:
+                gaps.append(math.hypot(ox - x, oy - y) - world.robots[other].cfg.radius_m)
+        out[rid] = min(gaps) - rad
+    return out
+
+
+def nearest_truth(world: World, p) -> tuple[str, np.ndarray]:
+    best, best_d = None, math.inf
+    for b in world.scenario.boxes:
+        t = world.box_pose(b.box_id)
+        d = math.hypot(p[0] - t[0], p[1] - t[1])
+        if d < best_d:
+            best, best_d = (b.box_id, np.array(t)), d
+    return best
+
+
+def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetector | None = None,
+        contact_gap_m: float = 0.005) -> InProcessRun:
+    """Run the closed loop for ``duration_s`` of sim time."""
+    world = World(scenario)
+    sampler = Sampler(world)
+    detector = detector or BlobDetector.default()
+    ids = list(robot_ids) if robot_ids is not None else [r.robot_id for r in scenario.robots]
+    cores = {rid: RobotCore(config_from_scenario(scenario, rid), detector) for rid in ids}
+    res = InProcessRun(world, cores, contacts={rid: 0 for rid in ids},
+                       min_clearance_m={rid: math.inf for rid in ids})
+    touching = {rid: False for rid in ids}
+    while world.time < duration_s:
+        world.step()
+        s = sampler.sample(want_camera=lambda rid: rid in cores)
+        inputs = [(msg, "on_encoders") for msg in s.encoders]
+        inputs += [(msg, "on_scan") for msg in s.scans] + [(msg, "on_camera") for msg in s.frames]
+        for msg, method in inputs:
+            core = cores.get(msg.robot_id)
+            if core is None:
+                continue
+            for out in getattr(core, method)(msg):
+                if isinstance(out, m.WheelCommand):
+                    world.command(out.robot_id, out.left_m_s, out.right_m_s)
+                elif isinstance(out, m.BoxObservations):
+                    res.messages.append(out)
+                    for o in out.observations:
+                        tid, t = nearest_truth(world, o.pose.as_array())
+                        e = pose_error(o.pose.as_array(), t)
+                        res.checks.append(ObservationCheck(out.robot_id, out.stamp, o, tid, e,
+                                                           mahalanobis2(e, o.pose.covariance)))
+        if world.steps % 10 == 0:
+            for rid, gap in clearances(world).items():
+                if rid not in cores:
+                    continue
+                res.min_clearance_m[rid] = min(res.min_clearance_m[rid], gap)
+                now = gap <= contact_gap_m
+                if now and not touching[rid]:
+                    res.contacts[rid] += 1
+                touching[rid] = now
+    return res
