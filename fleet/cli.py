@@ -22,7 +22,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 # `boxpush bench NAME`: name -> (module, one-line help).
-BENCHES: dict[str, tuple[str, str]] = {}
+BENCHES: dict[str, tuple[str, str]] = {
+    "world": ("bench.world", "world simulator: cost per robot of physics, scans and camera frames"),
+    "fusion": ("bench.fusion", "fused box map vs single robots: RMSE and NEES consistency"),
+}
 
 
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:

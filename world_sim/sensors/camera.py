@@ -14,8 +14,10 @@ painted far to near (so a tall wall shows above a low robot). Vertical extents, 
 each circular label within a column, are exact in perspective. Above everything is a dark
 backdrop; below the horizon, the floor. Box faces are grey, shaded by the angle of incidence;
 labels are saturated colours (scene.LABEL_COLOURS_BGR); floor, walls and robots have low
-saturation. Optional noise, from the ``rng`` passed in: a brightness factor per frame
-(``brightness_sigma``) and Gaussian pixel noise (``pixel_noise_sigma``, grey levels).
+saturation. Each column is composed as runs of rows (``_runs``) and expanded with ``np.repeat``.
+Optional noise, from the ``rng`` passed in: a brightness factor per frame
+(``brightness_sigma``) and zero-mean, near-Gaussian pixel noise per channel
+(``pixel_noise_sigma``, grey levels).
 
 Example (one box 3 m ahead, turned so that its red +x face looks at the camera)::
 
@@ -29,9 +31,12 @@ Example (one box 3 m ahead, turned so that its red +x face looks at the camera):
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
+from statistics import NormalDist
 
+import cv2
 import numpy as np
 
 from ..scene import LABEL_COLOURS_BGR, Geometry, Scene
@@ -144,46 +149,101 @@ def _nearest_layers(origin, dirs, bearings, g: Geometry, spec: CameraSpec) -> _L
                    label_z0=lz - half, label_z1=lz + half)
 
 
-def _palette(L: _Layers, names: tuple[str, ...], brightness: float) -> np.ndarray:
-    """Per-column colours (W, 2 + 2K, 3) uint8: backdrop, floor, then surface and label per layer."""
-    W, K = L.depth.shape
-    pal = np.empty((W, 2 + 2 * K, 3))
-    pal[:, 0] = BACKDROP_BGR
-    pal[:, 1] = FLOOR_BGR
+def _colours(L: _Layers, names: tuple[str, ...], brightness: float) -> tuple[np.ndarray, ...]:
+    """Surface and label colours per column and layer (W, K, 3), backdrop and floor (3,): uint8."""
     lut = np.array([LABEL_COLOURS_BGR[n] for n in names] + [(0, 0, 0)], dtype=float)
-    pal[:, 2::2] = (L.grey * L.shade)[..., None]
-    pal[:, 3::2] = lut[L.label] * L.shade[..., None]
-    return np.clip(pal * brightness, 0, 255).astype(np.uint8)
+    surf = np.repeat((L.grey * L.shade)[..., None], 3, axis=2)
+    label = lut[L.label] * L.shade[..., None]
+
+    def u8(a):
+        return np.clip(np.asarray(a, dtype=float) * brightness, 0, 255).astype(np.uint8)
+
+    return u8(surf), u8(label), u8(BACKDROP_BGR), u8(FLOOR_BGR)
+
+
+def _runs(L: _Layers, spec: CameraSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Each column as runs from top to bottom: lengths (W, P) and piece kinds (W, P).
+
+    Kinds: 0 backdrop, 1 floor, 2 + 2k surface of layer k, 3 + 2k its label. Surfaces stand on
+    the floor, so a nearer layer's foot is always lower in the image than a farther one's: layer
+    k shows in rows ``[top_k, min(foot_k, top of every nearer layer))``, above the nearer ones.
+    Row ``i`` is in ``[v0, v1)`` iff ``ceil(v0) <= i < ceil(v1)``.
+    """
+    _, fy, _, cy = intrinsics(spec)
+    H, h = spec.height, spec.mount_height_m
+    W, K = L.depth.shape
+    f = fy / L.depth
+
+    def row(v):
+        return np.clip(np.ceil(v), 0, H).astype(np.int64)
+
+    top, foot = row(cy - f * (L.top_z - h)), row(cy + f * h)
+    l0, l1 = row(cy - f * (L.label_z1 - h)), row(cy - f * (L.label_z0 - h))
+    top = np.where(L.valid, top, H)
+    nearer_top = np.minimum.accumulate(np.c_[np.full(W, H), top[:, :-1]], axis=1)
+    end = np.minimum(foot, nearer_top)
+    horizon = min(H, max(0, math.floor(cy) + 1))
+    lengths, kinds = [], []
+    prev = np.zeros(W, dtype=np.int64)
+
+    def gap(upto):
+        split = np.clip(horizon, prev, upto)
+        lengths.extend([split - prev, upto - split])
+        kinds.extend([0, 1])
+
+    for k in range(K - 1, -1, -1):
+        show = L.valid[:, k] & (end[:, k] > top[:, k])
+        s = np.where(show, np.maximum(top[:, k], prev), prev)
+        e = np.where(show, np.maximum(end[:, k], s), s)
+        gap(s)
+        has = L.label[:, k] >= 0
+        a = np.where(has, np.clip(l0[:, k], s, e), e)
+        b = np.where(has, np.clip(l1[:, k], a, e), e)
+        lengths.extend([a - s, b - a, e - b])
+        kinds.extend([2 + 2 * k, 3 + 2 * k, 2 + 2 * k])
+        prev = e
+    gap(np.full(W, H))
+    return np.stack(lengths, axis=1), np.array(kinds)
 
 
 def render_camera(camera_pose_in_map, scene: Scene, spec: CameraSpec,
                   rng: np.random.Generator) -> np.ndarray:
     """Render one frame from ``camera_pose_in_map`` (x, y, theta): (height, width, 3) uint8 BGR."""
     x, y, theta = (float(v) for v in camera_pose_in_map)
-    _, fy, _, cy = intrinsics(spec)
-    h = spec.mount_height_m
     bearings = column_bearings(spec)
     dirs = ray_directions(theta, bearings)
     g = scene.geometry
     L = _nearest_layers(np.array([x, y]), dirs, bearings, g, spec)
-    rows = np.arange(spec.height, dtype=float)[:, None]
-    idx = np.where(rows > cy, 1, 0).astype(np.uint8)
-    f = fy / L.depth  # (W, K): pixels per metre at each layer's depth
-    v_top = cy - f * (L.top_z - h)
-    v_bot = cy + f * h
-    v_l0 = cy - f * (L.label_z1 - h)
-    v_l1 = cy - f * (L.label_z0 - h)
-    for k in range(L.depth.shape[1] - 1, -1, -1):  # far to near
-        surf = L.valid[:, k] & (rows >= v_top[:, k]) & (rows < v_bot[:, k])
-        idx = np.where(surf, np.uint8(2 + 2 * k), idx)
-        lab = (L.label[:, k] >= 0) & (rows >= v_l0[:, k]) & (rows < v_l1[:, k])
-        idx = np.where(lab, np.uint8(3 + 2 * k), idx)
     brightness = 1.0
     if spec.brightness_sigma > 0:
         brightness = float(np.clip(1.0 + rng.normal(0.0, spec.brightness_sigma), 0.2, 2.0))
-    pal = _palette(L, g.label_names, brightness)
-    img = pal[np.arange(spec.width)[None, :], idx]
+    surf, label, backdrop, floor = _colours(L, g.label_names, brightness)
+    lengths, kinds = _runs(L, spec)
+    W, K = L.depth.shape
+    table = np.empty((W, 2 + 2 * K, 3), dtype=np.uint8)  # colour of each kind, per column
+    table[:, 0], table[:, 1] = backdrop, floor
+    table[:, 2::2], table[:, 3::2] = surf, label
+    pieces = table[:, kinds]
+    cols = np.repeat(pieces.reshape(-1, 3), lengths.ravel(), axis=0)  # column after column
+    img = cv2.transpose(cols.reshape(W, spec.height, 3))  # (H, W, 3), far faster than numpy's
     if spec.pixel_noise_sigma > 0:
-        noise = rng.standard_normal(img.shape, dtype=np.float32) * np.float32(spec.pixel_noise_sigma)
-        img = np.clip(img + noise, 0, 255).astype(np.uint8)
+        img = _add_noise(img, spec.pixel_noise_sigma, rng)
     return img
+
+
+@functools.lru_cache(maxsize=16)
+def _noise_luts(sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Quantile tables of N(0, sigma^2) for a uniform byte u: the positive and negative parts of
+    ``round(sigma * Phi^-1((u + 0.5) / 256))`` as uint8 lookup tables."""
+    q = np.array([round(sigma * NormalDist().inv_cdf((u + 0.5) / 256)) for u in range(256)])
+    q = np.clip(q, -255, 255)
+    return np.maximum(q, 0).astype(np.uint8), np.maximum(-q, 0).astype(np.uint8)
+
+
+def _add_noise(img: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """Zero-mean Gaussian noise of std ``sigma`` per pixel and channel, in whole grey levels,
+    saturated at 0 and 255: each uniform random byte is mapped through the normal quantile
+    function (tails end at 2.9 sigma); a few table look-ups instead of 230 k normal draws."""
+    u = np.frombuffer(rng.bytes(img.size), dtype=np.uint8).reshape(img.shape)
+    pos, neg = _noise_luts(float(sigma))
+    return cv2.subtract(cv2.add(img, cv2.LUT(u, pos)), cv2.LUT(u, neg))
