@@ -52,10 +52,15 @@ def _run(argv: list[str], timeout: float, env: dict[str, str] | None = None):
                           stdin=subprocess.DEVNULL, cwd=REPO)
 
 
-def _docker_missing() -> str | None:
-    """Why the compose path cannot run here, or None when it can."""
+def _docker_missing(engine: bool) -> str | None:
+    """Why the compose path cannot run here (the engine too if ``engine``), or None."""
     if shutil.which("docker") is None:
         return "no docker client on PATH"
+    plugin = _run(["docker", "compose", "version", "--short"], timeout=20)
+    if plugin.returncode != 0:
+        return "the Docker Compose v2 plugin is missing (docker compose version failed)"
+    if not engine:
+        return None
     try:
         info = _run(["docker", "info", "--format", "{{.ServerVersion}}"], timeout=20)
     except subprocess.TimeoutExpired:
@@ -63,14 +68,11 @@ def _docker_missing() -> str | None:
     if info.returncode != 0 or not info.stdout.strip():
         last = (info.stderr.strip().splitlines() or ["no output"])[-1]
         return f"no Docker engine answers (docker info: {last})"
-    plugin = _run(["docker", "compose", "version", "--short"], timeout=20)
-    if plugin.returncode != 0:
-        return "the Docker Compose v2 plugin is missing (docker compose version failed)"
     return None
 
 
-def _require_docker() -> None:
-    reason = _docker_missing()
+def _require_docker(engine: bool = True) -> None:
+    reason = _docker_missing(engine)
     if reason is None:
         return
     msg = f"{reason}; tests/compose/prepare.sh sets this machine up"
@@ -258,7 +260,7 @@ def _query_map(session, view: HostView) -> None:
 
 def test_compose_file_is_offline_and_local():
     """compose.yaml as docker compose reads it: the services, no pulls, 127.0.0.1 only."""
-    _require_docker()
+    _require_docker(engine=False)
     c = Compose("boxpush-config-check", 17447)
     out = c.run("config", "--format", "json", timeout=60)
     assert out.returncode == 0, out.stderr
