@@ -191,8 +191,10 @@ def loop_factor(n: int, sim_s: float) -> tuple[float, float]:
     return sim_s / (time.perf_counter() - t), sim_s / (time.process_time() - c)
 
 
-def e2e_factor(n: int, sim_s: float) -> float:
-    """Run `boxpush world` over a router with a subscriber on every camera; median clock factor."""
+def e2e_factor(n: int, sim_s: float) -> tuple[float, float]:
+    """Run `boxpush world` over a router with a subscriber on every camera (each frame decoded).
+    Returns the median measured factor of the world's clock (first quarter dropped) and the
+    fraction of the expected camera frames that arrived."""
     import zenoh
 
     from protocol import keys
@@ -235,7 +237,8 @@ def e2e_factor(n: int, sim_s: float) -> float:
                 for sub in subs:
                     sub.undeclare()
             tail = factors[len(factors) // 4:] or [0.0]
-            return statistics.median(tail)
+            expected = sum(r.camera.rate_hz for r in scenario_mod.loads(path.read_text()).robots)
+            return statistics.median(tail), frames[0] / (expected * sim_s)
         finally:
             for p in (world, router):
                 if p is not None and p.poll() is None:
@@ -262,7 +265,7 @@ def run(args: argparse.Namespace) -> int:
         row = {"robots": n, "physics_ms_per_robot": physics_ms_per_robot(n, max(5, args.reps // 5)),
                "loop_factor": wall, "loop_factor_cpu": cpu}
         if args.e2e:
-            row["e2e_factor"] = e2e_factor(n, max(args.sim_s, 5.0))
+            row["e2e_factor"], row["e2e_frames_received"] = e2e_factor(n, max(args.sim_s, 5.0))
         rows.append(row)
     best = max((r["robots"] for r in rows if r["loop_factor"] >= 1.0), default=0)
     best_cpu = max((r["robots"] for r in rows if r["loop_factor_cpu"] >= 1.0), default=0)
@@ -286,11 +289,12 @@ def run(args: argparse.Namespace) -> int:
     print(f"  camera + noise      {s['frame_with_noise_ms']:8.3f}")
     print()
     head = f"{'robots':>6} {'physics ms/robot/step':>22} {'loop sim/wall':>14} {'sim/cpu':>8}"
-    print(head + (f" {'e2e sim/wall':>13}" if args.e2e else ""))
+    print(head + (f" {'e2e sim/wall':>13} {'frames recv':>11}" if args.e2e else ""))
     for r in rows:
         line = (f"{r['robots']:>6} {r['physics_ms_per_robot']:>22.4f} {r['loop_factor']:>14.2f} "
                 f"{r['loop_factor_cpu']:>8.2f}")
-        print(line + (f" {r['e2e_factor']:>13.2f}" if args.e2e else ""))
+        print(line + (f" {r['e2e_factor']:>13.2f} {r['e2e_frames_received']:>10.0%}"
+                      if args.e2e else ""))
     print(f"\nlargest robot count at real-time factor >= 1 (loop, every camera rendered): {best} "
           f"by wall time, {best_cpu} by CPU time (1-min load average "
           f"{doc['load_average_1min']:.1f} on {doc['machine_cpus']} CPUs)")

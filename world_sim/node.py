@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import dataclasses
 import logging
 import sys
 import threading
@@ -66,6 +67,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="sim seconds per wall second (default 1.0; 0 = as fast as possible)")
     parser.add_argument("--duration", type=float, default=None, metavar="SIM_S",
                         help="stop after this much sim time (default: run until SIGINT/SIGTERM)")
+    parser.add_argument("--command-timeout", type=float, default=None, metavar="SIM_S",
+                        help="stop a robot after this long without a wheel command (default: the "
+                             "scenario's physics.command_timeout_s, 0.5 s)")
     parser.add_argument("--snapshot", metavar="FILE", help="write a top-down PNG of the world")
     parser.add_argument("--camera-png", action="append", default=[], metavar="[ROBOT=]FILE",
                         help="write a robot's camera frame as PNG (repeatable; no ROBOT= means "
@@ -218,6 +222,10 @@ def run(args: argparse.Namespace) -> int:
         cameras = _camera_targets(args.camera_png, sc)
         if args.realtime_factor < 0 or (args.duration is not None and args.duration <= 0):
             raise ValueError("--realtime-factor must be >= 0 and --duration > 0")
+        if args.command_timeout is not None:
+            if not args.command_timeout > 0:
+                raise ValueError("--command-timeout must be > 0")
+            sc = dataclasses.replace(sc, command_timeout_s=args.command_timeout)
     except ValueError as e:
         print(f"boxpush world: {e}", file=sys.stderr)
         return 2

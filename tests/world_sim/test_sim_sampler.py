@@ -122,3 +122,13 @@ def test_a_frame_does_not_depend_on_earlier_frames_being_rendered(default_run):
         assert x == y
     assert every[("r2", "scan")] and all(
         x == y for x, y in zip(every[("r2", "scan")], some[("r2", "scan")]))
+
+
+def test_fast_rates_32_hz_laser_and_30_hz_camera_keep_their_mean_rate():
+    sc = scenario.loads('[[robots]]\nid = "r1"\npose = [1.0, 1.0, 0.0]\n'
+                        '[robots.laser]\nrate_hz = 32.0\n[robots.camera]\nrate_hz = 30.0\n')
+    _, msgs = drive(sc, 2.0)
+    scans, frames = msgs[("r1", "scan")], msgs[("r1", "camera")]
+    assert len(scans) == 64 and len(frames) == 60
+    gaps = np.diff([m.stamp for m in scans])
+    assert gaps.min() >= 0.03 - 1e-9 and gaps.max() <= 0.04 + 1e-9  # within one 10 ms step
