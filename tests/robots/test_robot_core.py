@@ -1,0 +1,173 @@
+"""RobotCore on messages built by hand: ordering, time jumps, sensor loss, commands, odometry."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from protocol import messages as m
+from robots.behaviour import State
+from robots.blob import BlobDetector
+from robots.core import RobotConfig, RobotCore, combine_fits
+from robots.laser_box import BoxFit
+from robots.odometry import OdometryParams
+
+TPR, R, D = 1024, 0.05, 0.3
+
+
+@pytest.fixture(scope="module")
+def detector():
+    return BlobDetector.default()
+
+
+def core(detector, **kw):
+    cfg = RobotConfig(robot_id="r1", start_pose=(1.0, 2.0, 0.5),
+                      odometry=OdometryParams(wheel_separation_m=D, k_left_m=1e-5, k_right_m=1e-5),
+                      **kw)
+    return RobotCore(cfg, detector)
+
+
+def enc(t, seq, left, right, rid="r1"):
+    return m.Encoders(stamp=t, seq=seq, source="world", robot_id=rid, left_ticks=left,
+                      right_ticks=right, ticks_per_rev=TPR, wheel_radius_m=R,
+                      wheel_separation_m=D)
+
+
+def scan(t, seq, r=5.0):
+    n = 361
+    return m.Scan(stamp=t, seq=seq, source="world", robot_id="r1", frame_id="r1/laser",
+                  mount=m.Pose2D(x=0.1, y=0.0, theta=0.0), angle_min_rad=-math.pi / 2,
+                  angle_max_rad=math.pi / 2, angle_increment_rad=math.pi / (n - 1),
+                  range_min_m=0.05, range_max_m=8.0, ranges=np.full(n, r, np.float32))
+
+
+def frame(t, seq):
+    img = np.full((240, 320, 3), 128, np.uint8)
+    return m.CameraFrame(stamp=t, seq=seq, source="world", robot_id="r1", frame_id="r1/camera",
+                         mount=m.Pose2D(x=0.12, y=0.0, theta=0.0), mount_height_m=0.35, width=320,
+                         height=240, fx=277.1, fy=277.1, cx=160.0, cy=120.0, image=img)
+
+
+def ticks(dist_m):
+    return int(round(dist_m / (2 * math.pi * R) * TPR))
+
+
+def feed_sensors(c, t, k):
+    out = []
+    out += c.on_encoders(enc(t, k, ticks(0.01 * k), ticks(0.01 * k)))
+    if k % 5 == 0:
+        out += c.on_scan(scan(t, k // 5))
+        out += c.on_camera(frame(t, k // 5))
+    return out
+
+
+def test_straight_drive_moves_the_pose_along_its_heading(detector):
+    c = core(detector)
+    for k in range(0, 51):
+        c.on_encoders(enc(0.02 * k, k, ticks(0.01 * k), ticks(0.01 * k)))
+    d = 0.5
+    assert c.pose[0] == pytest.approx(1.0 + d * math.cos(0.5), abs=2e-3)
+    assert c.pose[1] == pytest.approx(2.0 + d * math.sin(0.5), abs=2e-3)
+    assert c.P[0, 0] > 1e-6  # uncertainty grew with the distance rolled
+
+
+def test_duplicates_and_out_of_order_samples_are_dropped(detector):
+    c = core(detector)
+    c.on_encoders(enc(0.02, 1, 0, 0))
+    c.on_encoders(enc(0.04, 2, 100, 100))
+    pose = c.pose.copy()
+    assert c.on_encoders(enc(0.04, 2, 200, 200)) == []  # duplicate seq
+    assert c.on_encoders(enc(0.03, 3, 300, 300)) == []  # stamp going back a little
+    np.testing.assert_array_equal(c.pose, pose)
+    assert c.counters["dropped_stale"] == 2
+
+
+def test_samples_for_another_robot_are_refused(detector):
+    c = core(detector)
+    assert c.on_encoders(enc(0.02, 1, 0, 0, rid="r2")) == []
+    assert c.counters["wrong_robot"] == 1
+
+
+def test_world_restart_resets_to_the_start_pose(detector):
+    c = core(detector)
+    for k in range(200):
+        c.on_encoders(enc(0.02 * k + 10.0, k, ticks(0.01 * k), ticks(0.01 * k)))
+    assert c.pose[0] > 1.5
+    c.on_encoders(enc(0.02, 0, 0, 0))  # a new world: time and seq start again
+    assert c.counters["world_restarts"] == 1
+    np.testing.assert_allclose(c.pose, [1.0, 2.0, 0.5])
+    c.on_encoders(enc(0.04, 1, ticks(0.01), ticks(0.01)))
+    assert c.pose[0] == pytest.approx(1.0 + 0.01 * math.cos(0.5), abs=1e-3)
+
+
+def test_encoder_counter_jump_is_a_glitch_not_a_teleport(detector):
+    c = core(detector)
+    c.on_encoders(enc(0.02, 1, 0, 0))
+    c.on_encoders(enc(0.04, 2, 10**7, 10**7))
+    np.testing.assert_allclose(c.pose, [1.0, 2.0, 0.5])
+    assert c.counters["encoder_glitches"] == 1
+
+
+def test_commands_pose_and_status_are_published_with_stamps_and_seqs(detector):
+    c = core(detector)
+    outs = []
+    for k in range(1, 150):
+        outs += feed_sensors(c, 0.02 * k, k)
+    cmds = [o for o in outs if isinstance(o, m.WheelCommand)]
+    poses = [o for o in outs if isinstance(o, m.RobotPose)]
+    stats = [o for o in outs if isinstance(o, m.RobotStatus)]
+    assert len(cmds) >= 60 and len(poses) >= 25 and len(stats) >= 2
+    for kind in (cmds, poses, stats):
+        assert [o.seq for o in kind] == list(range(len(kind)))
+        assert all(b.stamp >= a.stamp for a, b in zip(kind, kind[1:]))
+    # Searching: turning clockwise on the spot.
+    assert cmds[-1].left_m_s > 0 > cmds[-1].right_m_s
+    assert stats[-1].state == "search" and stats[-1].sensors_ok
+    assert stats[-1].counters["scans"] >= 15
+
+
+def test_a_silent_camera_stops_the_robot_and_shows_in_status(detector):
+    c = core(detector, sensor_timeout_s=0.5)
+    for k in range(1, 60):
+        feed_sensors(c, 0.02 * k, k)
+    outs = []
+    for k in range(60, 200):  # encoders and scans go on; no more camera frames
+        t = 0.02 * k
+        outs += c.on_encoders(enc(t, k, ticks(0.01 * k), ticks(0.01 * k)))
+        if k % 5 == 0:
+            outs += c.on_scan(scan(t, k // 5))
+    assert c.behaviour.state is State.STOPPED
+    last_cmd = [o for o in outs if isinstance(o, m.WheelCommand)][-1]
+    assert (last_cmd.left_m_s, last_cmd.right_m_s) == (0.0, 0.0)
+    status = [o for o in outs if isinstance(o, m.RobotStatus)][-1]
+    assert not status.sensors_ok and any("camera" in f for f in status.faults)
+    for k in range(200, 260):  # the camera is back
+        feed_sensors(c, 0.02 * k, k)
+    assert c.behaviour.state is State.SEARCH
+
+
+def test_wheel_commands_respect_the_speed_limit(detector):
+    from robots.behaviour import Command
+
+    c = core(detector, max_wheel_speed_m_s=0.2)
+    cmd = c._wheel_command(Command(0.5, 2.0))
+    assert max(abs(cmd.left_m_s), abs(cmd.right_m_s)) == pytest.approx(0.2)
+    assert cmd.right_m_s > cmd.left_m_s  # still turning left
+
+
+def test_combine_fits_is_the_information_weighted_mean():
+    P1, P2 = np.diag([1e-4, 4e-4, 1e-4]), np.diag([4e-4, 1e-4, 1e-4])
+    f = [BoxFit(np.array([1.0, 0.0, math.pi - 0.01]), P1, 20, 2, 0.01, "rect-ml"),
+         BoxFit(np.array([1.1, 0.1, -math.pi + 0.01]), P2, 20, 2, 0.01, "rect-ml")]
+    mean, P = combine_fits(f)
+    np.testing.assert_allclose(mean[:2], [1.02, 0.08], atol=1e-9)
+    assert abs(abs(mean[2]) - math.pi) < 1e-9  # averaged across the +-pi cut
+    np.testing.assert_allclose(P, np.diag([0.8e-4, 0.8e-4, 0.5e-4]), atol=1e-12)
+
+
+def test_bad_config_is_refused():
+    with pytest.raises(ValueError, match="start_pose"):
+        RobotConfig(robot_id="r1", start_pose=(0.0, float("nan"), 0.0),
+                    odometry=OdometryParams(wheel_separation_m=0.3))
