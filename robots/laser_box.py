@@ -40,6 +40,7 @@ Nothing here imports zenoh.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -83,8 +84,10 @@ class FitConfig:
     min_face_points: int = 3  # a face with fewer inliers does not count as seen
     huber_k: float = 2.0  # Huber threshold, in sigmas
     inlier_sigmas: float = 3.5  # final hard inlier gate, in sigmas
+    mixed_sigmas: float = 2.0  # a beam at a depth edge reading farther than this is a mixed pixel
     max_iterations: int = 12
     size_tolerance: float = 0.15  # a line longer than (1 + tol) * max side + 5 cm is no box face
+    near_miss_m: float = 0.01  # a beam this far past a face's end (as fitted) may be on it
 
 
 DEFAULT_CONFIG = FitConfig()
@@ -205,6 +208,18 @@ def split_lines(px, py, tol: float):
         d = np.abs((px[a:b] - x0) * (y1 - y0) - (py[a:b] - y0) * (x1 - x0)) / n
         k = int(np.argmax(d))
         if d[k] <= tol:
+            # a chord ends on its end points: check them against the line of the others
+            if b - a >= 4:
+                c, u = _line_fit(px[a + 1:b - 1], py[a + 1:b - 1])
+                off = [abs((px[j] - c[0]) * u[1] - (py[j] - c[1]) * u[0]) for j in (a, b - 1)]
+                if off[0] > tol:
+                    pieces.append((a, a + 1))
+                    stack.append((a + 1, b))
+                    continue
+                if off[1] > tol:
+                    pieces.append((b - 1, b))
+                    stack.append((a, b - 1))
+                    continue
             pieces.append((a, b))
         else:
             k = min(max(k, 1), b - a - 2)
@@ -276,10 +291,20 @@ def _pick_lines(lines, px, py, centre: int, max_len: float, min_pts: int):
     return sorted([main] if best is None else [main, best])
 
 
+def _median5(r) -> np.ndarray:
+    """Running median over 5 beams (edges repeated)."""
+    p = np.pad(np.asarray(r, float), 2, mode="edge")
+    return np.median(np.lib.stride_tricks.sliding_window_view(p, 5), axis=1)
+
+
 def _box_points(ranges, angles, window_rad, sigma_r, range_max_m, range_min_m, cfg, length_m,
                 width_m):
-    """Beam indices of the box outline ``(lo, hi)`` and its one or two lines, or None."""
-    r = np.asarray(ranges, float)
+    """The box outline: beam indices ``(lo, hi)``, its one or two lines, and the spike-free
+    ranges they were found in; or None.
+
+    Segments and lines are found in the 5-beam running median of the ranges, so that a spike
+    or a dropout of one or two beams (dust, a reflection) does not break a face in pieces."""
+    r = _median5(np.where(np.isfinite(ranges), ranges, min(range_max_m, 1e9)))
     if window_rad is None:
         window_rad = (float(angles[0]), float(angles[-1]))
     centre, lo, hi = _window_beam(angles, window_rad)
@@ -303,7 +328,7 @@ def _box_points(ranges, angles, window_rad, sigma_r, range_max_m, range_min_m, c
     if k1 + 1 < len(lines) and lines[k1 + 1][1] - lines[k1 + 1][0] < cfg.min_points:
         k1 += 1
     first, last = lines[k0][0], lines[k1][1]
-    return (a + first, a + last), [(a + lines[k][0], a + lines[k][1]) for k in picked]
+    return (a + first, a + last), [(a + lines[k][0], a + lines[k][1]) for k in picked], r
 
 
 # --- seeding -------------------------------------------------------------------------------
@@ -311,6 +336,12 @@ def _box_points(ranges, angles, window_rad, sigma_r, range_max_m, range_min_m, c
 
 def _perp(u):
     return np.array([-u[1], u[0]])
+
+
+def _length_cost(seen: float, true: float) -> float:
+    """How badly a face of length ``true`` explains a line ``seen`` long. A face can look much
+    shorter than it is (grazing beams, a hidden end) but not longer: that costs 400 times more."""
+    return (max(seen - true, 0.0) / 0.05) ** 2 + ((seen - true) / 1.0) ** 2
 
 
 def _seed_poses(px, py, lines, length_m, width_m):
@@ -336,16 +367,16 @@ def _seed_poses(px, py, lines, length_m, width_m):
         d2p = _perp(d1) if _perp(d1) @ d2 >= 0 else -_perp(d1)
         l1, l2 = np.abs(s1).max(), np.abs(s2).max()
         out.append((corner + d1 * length_m / 2 + d2p * width_m / 2, d1,
-                    (l1 - length_m) ** 2 + (l2 - width_m) ** 2))
+                    _length_cost(l1, length_m) + _length_cost(l2, width_m)))
         out.append((corner + d1 * width_m / 2 + d2p * length_m / 2, d2p,
-                    (l1 - width_m) ** 2 + (l2 - length_m) ** 2))
+                    _length_cost(l1, width_m) + _length_cost(l2, length_m)))
     else:
         c, u = fits[0]
         n = _perp(u) if _perp(u) @ c < 0 else -_perp(u)
         s, ell = extent(0, c, u)
         fc = c + u * 0.5 * (s.max() + s.min())
-        out.append((fc - n * width_m / 2, u, (ell - length_m) ** 2))
-        out.append((fc - n * length_m / 2, n, (ell - width_m) ** 2))
+        out.append((fc - n * width_m / 2, u, _length_cost(ell, length_m)))
+        out.append((fc - n * length_m / 2, n, _length_cost(ell, width_m)))
     seeds = []
     for centre, xaxis, cost in out:
         t = math.atan2(xaxis[1], xaxis[0])
@@ -359,11 +390,22 @@ def _face_at(pose, bearing, depth, half) -> int:
                       half)[0][0])
 
 
-def _choose_seed(seeds, face_index, bearing, depth, half):
-    if face_index is not None:
-        match = [s for s in seeds if _face_at(s[0], bearing, depth, half) == face_index]
-        seeds = match or seeds
-    return min(seeds, key=lambda s: s[1])[0]
+def _choose_seed(seeds, face_index, bearing, outline_rays, depth, half):
+    """The seed that best explains the outline: face lengths (:func:`_length_cost`), and,
+    given the camera's colour, that face visible (a must) at the camera's bearing (a preference).
+    Returns ``(pose, colour_used)``."""
+    def score(seed):
+        pose, s = seed
+        if face_index is not None:
+            f, ok, _, _ = _model(pose, *outline_rays, depth, half)
+            if face_index not in set(f[ok].tolist()):
+                s += 100.0
+            elif _face_at(pose, bearing, depth, half) != face_index:
+                s += 1.0
+        return s
+
+    best = min(seeds, key=score)
+    return best[0], face_index is not None and score(best) < 100.0
 
 
 # --- Gauss-Newton --------------------------------------------------------------------------
@@ -373,7 +415,7 @@ def _wrap(a: float) -> float:
     return math.pi - (math.pi - a) % (2.0 * math.pi)
 
 
-def _model(pose, ux, uy, depth, half, allowed=None):
+def _model(pose, ux, uy, depth, half, allowed=None, with_excess=False):
     """The range model at ``pose`` for rays ``(ux, uy)``: ``(f, ok, rhat, J)``.
 
     ``f`` is each ray's face: the one it hits, else the visible face it misses least (only
@@ -387,7 +429,8 @@ def _model(pose, ux, uy, depth, half, allowed=None):
     faces = [k for k in range(4) if b[k] < 0 and (allowed is None or k in allowed)]
     if not faces:
         n = len(ux)
-        return np.zeros(n, int), np.zeros(n, bool), np.zeros(n), np.zeros((n, 3))
+        out = np.zeros(n, int), np.zeros(n, bool), np.zeros(n), np.zeros((n, 3))
+        return out + (np.full(n, np.inf),) if with_excess else out
     fs = np.array(faces)
     nxf, nyf, bf = nx[fs], ny[fs], b[fs]
     a = ux[:, None] * nxf + uy[:, None] * nyf
@@ -409,6 +452,8 @@ def _model(pose, ux, uy, depth, half, allowed=None):
     J[:, 0] = nx_i / a_i
     J[:, 1] = ny_i / a_i
     J[:, 2] = dbdt / a_i - b_i * dadt / (a_i * a_i)
+    if with_excess:
+        return fs[col], ok, r_i, J, excess[rows, col]
     return fs[col], ok, r_i, J
 
 
@@ -506,7 +551,7 @@ ROBUST_STEP_TOL = 1e-2  # the robust stage only has to find the inliers
 
 
 def _robust_fit(pose, rr, ux, uy, depth, half, sigma_r, cfg):
-    """Huber IRLS from the seed until the step is negligible; returns the pose or None."""
+    """Huber IRLS from the seed until the step is negligible: ``(pose, covariance)`` or None."""
     k = cfg.huber_k * sigma_r
     for _ in range(cfg.max_iterations):
         _, ok, rhat, J = _model(pose, ux, uy, depth, half)
@@ -519,7 +564,7 @@ def _robust_fit(pose, rr, ux, uy, depth, half, sigma_r, cfg):
         pose, size2 = _step(pose, H, g)
         if size2 < ROBUST_STEP_TOL:
             break
-    return pose
+    return pose, np.linalg.pinv(H)
 
 
 def fit_box(ranges, angles, window_rad=None, face: str | None = None, *, length_m: float = 1.0,
@@ -538,28 +583,77 @@ def fit_box(ranges, angles, window_rad=None, face: str | None = None, *, length_
                          width_m)
     if picked is None:
         return None
-    (i0, i1), lines = picked
+    (i0, i1), lines, r_smooth = picked
     depth, half = _face_dims(length_m, width_m)
-    px, py = r * np.cos(ang), r * np.sin(ang)
+    px, py = r_smooth * np.cos(ang), r_smooth * np.sin(ang)
     bearing = face_bearing_rad
     if bearing is None:
         bearing = 0.5 * sum(window_rad) if window_rad is not None else float(ang[(i0 + i1) // 2])
     face_index = None if face is None else list(faces).index(face)
-    pose = _choose_seed(_seed_poses(px, py, lines, length_m, width_m), face_index, bearing,
-                        depth, half)
+    rays = (np.cos(ang[i0:i1]), np.sin(ang[i0:i1]))
+    pose, colour_used = _choose_seed(_seed_poses(px, py, lines, length_m, width_m), face_index,
+                                     bearing, rays, depth, half)
+    if not colour_used:
+        face = None  # the camera's face is not in the laser's outline: heading modulo pi only
     idx = np.arange(i0, i1)
+    idx = idx[(r[idx] > range_min_m) & (r[idx] < range_max_m * (1 - 1e-6))]  # no dropouts
     rr, ux, uy = r[idx], np.cos(ang[idx]), np.sin(ang[idx])
-    pose = _robust_fit(pose, rr, ux, uy, depth, half, sigma_r, cfg)
-    if pose is None:
+    robust = _robust_fit(pose, rr, ux, uy, depth, half, sigma_r, cfg)
+    if robust is None:
         return None
-    return _final_fit(pose, r, ang, idx, depth, half, sigma_r, cfg, face, faces)
+    pose, P = robust
+    # Every beam that hits the box as fitted and agrees with it is a point on a visible face,
+    # also those the segmentation cut off (grazing incidence). The inliers are chosen again at
+    # each round's estimate, gated by the predicted spread, until they no longer change.
+    fit, used = None, None
+    cos_a, sin_a = np.cos(ang), np.sin(ang)
+    for _ in range(3):
+        _, ok, rc, J, excess = _model(pose, cos_a, sin_a, depth, half, with_excess=True)
+        gate2 = cfg.inlier_sigmas**2 * (sigma_r**2 + np.einsum("ij,jk,ik->i", J, P, J))
+        with np.errstate(invalid="ignore"):
+            near = np.flatnonzero(ok & (excess <= cfg.near_miss_m) & ((r - rc) ** 2 < gate2))
+        cand = np.union1d(idx, near)
+        out = _final_fit(pose, P, r, ang, cand, depth, half, sigma_r, cfg, face)
+        if out is None:
+            break
+        same = used is not None and np.array_equal(out[1], used)
+        fit, used = out
+        pose, P = fit.pose, fit.covariance
+        if same:
+            break
+    return None if fit is None else _canonical(fit)
 
 
-def _final_fit(pose, r, ang, idx, depth, half, sigma_r, cfg, face, faces) -> BoxFit | None:
-    """Fixed 3.5-sigma inlier set, plain Gauss-Newton, covariance, canonical heading."""
+def _depth_edge(idx, inl, r, sigma_r) -> np.ndarray:
+    """Which inlier beams ``idx[inl]`` sit at a depth edge (a neighbour outside the inlier set
+    reads farther, or nothing): where mixed pixels occur. Boolean over ``idx``."""
+    used = np.zeros(len(r) + 2, bool)
+    used[idx[inl] + 1] = True
+    rp = np.r_[np.inf, np.where(np.isfinite(r), r, np.inf), np.inf]
+    j = idx + 1
+    with np.errstate(invalid="ignore"):
+        left = ~used[j - 1] & (rp[j - 1] > rp[j] + 3.0 * sigma_r)
+        right = ~used[j + 1] & (rp[j + 1] > rp[j] + 3.0 * sigma_r)
+    return inl & (left | right)
+
+
+def _chi2_999(dof: int) -> float:
+    """The chi-square 99.9 % quantile (Wilson-Hilferty approximation, within 1 % for dof >= 5)."""
+    a = 2.0 / (9.0 * dof)
+    return dof * (1.0 - a + 3.0902 * math.sqrt(a)) ** 3
+
+
+def _final_fit(pose, P, r, ang, idx, depth, half, sigma_r, cfg, face):
+    """A fixed inlier set among beams ``idx`` (3.5 sigma of the spread predicted from ``pose``
+    and its covariance ``P``), plain Gauss-Newton, covariance.
+
+    Returns ``(fit, beams used)`` or None."""
     rr, ux, uy = r[idx], np.cos(ang[idx]), np.sin(ang[idx])
-    f, ok, rhat, _ = _model(pose, ux, uy, depth, half)
-    inl = ok & (np.abs(rr - rhat) < cfg.inlier_sigmas * sigma_r)
+    f, ok, rhat, J, excess = _model(pose, ux, uy, depth, half, with_excess=True)
+    res = rr - rhat
+    gate2 = cfg.inlier_sigmas**2 * (sigma_r**2 + np.einsum("ij,jk,ik->i", J, P, J))
+    inl = ok & (excess <= cfg.near_miss_m) & (res * res < gate2)
+    inl &= ~(_depth_edge(idx, inl, r, sigma_r) & (res > cfg.mixed_sigmas * sigma_r))
     counts = np.bincount(f[inl], minlength=4)
     seen = [k for k in range(4) if counts[k] >= cfg.min_face_points]
     if not seen or counts[seen].sum() < cfg.min_points:
@@ -586,17 +680,23 @@ def _final_fit(pose, r, ang, idx, depth, half, sigma_r, cfg, face, faces) -> Box
         pose = new
     rms = float(np.sqrt(np.mean(e * e)))
     P = np.linalg.inv(H)
-    chi2_dof = float(e @ e) / sigma_r**2 / max(len(e) - 3, 1)
-    if chi2_dof > 1.5:  # the residuals say the model or sigma is off: widen honestly
-        P *= chi2_dof
-    faces_seen = tuple(seen)
-    if face is None and not (-HALF_PI < pose[2] <= HALF_PI):
-        pose = pose.copy()
-        pose[2] = _wrap(pose[2] + math.pi)
-        faces_seen = tuple(sorted((k + 2) % 4 for k in seen))
+    dof = max(len(e) - 3, 1)
+    chi2 = float(e @ e) / sigma_r**2
+    if chi2 > _chi2_999(dof):  # the residuals say the model or sigma is off: widen honestly
+        P *= chi2 / dof
     return BoxFit(pose=pose, covariance=0.5 * (P + P.T), n_points=len(keep), n_faces=len(seen),
-                  residual_m=rms, method="rect-ml", face=face or "", faces_seen=faces_seen,
-                  heading_resolved=face is not None)
+                  residual_m=rms, method="rect-ml", face=face or "", faces_seen=tuple(seen),
+                  heading_resolved=face is not None), idx[keep]
+
+
+def _canonical(fit: BoxFit) -> BoxFit:
+    """Without a colour the heading is known modulo pi: report it in ``(-pi/2, pi/2]``."""
+    if fit.heading_resolved or -HALF_PI < fit.pose[2] <= HALF_PI:
+        return fit
+    pose = fit.pose.copy()
+    pose[2] = _wrap(pose[2] + math.pi)
+    return dataclasses.replace(fit, pose=pose,
+                               faces_seen=tuple(sorted((k + 2) % 4 for k in fit.faces_seen)))
 
 
 # --- the 2008 baseline ---------------------------------------------------------------------
@@ -635,7 +735,7 @@ def paper_two_point(ranges, angles, window_rad=None, *, length_m: float = 1.0,
                          width_m)
     if picked is None:
         return None
-    (i0, i1), lines = picked
+    (i0, i1), lines, _ = picked
     x0 = np.array([r[i0], r[i1 - 1], ang[i0], ang[i1 - 1]])
 
     def pose_of(v):
