@@ -143,10 +143,10 @@ def best_weight(A_c, A_i, B_c, B_i) -> float:
         Y = np.linalg.inv(A_c / w + A_i) + np.linalg.inv(B_c / (1.0 - w) + B_i)
         return _logdet_info(Y)  # maximise information = minimise det P
 
-    ws = np.linspace(_W_EPS, 1.0 - _W_EPS, 33)
+    ws = np.linspace(_W_EPS, 1.0 - _W_EPS, 25)
     i = int(np.argmax(score(ws)))
     lo, hi = ws[max(i - 1, 0)], ws[min(i + 1, len(ws) - 1)]
-    fine = np.linspace(lo, hi, 33)
+    fine = np.linspace(lo, hi, 25)
     return float(fine[int(np.argmax(score(fine)))])
 
 

@@ -28,7 +28,7 @@ saw); scoring then uses its new pose.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -80,11 +80,12 @@ class _Robot:
 
 @dataclass(frozen=True, eq=False)
 class Scenario:
-    """The messages of a run in time order, and the true box poses at the end, (n, 3)."""
+    """The messages of a run in time order, the true box poses at the end (n, 3), and how many
+    observations each box got (n,)."""
 
     batches: tuple[msgs.BoxObservations, ...]
     truth: np.ndarray
-    box_ids: tuple[str, ...] = field(default=())
+    views: np.ndarray
 
 
 def place_boxes(cfg: SyntheticConfig, rng: np.random.Generator) -> np.ndarray:
@@ -170,11 +171,11 @@ def batch(robot_id: str, stamp: float, observations, seq: int = 0) -> msgs.BoxOb
 
 
 def _observe(r: _Robot, cfg: SyntheticConfig, boxes: np.ndarray, stamp: float,
-             rng: np.random.Generator) -> msgs.BoxObservations | None:
+             rng: np.random.Generator, views: np.ndarray) -> msgs.BoxObservations | None:
     est = r.pose + r.err
     est[2] = F.wrap_angle(est[2])
     obs = []
-    for b in boxes:
+    for i, b in enumerate(boxes):
         rel = F.relative(r.pose, b)
         rng_m = float(np.hypot(rel[0], rel[1]))
         if rng_m > cfg.range_max_m or rel[0] <= 0.0:
@@ -193,6 +194,7 @@ def _observe(r: _Robot, cfg: SyntheticConfig, boxes: np.ndarray, stamp: float,
             z[2] += math.pi
         z[2] = F.wrap_angle(z[2])
         obs.append(observation(est, r.P, z, R, face))
+        views[i] += 1
     if not obs:
         return None
     r.seq += 1
@@ -209,6 +211,7 @@ def generate(cfg: SyntheticConfig, rng: np.random.Generator) -> Scenario:
         robots.append(_Robot(f"r{k + 1}", pose, rng.multivariate_normal(np.zeros(3), P0), P0))
     dt = 1.0 / cfg.scan_hz
     batches = []
+    views = np.zeros(len(boxes), dtype=int)
     pushed = False
     for step in range(1, int(round(cfg.duration_s * cfg.scan_hz)) + 1):
         stamp = step * dt
@@ -218,10 +221,10 @@ def generate(cfg: SyntheticConfig, rng: np.random.Generator) -> Scenario:
         for r in robots:
             _move(r, cfg, boxes, dt, rng)
             if r.dwell_left_s > 0.0:
-                b = _observe(r, cfg, boxes, stamp, rng)
+                b = _observe(r, cfg, boxes, stamp, rng, views)
                 if b is not None:
                     batches.append(b)
-    return Scenario(tuple(batches), boxes.copy())
+    return Scenario(tuple(batches), boxes.copy(), views)
 
 
 @dataclass(frozen=True, eq=False)

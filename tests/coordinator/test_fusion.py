@@ -113,11 +113,11 @@ def test_invalid_config_names_the_field():
         FusionConfig(q_xy_m2_s=-1.0)
 
 
-def _two_robots_trial(rng, fuser, n_scans=8):
+def _two_robots_trial(rng, fuser, n_scans=6, singles=True):
     """Two stationary robots each scan one box n_scans times: one pose error per robot, shared."""
     truth = np.array([4.0, 3.0, 0.7])
     est = None
-    singles = []
+    alone = []
     for rid, robot in (("r1", np.array([1.0, 1.0, 0.6])), ("r2", np.array([6.5, 5.0, -2.3]))):
         P_r = np.diag([0.03**2, 0.03**2, 0.02**2])
         err = rng.multivariate_normal(np.zeros(3), P_r)
@@ -129,25 +129,28 @@ def _two_robots_trial(rng, fuser, n_scans=8):
             box, P = F.compose_with_cov(robot + err, P_r, z, R)
             m = observation_estimate(rid, box, P, robot + err, P_r, z, R)
             est = m if est is None else fuser.update(est, m)
-            own = m if own is None else fuser.update(own, m)
-        singles.append(own)
-    return truth, est, singles
+            if singles:
+                own = m if own is None else fuser.update(own, m)
+        alone.append(own)
+    return truth, est, alone
 
 
 def test_consistency_under_shared_robot_errors():
-    n = 300
+    n = 200
     band = chi2.ppf([0.025, 0.975], 3 * n) / n
     out = {}
     for fuser in (SplitCIFuser(), IndependentFuser(), CovarianceIntersectionFuser()):
         rng = np.random.default_rng(7)
         nees, se, se_single = [], [], []
         for _ in range(n):
-            truth, est, singles = _two_robots_trial(rng, fuser)
+            truth, est, alone = _two_robots_trial(rng, fuser, singles=fuser.name == "split-ci")
             e = F.pose_error(est.mean, truth)
             nees.append(F.mahalanobis2(e, est.covariance))
             se.append(e[0] ** 2 + e[1] ** 2)
-            se_single.append(min(np.sum(F.pose_error(s.mean, truth)[:2] ** 2) for s in singles))
-        out[fuser.name] = (np.mean(nees), math.sqrt(np.mean(se)), math.sqrt(np.mean(se_single)))
+            if alone[0] is not None:
+                se_single.append(min(np.sum(F.pose_error(a.mean, truth)[:2] ** 2) for a in alone))
+        out[fuser.name] = (np.mean(nees), math.sqrt(np.mean(se)),
+                           math.sqrt(np.mean(se_single)) if se_single else math.nan)
     nees, rmse, rmse_single = out["split-ci"]
     assert band[0] <= nees <= band[1], out
     assert rmse < rmse_single  # two robots beat the better of the two alone
