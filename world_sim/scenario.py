@@ -140,7 +140,7 @@ class Scenario:
     obstacles: tuple[Obstacle, ...]
     boxes: tuple[BoxConfig, ...]
     robots: tuple[RobotConfig, ...]
-    clock_rate_hz: float = 20.0
+    clock_rate_hz: float = 10.0
     truth_rate_hz: float = 10.0
     source: str = ""
 
@@ -383,8 +383,8 @@ def parse(doc: dict, source: str = "") -> Scenario:
     phys = top.table("physics")
     step_s = phys.num("step_s", 0.01, lo=1e-4, hi=0.1)
     timeout = phys.num("command_timeout_s", 0.5, lo=0.0, lo_open=True)
-    clock_hz = phys.num("clock_rate_hz", 20.0, lo=0.0, lo_open=True)
-    truth_hz = phys.num("truth_rate_hz", 10.0, lo=0.0, lo_open=True)
+    clock_hz = phys.num("clock_rate_hz", 10.0, lo=0.0, lo_open=True, hi=1 / step_s)
+    truth_hz = phys.num("truth_rate_hz", 10.0, lo=0.0, lo_open=True, hi=1 / step_s)
     phys.done()
     at = top.table("arena")
     arena = Arena(at.num("width_m", 10.0, lo=0.0, lo_open=True),
