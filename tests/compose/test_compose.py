@@ -116,10 +116,12 @@ class Compose:
 
     def down(self) -> None:
         """Remove containers, network, volumes and the project's images; keep the build cache."""
-        images = self.run("config", "--images", timeout=60).stdout.split()
         down = self.run("down", "-v", "--remove-orphans", "--timeout", str(STOP_GRACE_S),
                         timeout=180)
-        _keep_build_cache(images)
+        try:
+            _keep_build_cache(self.run("config", "--images", timeout=60).stdout.split())
+        except subprocess.TimeoutExpired:
+            pass  # only tidying: the containers, network and volumes are gone already
         assert down.returncode == 0, f"docker compose down failed: {down.stderr}"
 
 
