@@ -134,7 +134,11 @@ class WorldNode:
         self._marks: collections.deque[tuple[float, float]] = collections.deque(maxlen=64)
 
     def _on_cmd(self, msg: m.WheelCommand, key: str) -> None:
-        rid = keys.parse(key).ident
+        try:
+            rid = keys.parse(key).ident
+        except keys.KeyError_ as e:
+            self.errors.add("cmd-bad-key", e)
+            return
         if rid not in self.world.robots:
             self.errors.add("cmd-unknown-robot", ValueError(f"no robot {rid!r} in this world"))
             return
