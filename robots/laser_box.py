@@ -44,6 +44,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from protocol.frames import wrap_angle
@@ -178,19 +179,24 @@ def segment_scan(ranges, angles, sigma_r: float, range_max_m: float = math.inf,
     return list(zip(starts[keep].tolist(), stops[keep].tolist()))
 
 
+def _scatter(px, py):
+    """Centroid and centred second moments ``(cx, cy, sxx, syy, sxy)`` of points (floats)."""
+    n = len(px)
+    sx, sy = float(px.sum()), float(py.sum())
+    cx, cy = sx / n, sy / n
+    return (cx, cy, float(px @ px) - sx * cx, float(py @ py) - sy * cy, float(px @ py) - sx * cy)
+
+
 def _line_fit(px, py):
     """Total least squares line: centroid, unit direction."""
-    cx, cy = px.mean(), py.mean()
-    dx, dy = px - cx, py - cy
-    sxx, syy, sxy = dx @ dx, dy @ dy, dx @ dy
+    cx, cy, sxx, syy, sxy = _scatter(px, py)
     ang = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
     return np.array([cx, cy]), np.array([math.cos(ang), math.sin(ang)])
 
 
 def _line_rms(px, py) -> float:
     """RMS perpendicular distance of the points to their total least squares line."""
-    dx, dy = px - px.mean(), py - py.mean()
-    sxx, syy, sxy = dx @ dx, dy @ dy, dx @ dy
+    _, _, sxx, syy, sxy = _scatter(px, py)
     lam = 0.5 * (sxx + syy) - math.hypot(0.5 * (sxx - syy), sxy)
     return math.sqrt(max(lam, 0.0) / len(px))
 
@@ -292,9 +298,9 @@ def _pick_lines(lines, px, py, centre: int, max_len: float, min_pts: int):
 
 
 def _median5(r) -> np.ndarray:
-    """Running median over 5 beams (edges repeated)."""
-    p = np.pad(np.asarray(r, float), 2, mode="edge")
-    return np.median(np.lib.stride_tricks.sliding_window_view(p, 5), axis=1)
+    """Running median over 5 beams (edges repeated), float32 precision (used for seeding)."""
+    row = np.asarray(r, np.float32).reshape(1, -1)
+    return cv2.medianBlur(row, 5).ravel().astype(float)  # 5x5 over one repeated row = 1-D
 
 
 def _box_points(ranges, angles, window_rad, sigma_r, range_max_m, range_min_m, cfg, length_m,
@@ -386,19 +392,36 @@ def _seed_poses(px, py, lines, length_m, width_m):
 
 
 def _face_at(pose, bearing, depth, half) -> int:
-    return int(_model(pose, np.array([math.cos(bearing)]), np.array([math.sin(bearing)]), depth,
-                      half)[0][0])
+    """The face the ray at ``bearing`` hits (else misses least) with the box at ``pose``."""
+    x, y, t = pose
+    ux, uy = math.cos(bearing), math.sin(bearing)
+    best, face = math.inf, -1
+    for k in range(4):
+        c, s = math.cos(t + HALF_PI * k), math.sin(t + HALF_PI * k)
+        b, a = c * x + s * y + depth[k], ux * c + uy * s
+        if b < 0 and a < 0:
+            r = b / a
+            e = max(abs((r * uy - y) * c - (r * ux - x) * s) - half[k], 0.0)
+            if e < best:
+                best, face = e, k
+    return face
 
 
-def _choose_seed(seeds, face_index, bearing, outline_rays, depth, half):
+def _facing(pose, depth) -> set[int]:
+    """The faces the scanner is in front of (the visible ones) with the box at ``pose``."""
+    x, y, t = pose
+    return {k for k in range(4)
+            if math.cos(t + HALF_PI * k) * x + math.sin(t + HALF_PI * k) * y + depth[k] < 0}
+
+
+def _choose_seed(seeds, face_index, bearing, depth, half):
     """The seed that best explains the outline: face lengths (:func:`_length_cost`), and,
     given the camera's colour, that face visible (a must) at the camera's bearing (a preference).
     Returns ``(pose, colour_used)``."""
     def score(seed):
         pose, s = seed
         if face_index is not None:
-            f, ok, _, _ = _model(pose, *outline_rays, depth, half)
-            if face_index not in set(f[ok].tolist()):
+            if face_index not in _facing(pose, depth):
                 s += 100.0
             elif _face_at(pose, bearing, depth, half) != face_index:
                 s += 1.0
@@ -420,41 +443,52 @@ def _model(pose, ux, uy, depth, half, allowed=None, with_excess=False):
 
     ``f`` is each ray's face: the one it hits, else the visible face it misses least (only
     faces in ``allowed`` if given); ``ok`` False where no visible face is left; ``rhat`` the
-    range to that face's line and ``J`` (N, 3) its derivatives with respect to the pose.
+    range to that face's line and ``J`` (N, 3) its derivatives with respect to the pose (and with
+    ``with_excess`` how far outside the face each ray lands, m). At most two faces of a
+    rectangle are visible from outside it, so the work is done per visible face.
     """
-    x, y, t = pose
-    phi = t + HALF_PI * np.arange(4)
-    nx, ny = np.cos(phi), np.sin(phi)
-    b = nx * x + ny * y + depth  # (4,): < 0 where the scanner is outside that face
-    faces = [k for k in range(4) if b[k] < 0 and (allowed is None or k in allowed)]
-    if not faces:
-        n = len(ux)
-        out = np.zeros(n, int), np.zeros(n, bool), np.zeros(n), np.zeros((n, 3))
-        return out + (np.full(n, np.inf),) if with_excess else out
-    fs = np.array(faces)
-    nxf, nyf, bf = nx[fs], ny[fs], b[fs]
-    a = ux[:, None] * nxf + uy[:, None] * nyf
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = bf / a
-        s = -(r * ux[:, None] - x) * nyf + (r * uy[:, None] - y) * nxf
-    excess = np.maximum(np.abs(s) - half[fs], 0.0)
-    excess[~(a < 0)] = np.inf
-    col = np.argmin(excess, axis=1) if len(faces) > 1 else np.zeros(len(ux), int)
-    rows = np.arange(len(ux))
-    ok = np.isfinite(excess[rows, col])
-    a_i, b_i, r_i = a[rows, col], bf[col], r[rows, col]
-    nx_i, ny_i = nxf[col], nyf[col]
-    a_i = np.where(ok, a_i, -1.0)
-    r_i = np.where(ok, r_i, 0.0)
-    dbdt = -ny_i * x + nx_i * y
-    dadt = -ny_i * ux + nx_i * uy
-    J = np.empty((len(ux), 3))
-    J[:, 0] = nx_i / a_i
-    J[:, 1] = ny_i / a_i
-    J[:, 2] = dbdt / a_i - b_i * dadt / (a_i * a_i)
+    x, y, t = float(pose[0]), float(pose[1]), float(pose[2])
+    n = len(ux)
+    f = np.zeros(n, int)
+    exc = np.full(n, np.inf)
+    a_i, r_i, c_i, s_i, b_i = np.full(n, -1.0), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+    for k in range(4):
+        c, s = math.cos(t + HALF_PI * k), math.sin(t + HALF_PI * k)
+        b = c * x + s * y + depth[k]
+        if b >= 0 or (allowed is not None and k not in allowed):
+            continue  # the scanner is behind this face
+        a = ux * c + uy * s
+        front = a < 0
+        a = np.where(front, a, -1.0)
+        r = b / a
+        e = np.maximum(np.abs((r * uy - y) * c - (r * ux - x) * s) - half[k], 0.0)
+        e[~front] = np.inf
+        take = e < exc
+        f[take], exc[take], a_i[take], r_i[take] = k, e[take], a[take], r[take]
+        c_i[take], s_i[take], b_i[take] = c, s, b
+    ok = np.isfinite(exc)
+    J = np.empty((n, 3))
+    inv_a = 1.0 / a_i
+    J[:, 0] = c_i * inv_a
+    J[:, 1] = s_i * inv_a
+    J[:, 2] = (c_i * y - s_i * x) * inv_a - b_i * (c_i * uy - s_i * ux) * inv_a * inv_a
     if with_excess:
-        return fs[col], ok, r_i, J, excess[rows, col]
-    return fs[col], ok, r_i, J
+        return f, ok, r_i, J, exc
+    return f, ok, r_i, J
+
+
+def _predict(pose, ux, uy, f, depth):
+    """Ranges along rays to the lines of their given faces ``f`` and the Jacobian (N, 3)."""
+    x, y, t = float(pose[0]), float(pose[1]), float(pose[2])
+    phi = t + HALF_PI * f
+    c, s = np.cos(phi), np.sin(phi)
+    b = c * x + s * y + depth[f]
+    inv_a = 1.0 / (ux * c + uy * s)
+    J = np.empty((len(f), 3))
+    J[:, 0] = c * inv_a
+    J[:, 1] = s * inv_a
+    J[:, 2] = (c * y - s * x) * inv_a - b * (c * uy - s * ux) * inv_a * inv_a
+    return b * inv_a, J
 
 
 def _end_measurements(pose, f_main, j_lo, j_hi, ranges, angles, depth, half, sigma_r):
@@ -523,10 +557,19 @@ def _step(pose, H, g):
 
     A tiny Levenberg term keeps the step finite along directions the data do not fix (the
     position along a lone face during the robust stage)."""
-    delta = np.linalg.solve(H + (1e-9 * np.trace(H) + 1e-12) * np.eye(3), g)
-    new = pose + delta
-    new[2] = _wrap(new[2])
-    return new, float(delta @ g)
+    (a, b, c), (_, d, e), (_, _, f) = H.tolist()
+    lam = 1e-9 * (a + d + f) + 1e-12
+    a, d, f = a + lam, d + lam, f + lam
+    g0, g1, g2 = g.tolist()
+    # symmetric 3x3 solve by cofactors
+    A, B, C = d * f - e * e, c * e - b * f, b * e - c * d
+    det = a * A + b * B + c * C
+    D, E, F = a * f - c * c, b * c - a * e, a * d - b * b
+    dx = (A * g0 + B * g1 + C * g2) / det
+    dy = (B * g0 + D * g1 + E * g2) / det
+    dt = (C * g0 + E * g1 + F * g2) / det
+    new = np.array([pose[0] + dx, pose[1] + dy, _wrap(pose[2] + dt)])
+    return new, dx * g0 + dy * g1 + dt * g2
 
 
 def _check_inputs(ranges, angles, length_m, width_m, sigma_r, face, faces):
@@ -546,16 +589,20 @@ def _check_inputs(ranges, angles, length_m, width_m, sigma_r, face, faces):
     return r, a
 
 
-STEP_TOL = 1e-6  # stop when a step is this small in its own Mahalanobis metric (squared)
+STEP_TOL = 1e-4  # stop when a step is this small in its own Mahalanobis metric (squared)
 ROBUST_STEP_TOL = 1e-2  # the robust stage only has to find the inliers
+NEAR_BEAMS = 40  # beams either side of the outline that may still be on the box
 
 
 def _robust_fit(pose, rr, ux, uy, depth, half, sigma_r, cfg):
     """Huber IRLS from the seed until the step is negligible: ``(pose, covariance)`` or None."""
     k = cfg.huber_k * sigma_r
+    f, ok, _, _ = _model(pose, ux, uy, depth, half)  # faces from the seed, kept for this stage
+    f, rr, ux, uy = f[ok], rr[ok], ux[ok], uy[ok]
+    ok = np.ones(len(f), bool)
     for _ in range(cfg.max_iterations):
-        _, ok, rhat, J = _model(pose, ux, uy, depth, half)
-        e = np.where(ok, rr - rhat, 0.0)
+        rhat, J = _predict(pose, ux, uy, f, depth)
+        e = rr - rhat
         ae = np.abs(e)
         w = np.where(ae <= k, 1.0, k / np.maximum(ae, 1e-300)) * ok
         if np.count_nonzero(w) < 3:
@@ -590,9 +637,8 @@ def fit_box(ranges, angles, window_rad=None, face: str | None = None, *, length_
     if bearing is None:
         bearing = 0.5 * sum(window_rad) if window_rad is not None else float(ang[(i0 + i1) // 2])
     face_index = None if face is None else list(faces).index(face)
-    rays = (np.cos(ang[i0:i1]), np.sin(ang[i0:i1]))
     pose, colour_used = _choose_seed(_seed_poses(px, py, lines, length_m, width_m), face_index,
-                                     bearing, rays, depth, half)
+                                     bearing, depth, half)
     if not colour_used:
         face = None  # the camera's face is not in the laser's outline: heading modulo pi only
     idx = np.arange(i0, i1)
@@ -604,23 +650,17 @@ def fit_box(ranges, angles, window_rad=None, face: str | None = None, *, length_
     pose, P = robust
     # Every beam that hits the box as fitted and agrees with it is a point on a visible face,
     # also those the segmentation cut off (grazing incidence). The inliers are chosen again at
-    # each round's estimate, gated by the predicted spread, until they no longer change.
+    # each round's estimate until they no longer change.
+    beams = np.arange(max(i0 - NEAR_BEAMS, 0), min(i1 + NEAR_BEAMS, len(r)))
+    beams = beams[(r[beams] > range_min_m) & (r[beams] < range_max_m * (1 - 1e-6))]
     fit, used = None, None
-    cos_a, sin_a = np.cos(ang), np.sin(ang)
     for _ in range(3):
-        _, ok, rc, J, excess = _model(pose, cos_a, sin_a, depth, half, with_excess=True)
-        gate2 = cfg.inlier_sigmas**2 * (sigma_r**2 + np.einsum("ij,jk,ik->i", J, P, J))
-        with np.errstate(invalid="ignore"):
-            near = np.flatnonzero(ok & (excess <= cfg.near_miss_m) & ((r - rc) ** 2 < gate2))
-        cand = np.union1d(idx, near)
-        out = _final_fit(pose, P, r, ang, cand, depth, half, sigma_r, cfg, face)
-        if out is None:
+        sel = _select_inliers(pose, P, r, ang, beams, depth, half, sigma_r, cfg)
+        if sel is None or (used is not None and np.array_equal(sel[0], used)):
             break
-        same = used is not None and np.array_equal(out[1], used)
-        fit, used = out
+        used, f_used, seen = sel
+        fit = _solve(pose, used, f_used, seen, r, ang, depth, half, sigma_r, cfg, face)
         pose, P = fit.pose, fit.covariance
-        if same:
-            break
     return None if fit is None else _canonical(fit)
 
 
@@ -643,37 +683,43 @@ def _chi2_999(dof: int) -> float:
     return dof * (1.0 - a + 3.0902 * math.sqrt(a)) ** 3
 
 
-def _final_fit(pose, P, r, ang, idx, depth, half, sigma_r, cfg, face):
-    """A fixed inlier set among beams ``idx`` (3.5 sigma of the spread predicted from ``pose``
-    and its covariance ``P``), plain Gauss-Newton, covariance.
+def _select_inliers(pose, P, r, ang, beams, depth, half, sigma_r, cfg):
+    """The beams among ``beams`` that lie on the box as fitted: the ray hits a visible face and
+    the range is within 3.5 sigma of the spread predicted from ``pose`` and its covariance
+    ``P``; a depth-edge beam reading farther than 2 sigma is taken for a mixed pixel. Faces with
+    fewer than ``min_face_points`` inliers do not count; with one face left, only its beams.
 
-    Returns ``(fit, beams used)`` or None."""
-    rr, ux, uy = r[idx], np.cos(ang[idx]), np.sin(ang[idx])
+    Returns ``(beams, faces seen)`` or None."""
+    rr, ux, uy = r[beams], np.cos(ang[beams]), np.sin(ang[beams])
     f, ok, rhat, J, excess = _model(pose, ux, uy, depth, half, with_excess=True)
     res = rr - rhat
     gate2 = cfg.inlier_sigmas**2 * (sigma_r**2 + np.einsum("ij,jk,ik->i", J, P, J))
-    inl = ok & (excess <= cfg.near_miss_m) & (res * res < gate2)
-    inl &= ~(_depth_edge(idx, inl, r, sigma_r) & (res > cfg.mixed_sigmas * sigma_r))
+    with np.errstate(invalid="ignore"):
+        inl = ok & (excess <= cfg.near_miss_m) & (res * res < gate2)
+    inl &= ~(_depth_edge(beams, inl, r, sigma_r) & (res > cfg.mixed_sigmas * sigma_r))
     counts = np.bincount(f[inl], minlength=4)
     seen = [k for k in range(4) if counts[k] >= cfg.min_face_points]
     if not seen or counts[seen].sum() < cfg.min_points:
         return None
     if len(seen) == 1:
         inl &= f == seen[0]
-    keep = np.flatnonzero(inl)
-    rr, ux, uy = rr[keep], ux[keep], uy[keep]
+    return beams[inl], f[inl], seen
+
+
+def _solve(pose, keep, f, seen, r, ang, depth, half, sigma_r, cfg, face) -> BoxFit:
+    """Gauss-Newton on the fixed beams ``keep`` on faces ``f``; the covariance at the end."""
+    rr, ux, uy = r[keep], np.cos(ang[keep]), np.sin(ang[keep])
     w = np.full(len(keep), 1.0 / sigma_r**2)
     ends, rows = None, ()
     if len(seen) == 1:
-        j = idx[keep]
-        ends = _end_measurements(pose, seen[0], int(j.min()), int(j.max()), r, ang, depth, half,
-                                 sigma_r)
+        ends = _end_measurements(pose, seen[0], int(keep.min()), int(keep.max()), r, ang, depth,
+                                 half, sigma_r)
     for it in range(cfg.max_iterations + 1):
-        _, ok, rhat, J = _model(pose, ux, uy, depth, half, allowed=seen)
+        rhat, J = _predict(pose, ux, uy, f, depth)
         if ends is not None:
             rows = _corner_rows(pose, seen[0], ends, depth, half, bool(ang[-1] > ang[0]))
-        e = np.where(ok, rr - rhat, 0.0)
-        H, g = _normal_equations(J, e, w * ok, rows)
+        e = rr - rhat
+        H, g = _normal_equations(J, e, w, rows)
         new, size2 = _step(pose, H, g)
         if size2 < STEP_TOL or it == cfg.max_iterations:
             break  # e and H belong to pose
@@ -686,7 +732,7 @@ def _final_fit(pose, P, r, ang, idx, depth, half, sigma_r, cfg, face):
         P *= chi2 / dof
     return BoxFit(pose=pose, covariance=0.5 * (P + P.T), n_points=len(keep), n_faces=len(seen),
                   residual_m=rms, method="rect-ml", face=face or "", faces_seen=tuple(seen),
-                  heading_resolved=face is not None), idx[keep]
+                  heading_resolved=face is not None)
 
 
 def _canonical(fit: BoxFit) -> BoxFit:
