@@ -232,8 +232,8 @@ def subscribe(
     """Subscribe with a callback that decodes, validates and hands over ``(message, key)``.
 
     Bad payloads are counted in ``errors`` under ``cls.SCHEMA`` and never reach ``on_message``;
-    an exception inside ``on_message`` is logged and counted as ``handler`` so it cannot kill the
-    session's callback thread.
+    an exception inside ``on_message`` is counted as ``handler`` (the first with its traceback,
+    later ones in the rate-limited log) so it cannot kill the session's callback thread.
     """
     logger = handler_error_log or log
 
@@ -247,7 +247,8 @@ def subscribe(
             on_message(msg, str(sample.key_expr))
         except Exception as e:  # keep the session alive; the error is visible in logs/counters
             errors.add("handler", e)
-            logger.exception("handler for %s failed", sample.key_expr)
+            if errors.counts["handler"] == 1:  # the first traceback; later ones rate-limited
+                logger.exception("handler for %s failed", sample.key_expr)
 
     return session.declare_subscriber(key, _cb)
 
