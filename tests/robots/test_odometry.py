@@ -137,3 +137,37 @@ def test_bad_input_names_the_field():
         OdometryParams(0.0)
     with pytest.raises(ValueError, match="k_left_m"):
         OdometryParams(D, k_left_m=-1.0)
+
+
+def test_against_the_world_encoder_model():
+    """Drive an arc with the world's encoders (slip noise, tick quantisation): odometry from the
+    ticks follows the true motion, within its own covariance."""
+    from protocol.frames import pose_error
+    from world_sim.sensors.encoders import EncoderSpec, EncoderState, body_twist, step_encoders
+
+    spec = EncoderSpec(ticks_per_rev=2048, wheel_radius_m=0.05, wheel_separation_m=0.3,
+                       slip_var_m2_per_m=1e-5)
+    params = OdometryParams(spec.wheel_separation_m, k_left_m=spec.slip_var_m2_per_m,
+                            k_right_m=spec.slip_var_m2_per_m)
+    left, right, dt, steps = 0.2, 0.3, 0.02, 500  # rim speeds m/s, 50 Hz, 10 s
+    v, w = body_twist(left, right, spec)
+    R = v / w
+    nees = []
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        state, prev = EncoderState(), (0, 0)
+        pose, P = np.zeros(3), np.zeros((3, 3))
+        for _ in range(steps):
+            state = step_encoders(state, left * dt / spec.wheel_radius_m,
+                                  right * dt / spec.wheel_radius_m, spec, rng)
+            dl, dr = tick_deltas(prev, state.left_ticks, state.right_ticks)
+            prev = (state.left_ticks, state.right_ticks)
+            ds_l, ds_r = ticks_to_distances(dl, dr, spec.ticks_per_rev, spec.wheel_radius_m)
+            pose, P = odometry_step(pose, P, ds_l, ds_r, params)
+        phi = w * steps * dt
+        truth = np.array([R * math.sin(phi), R * (1 - math.cos(phi)), phi])
+        err = pose_error(pose, truth)
+        assert np.hypot(err[0], err[1]) < 0.05  # 2.5 m of arc
+        nees.append(err @ np.linalg.solve(P, err))
+    # mean of 40 chi2(3) draws: 3 +- 0.39; tick quantisation does not accumulate (cumulative counts)
+    assert 1.8 < np.mean(nees) < 4.4
