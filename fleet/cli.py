@@ -19,12 +19,15 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "world": ("world_sim.node", "run the pymunk world: sensors, ground truth and clock over Zenoh"),
     "robot": ("robots.cli", "run one robot: odometry, blob tracking, laser box fit, behaviour"),
     "coordinator": ("coordinator.node", "fuse every robot's box observations into the shared map"),
+    "paper": ("robots.paper", "reproduce the 2008 paper's worked example (two laser points -> box)"),
 }
 
 # `boxpush bench NAME`: name -> (module, one-line help).
 BENCHES: dict[str, tuple[str, str]] = {
     "world": ("bench.world", "world simulator: cost per robot of physics, scans and camera frames"),
     "fusion": ("bench.fusion", "fused box map vs single robots: RMSE and NEES consistency"),
+    "accuracy": ("bench.accuracy", "laser box fit vs the Cramer-Rao bound and the paper's method"),
+    "pipeline": ("bench.pipeline", "cost of odometry, blob detection and the laser box fit"),
 }
 
 
