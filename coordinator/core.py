@@ -131,22 +131,13 @@ class Coordinator:
         self.now_s = max(self.now_s, stamp_s)
 
     def _tidy(self, ids: set[str], confirmed_now: set[str]) -> Changes:
-        """Merge duplicates among ``ids``; a track confirmed just now that is an older, unseen
-        track moved (tracks.TrackManager.find_relocation) takes that track's id."""
+        """A track confirmed just now near an older track not seen since it was born is that box,
+        moved (relocate) or not (merge): tracks.TrackManager.find_relocation. Then duplicates
+        among the changed tracks are merged (tracks.TrackManager.find_duplicates)."""
         ch = Changes()
-        for keep_id, drop_id in self.manager.find_duplicates(self.tracks, ids):
-            merged = self.manager.merge(self.tracks[keep_id], self.tracks[drop_id])
-            self.tracks[keep_id] = merged
-            del self.tracks[drop_id]
-            ch.updated.add(keep_id)
-            ch.removed.add(drop_id)
-            ch.ids_changed = True
-            self.events.append(f"{drop_id} merged into {keep_id}")
-        for i in sorted(confirmed_now - ch.removed):
+        for i in sorted(confirmed_now):
             new = self.tracks.get(i)
-            if new is None or new.state != "confirmed":
-                continue
-            old = self.manager.find_relocation(self.tracks, new)
+            old = None if new is None else self.manager.find_relocation(self.tracks, new)
             if old is None:
                 continue
             if self.manager.same_box(old, new):
@@ -155,12 +146,26 @@ class Coordinator:
             else:
                 self.tracks[old.track_id] = self.manager.relocate(old, new)
                 self.events.append(f"{old.track_id} moved {_dist(old, new):.2f} m (was {i})")
-            del self.tracks[i]
-            ch.updated.add(old.track_id)
-            ch.removed.add(i)
-            ch.ids_changed = True
+            self._retire(ch, i, old.track_id)
+        ids = (ids | ch.updated) - ch.removed
+        for keep_id, drop_id, agree in self.manager.find_duplicates(self.tracks, ids):
+            keep, drop = self.tracks[keep_id], self.tracks[drop_id]
+            if agree:
+                self.tracks[keep_id] = self.manager.merge(keep, drop)
+                self.events.append(f"{drop_id} merged into {keep_id}")
+            else:
+                self.tracks[keep_id] = self.manager.absorb(keep, drop)
+                self.events.append(f"{drop_id} absorbed by {keep_id} (estimates disagree: "
+                                   f"the less informative one dropped)")
+            self._retire(ch, drop_id, keep_id)
         ch.updated -= ch.removed
         return ch
+
+    def _retire(self, ch: Changes, gone: str, kept: str) -> None:
+        del self.tracks[gone]
+        ch.updated.add(kept)
+        ch.removed.add(gone)
+        ch.ids_changed = True
 
     def drain_events(self) -> list[str]:
         ev, self.events = self.events, []

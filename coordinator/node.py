@@ -312,6 +312,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help=f"association gate, chi-square 3 dof (default {CHI2_3_999})")
     g.add_argument("--confirm-hits", type=int, default=TrackConfig.confirm_hits,
                    help="observations that confirm a track seen by one robot (default 3)")
+    g.add_argument("--tentative-timeout", type=float, default=TrackConfig.tentative_timeout_s,
+                   metavar="S", help="sim seconds a tentative track waits for a second "
+                                     "observation before it is dropped (default 60)")
     g.add_argument("--stale-after", type=float, default=TrackConfig.stale_after_s, metavar="S",
                    help="sim seconds without observation before a track is stale")
     g.add_argument("--remove-after", type=float, default=TrackConfig.remove_after_s, metavar="S",
@@ -325,7 +328,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def build_core(args: argparse.Namespace, state: State | None) -> Coordinator:
     """A Coordinator from the command-line settings, resumed from ``state`` if given."""
     fuser = SplitCIFuser(FusionConfig(q_xy_m2_s=args.q_xy, q_theta_rad2_s=args.q_theta))
-    tc = TrackConfig(confirm_hits=args.confirm_hits, stale_after_s=args.stale_after,
+    tc = TrackConfig(confirm_hits=args.confirm_hits, tentative_timeout_s=args.tentative_timeout,
+                     stale_after_s=args.stale_after,
                      remove_after_s=max(args.remove_after, args.stale_after))
     state = state or State()
     manager = TrackManager(fuser, tc, IdAllocator(state.next_serial))

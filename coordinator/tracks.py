@@ -117,14 +117,13 @@ class TrackConfig:
     """Life-cycle and merging thresholds (sim seconds, metres, chi-square values)."""
 
     confirm_hits: int = 3
-    tentative_timeout_s: float = 10.0
+    tentative_timeout_s: float = 60.0  # robots report a box once per visit: wait for another
     stale_after_s: float = 30.0
     remove_after_s: float = 300.0
     merge_distance_m: float = 0.35   # two boxes' centres cannot be closer (0.5 m wide boxes)
-    merge_gate_chi2: float = 11.34   # chi-square(3) 99 %
     heading_votes: int = 2           # net face votes that make a heading known
     relocate_radius_m: float = 1.5   # how far a box may be pushed unseen and keep its id
-    same_box_chi2: float = 21.11     # chi-square(3) 99.99 %: below, a "moved" box is merged
+    same_box_chi2: float = 21.11     # chi-square(3) 99.99 %: two estimates of one box agree
 
     def __post_init__(self) -> None:
         if self.confirm_hits < 1:
@@ -132,7 +131,7 @@ class TrackConfig:
         if self.heading_votes < 1:
             raise ValueError(f"heading_votes: must be >= 1, got {self.heading_votes}")
         for name in ("tentative_timeout_s", "stale_after_s", "remove_after_s", "merge_distance_m",
-                     "merge_gate_chi2", "relocate_radius_m", "same_box_chi2"):
+                     "relocate_radius_m", "same_box_chi2"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"{name}: must be finite and >= 0, got {v}")
@@ -251,9 +250,21 @@ class TrackManager:
             state=self._state_for(n, len(robots), keep.state),
         )
 
-    def find_duplicates(self, tracks: dict[str, Track], ids) -> list[tuple[str, str]]:
-        """(keep, drop) pairs among ``ids`` and all tracks: centres closer than two boxes can be
-        and statistically the same pose. The confirmed, then older, track keeps its id."""
+    def absorb(self, keep: Track, drop: Track) -> Track:
+        """Two confirmed tracks closer than two boxes can be, whose estimates disagree (one robot's
+        error beyond its covariance, or a bad fit): one box, so one track. ``keep``'s id stays;
+        the estimate (and what it was built from) of the more informative track is kept, the
+        other is dropped rather than fused, so the result stays consistent."""
+        best = min((keep, drop), key=lambda t: float(np.linalg.det(t.covariance)))
+        return replace(best, track_id=keep.track_id, born_s=min(keep.born_s, drop.born_s),
+                       state=keep.state if keep.state != "tentative" else best.state)
+
+    def find_duplicates(self, tracks: dict[str, Track], ids) -> list[tuple[str, str, bool]]:
+        """(keep, drop, agree) for tracks among ``ids`` whose centres are closer than two boxes
+        can be (``merge_distance_m``): pairs whose estimates agree (``same_box_chi2``), and pairs
+        of confirmed or stale tracks whatever their estimates say (``agree`` False). A tentative
+        track that disagrees is left alone: it may be a moved box (see find_relocation) or
+        clutter that times out. The confirmed, then older, track keeps its id."""
         c = self.config
         pairs, used = [], set()
         for i in sorted(ids, key=id_serial):
@@ -265,10 +276,11 @@ class TrackManager:
                     continue
                 if np.hypot(*(a.mean[:2] - b.mean[:2])) > c.merge_distance_m:
                     continue
-                if branch_distance2(a.estimate, b.estimate)[0] > c.merge_gate_chi2:
+                agree = branch_distance2(a.estimate, b.estimate)[0] <= c.same_box_chi2
+                if not agree and "tentative" in (a.state, b.state):
                     continue
                 keep, drop = sorted((a, b), key=_seniority)
-                pairs.append((keep.track_id, drop.track_id))
+                pairs.append((keep.track_id, drop.track_id, agree))
                 used.update((i, j))
                 break
         return pairs

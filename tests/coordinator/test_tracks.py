@@ -141,7 +141,7 @@ def test_merge_keeps_the_confirmed_track_and_unions_what_it_knows():
     b = mgr.birth(m(1.02, 1, math.pi, robot="r2", stamp=2.0, face="blue"))
     assert a.state == "confirmed" and b.state == "tentative"
     assert mgr.find_duplicates({a.track_id: a, b.track_id: b}, {b.track_id}) == [
-        (a.track_id, b.track_id)]
+        (a.track_id, b.track_id, True)]
     merged = mgr.merge(a, b)
     assert merged.track_id == a.track_id and merged.n_obs == 3
     assert merged.robots == ("r1", "r2") and merged.faces == ("red", "blue")
@@ -150,6 +150,33 @@ def test_merge_keeps_the_confirmed_track_and_unions_what_it_knows():
     # Plain CI: never more confident than the better of the two.
     assert np.linalg.eigvalsh(merged.covariance).min() > 0
     assert np.trace(merged.covariance) >= 0.5 * min(np.trace(a.covariance), np.trace(b.covariance))
+
+
+def test_confirmed_tracks_too_close_for_two_boxes_become_one_keeping_the_better_estimate():
+    """r1 keeps seeing the box 0.2 m off (its drift beyond its covariance) while r2 and r3 see it
+    well: the duplicate r1 confirms is absorbed, the older id keeps the better estimate."""
+    c = make(TrackConfig(confirm_hits=3))
+    for k in range(3):
+        feed(c, "r2", k, m(2, 2, 0.3, robot="r2", stamp=k, sd=0.01))
+        feed(c, "r3", k + 0.5, m(2, 2, 0.3, robot="r3", stamp=k + 0.5, sd=0.01))
+    (good,) = c.tracks
+    for k in range(3):
+        feed(c, "r1", 5 + k, m(2.2, 2, 0.3, robot="r1", stamp=5 + k, sd=0.03))
+        feed(c, "r2", 5.5 + k, m(2, 2, 0.3, robot="r2", stamp=5.5 + k, sd=0.01))
+    assert list(c.tracks) == [good]
+    t = c.tracks[good]
+    assert abs(t.mean[0] - 2.0) < 0.005 and "r1" not in t.robots
+    assert any("absorbed by" in e for e in c.drain_events())
+
+
+def test_a_disagreeing_tentative_track_near_a_box_is_left_to_time_out():
+    c = make(TrackConfig(confirm_hits=3, tentative_timeout_s=5.0))
+    for k in range(3):
+        feed(c, "r1", k, m(2, 2, 0.3, stamp=k, sd=0.01))
+    feed(c, "r2", 3.0, m(2.0, 2.0, 0.9, robot="r2", stamp=3.0, sd=0.01))  # a bad fit's heading
+    assert len(c.tracks) == 2
+    ch = feed(c, "r1", 9.0, m(2, 2, 0.3, stamp=9.0, sd=0.01))
+    assert len(c.tracks) == 1 and len(ch.removed) == 1
 
 
 def test_two_close_boxes_are_never_merged():
