@@ -99,6 +99,9 @@ start_dockerd() {
 }
 
 STEP="docker engine"
+if [ -S /var/run/docker.sock ] && timeout 10 docker info 2>&1 | grep -qi "permission denied"; then
+    die "an engine runs but $(id -un) may not use /var/run/docker.sock: run as root or join the docker group"
+fi
 if engine_answers; then
     say "docker engine answers: server $(docker version --format '{{.Server.Version}}')"
 else
