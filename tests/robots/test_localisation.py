@@ -1,0 +1,62 @@
+"""The box in the map frame: closed-form compositions and covariance against Monte Carlo."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from robots.localisation import box_in_base, box_in_map
+
+Z = np.zeros((3, 3))
+
+
+def test_closed_form_composition():
+    robot = np.array([1.0, 2.0, math.pi / 2])  # facing map +y
+    mount = np.array([0.2, 0.0, 0.0])  # laser 20 cm ahead of the base
+    box = np.array([3.0, -1.0, 0.25])  # 3 m ahead of the laser, 1 m to its right
+    base, _ = box_in_base(mount, box, Z)
+    assert_allclose(base, [3.2, -1.0, 0.25])
+    glob, P = box_in_map(robot, Z, mount, box, Z)
+    # base x is map +y, base y is map -x
+    assert_allclose(glob, [1.0 + 1.0, 2.0 + 3.2, math.pi / 2 + 0.25], atol=1e-12)
+    assert_allclose(P, Z, atol=1e-15)
+
+
+def compose_many(a, b):
+    """Row-wise SE(2) composition of pose arrays (n, 3), written out independently."""
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    return np.column_stack([a[:, 0] + c * b[:, 0] - s * b[:, 1],
+                            a[:, 1] + s * b[:, 0] + c * b[:, 1], a[:, 2] + b[:, 2]])
+
+
+def test_covariance_matches_monte_carlo():
+    rng = np.random.default_rng(1)
+    robot, mount, box = np.array([2.0, -1.0, 0.7]), np.array([0.1, 0.05, 0.02]), np.array([3.0, 0.4, -2.0])
+    P_r = np.diag([0.02, 0.03, math.radians(1.0)]) ** 2
+    P_b = np.array([[4e-6, 1e-6, 0], [1e-6, 2e-6, 0], [0, 0, math.radians(0.3) ** 2]])
+    P_m = np.diag([1e-3, 1e-3, math.radians(0.2)]) ** 2
+    mean, P = box_in_map(robot, P_r, mount, box, P_b, P_m)
+    n = 40000
+    r = robot + rng.multivariate_normal(np.zeros(3), P_r, n)
+    m = mount + rng.multivariate_normal(np.zeros(3), P_m, n)
+    b = box + rng.multivariate_normal(np.zeros(3), P_b, n)
+    samples = compose_many(r, compose_many(m, b))
+    err = samples - mean
+    err[:, 2] = (err[:, 2] + math.pi) % (2 * math.pi) - math.pi
+    assert_allclose(np.cov(err.T), P, rtol=0.08, atol=1e-7)
+    # the robot heading dominates: 1 deg at 3 m is about 5 cm
+    assert math.sqrt(P[0, 0] + P[1, 1]) > 0.05
+
+
+def test_bad_input_names_the_argument():
+    with pytest.raises(ValueError, match="robot covariance"):
+        box_in_map([0, 0, 0], np.ones((2, 2)), [0, 0, 0], [1, 0, 0], Z)
+    with pytest.raises(ValueError, match="box_in_laser"):
+        box_in_map([0, 0, 0], Z, [0, 0, 0], [1, float("nan"), 0], Z)
+    with pytest.raises(ValueError, match="not positive semi-definite"):
+        box_in_base([0, 0, 0], [1, 0, 0], -np.eye(3))
+    with pytest.raises(ValueError, match="not symmetric"):
+        box_in_base([0, 0, 0], [1, 0, 0], np.array([[1, 2, 0], [0, 1, 0], [0, 0, 1.0]]))
