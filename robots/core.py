@@ -28,7 +28,7 @@ from protocol import messages as m
 
 from .behaviour import STOP, Behaviour, BehaviourParams, Command, State
 from .blob import BlobDetector
-from .laser_box import BoxFit, fit_box
+from .laser_box import BoxFit, fit_box, ray_cast_box
 from .localisation import box_in_base, box_in_map
 from .odometry import OdometryParams, odometry_step, ticks_to_distances
 
@@ -54,6 +54,10 @@ class RobotConfig:
     measure_scans: int = 3
     min_points: int = 8
     max_residual_m: float = 0.03
+    max_see_through: int = 2  # beams that pass through a fitted box before the fit is refused
+    label_diameter_m: float = 0.2
+    blob_range_ratio: float = 2.0  # laser range vs the range the label's size implies
+    max_range_m: float = 6.5  # farther labels are not worth centring on; farther fits refused
     behaviour: BehaviourParams = field(default_factory=BehaviourParams)
     seed: int = 0
 
@@ -86,6 +90,7 @@ def config_from_scenario(sc, robot_id: str, seed: int | None = None) -> RobotCon
         box_width_m=box.width_m if box else 0.5,
         faces=tuple(box.faces) if box else m.DEFAULT_FACE_COLOURS,
         laser_sigma_m=max(r.laser.sigma_m, 1e-3),
+        label_diameter_m=box.label_diameter_m if box else 0.2,
         behaviour=BehaviourParams(robot_radius_m=r.radius_m),
         seed=sc.seed * 1000 + ids.index(robot_id) if seed is None else seed)
 
@@ -123,6 +128,7 @@ class RobotCore:
         self._points_base = np.zeros((0, 2))
         self._scan: m.Scan | None = None
         self._blobs: list = []
+        self._fx = 0.0
         self._blob_theta: float | None = None
         self._fits: list[BoxFit] = []
         self._rejects = 0
@@ -231,10 +237,15 @@ class RobotCore:
         t0 = time.perf_counter()
         blobs = self.detector.detect(msg.image, fx=msg.fx, cx=msg.cx)
         # Bearings in the base frame: camera mount heading plus the bearing in the camera.
+        # Labels whose apparent size puts them beyond max_range_m are left for later.
+        near = [b for b in blobs
+                if b.size_px > 0 and msg.fx * self.cfg.label_diameter_m / b.size_px
+                <= self.cfg.max_range_m * 1.2]
         self._blobs = [dataclasses.replace(b, bearing_rad=F.wrap_angle(b.bearing_rad
                                                                        + msg.mount.theta))
-                       for b in blobs]
+                       for b in near]
         self._blob_theta = self._theta_at(msg.stamp)
+        self._fx = msg.fx
         self.counters["blobs"] += len(blobs)
         self._latency.append(time.perf_counter() - t0)
         return []
@@ -265,7 +276,7 @@ class RobotCore:
         blob_theta, self._blob_theta = self._blob_theta, None
         cmd = self.behaviour.step(now, self.pose, self._blobs, blob_theta, self._points_base)
         if self.behaviour.state is State.MEASURE and self._target is None:
-            self._target = (self.behaviour.target_colour, 0.0)
+            self._target = (self.behaviour.target_colour, self._target_blob_size())
             self._fits.clear()
             self._rejects = 0
         if now >= self._next["cmd"] or cmd != self._cmd:
@@ -279,6 +290,36 @@ class RobotCore:
             self._next["status"] = now + self.cfg.status_period_s
             out.append(self.status_message())
         return out
+
+    def _target_blob_size(self) -> float:
+        """Size (px) of the centred blob of the target colour, 0 if none is in view."""
+        colour = self.behaviour.target_colour
+        near = [b for b in self._blobs if b.colour == colour and abs(b.bearing_rad) < 0.1]
+        return max((b.size_px for b in near), default=0.0)
+
+    def _implausible(self, fit: BoxFit, scan: m.Scan) -> str:
+        """Why a fit cannot be the box the camera centred on ('' if it can be)."""
+        if fit.n_points < self.cfg.min_points:
+            return "too few points"
+        if fit.residual_m > self.cfg.max_residual_m:
+            return "residual"
+        if float(np.hypot(fit.pose[0], fit.pose[1])) > self.cfg.max_range_m:
+            return "too far"
+        # Free space: beams that the fitted box would stop but that read farther through it.
+        pred, _ = ray_cast_box(fit.pose, scan.angles, self.cfg.box_length_m, self.cfg.box_width_m)
+        margin = max(0.05, 5.0 * self.cfg.laser_sigma_m)
+        through = np.isfinite(pred) & (scan.ranges > pred + margin)
+        if int(through.sum()) > self.cfg.max_see_through:
+            return "see-through"
+        # The label's apparent size says roughly how far the face is.
+        size_px = self._target[1] if self._target else 0.0
+        if size_px > 0.0 and self._fx:
+            r_cam = self._fx * self.cfg.label_diameter_m / size_px
+            r_fit = float(np.hypot(fit.pose[0], fit.pose[1]))
+            k = self.cfg.blob_range_ratio
+            if not r_cam / k <= r_fit <= r_cam * k:
+                return "blob range"
+        return ""
 
     def _wheel_command(self, cmd: Command) -> m.WheelCommand:
         half = 0.5 * self.cfg.odometry.wheel_separation_m
@@ -319,9 +360,10 @@ class RobotCore:
                       sigma_r=self.cfg.laser_sigma_m, faces=self.cfg.faces,
                       range_max_m=scan.range_max_m, range_min_m=scan.range_min_m)
         self.counters["fits"] += 1
-        if (fit is None or fit.n_points < self.cfg.min_points
-                or fit.residual_m > self.cfg.max_residual_m):
+        why = "no fit" if fit is None else self._implausible(fit, scan)
+        if why:
             self.counters["rejected_fits"] += 1
+            self.counters[f"rejected_{why.replace(' ', '_').replace('-', '_')}"] += 1
             self._rejects += 1
             if self._rejects >= 2:  # this face does not give a good fit from here: move on
                 beh.measured(self.now, self._guess_xy(scan, window), ok=False)
