@@ -289,7 +289,8 @@ class CoordinatorNode:
             p.undeclare()
         if self._map_pub is not None:
             self._map_pub.undeclare()
-        self._log_stats()
+        if time.monotonic() - self._last_stats > 1.0:
+            self._log_stats()
 
 
 # --- command line --------------------------------------------------------------------------
