@@ -267,8 +267,10 @@ def _pick_segment(segs, angles, window_rad, centre: int, min_points: int):
 
 
 def _pick_lines(lines, px, py, centre: int, max_len: float, min_pts: int):
-    """Indices into ``lines`` of the box's faces: the long line at (else nearest to) ``centre``
-    and the nearest long line beside it, across short pieces only, if roughly perpendicular."""
+    """Indices into ``lines`` of the box's faces: the longest line no longer than a box side
+    (ties: the nearest to ``centre``), and the nearest roughly perpendicular line of at least
+    ``min_pts`` points within three pieces of it, if any (a corner often leaves a short bent
+    piece between the two faces)."""
     def length(k):
         a, b = lines[k]
         return math.hypot(px[b - 1] - px[a], py[b - 1] - py[a])
@@ -276,24 +278,24 @@ def _pick_lines(lines, px, py, centre: int, max_len: float, min_pts: int):
     def direction(k):
         return _line_fit(px[slice(*lines[k])], py[slice(*lines[k])])[1]
 
-    long_ = [k for k, (a, b) in enumerate(lines) if b - a >= min_pts]
+    def gap(k):
+        a, b = lines[k]
+        return 0 if a <= centre < b else min(abs(a - centre), abs(b - 1 - centre))
+
+    long_ = [k for k, (a, b) in enumerate(lines) if b - a >= min_pts and length(k) <= max_len]
     if not long_:
         return None
-    main = min(long_, key=lambda k: 0 if lines[k][0] <= centre < lines[k][1]
-               else min(abs(lines[k][0] - centre), abs(lines[k][1] - 1 - centre)))
-    if length(main) > max_len:
-        return None
+    main = max(long_, key=lambda k: (lines[k][1] - lines[k][0], -gap(k)))
     u0 = direction(main)
     best = None
     for step in (-1, 1):
-        k = main + step
-        while 0 <= k < len(lines) and k not in long_:
-            k += step
-        if not (0 <= k < len(lines)) or abs(k - main) > 3 or length(k) > max_len:
-            continue
-        if abs(u0 @ direction(k)) < math.cos(math.radians(60.0)):
-            if best is None or lines[k][1] - lines[k][0] > lines[best][1] - lines[best][0]:
-                best = k
+        for k in range(main + step, main + 4 * step, step):
+            if not 0 <= k < len(lines):
+                break
+            if k in long_ and abs(u0 @ direction(k)) < math.cos(math.radians(60.0)):
+                if best is None or lines[k][1] - lines[k][0] > lines[best][1] - lines[best][0]:
+                    best = k
+                break
     return sorted([main] if best is None else [main, best])
 
 
@@ -370,8 +372,13 @@ def _seed_poses(px, py, lines, length_m, width_m):
         s2, _ = extent(1, corner, u2)
         d1 = u1 if abs(s1.max()) >= abs(s1.min()) else -u1
         d2 = u2 if abs(s2.max()) >= abs(s2.min()) else -u2
-        d2p = _perp(d1) if _perp(d1) @ d2 >= 0 else -_perp(d1)
         l1, l2 = np.abs(s1).max(), np.abs(s2).max()
+        # the box axes from both lines at once, each weighted by its direction's precision
+        # (points x span^2): a short, grazing line alone gives a poor heading
+        q2 = _perp(d2) if _perp(d2) @ d1 >= 0 else -_perp(d2)
+        w1, w2 = (lines[0][1] - lines[0][0]) * l1 * l1, (lines[1][1] - lines[1][0]) * l2 * l2
+        d1 = (w1 * d1 + w2 * q2) / np.linalg.norm(w1 * d1 + w2 * q2)
+        d2p = _perp(d1) if _perp(d1) @ d2 >= 0 else -_perp(d1)
         out.append((corner + d1 * length_m / 2 + d2p * width_m / 2, d1,
                     _length_cost(l1, length_m) + _length_cost(l2, width_m)))
         out.append((corner + d1 * width_m / 2 + d2p * length_m / 2, d2p,
