@@ -9,20 +9,31 @@ over ``(x, y, theta)`` in m^2 and rad^2.
 
 Measurement model: beam ``i`` at exact angle ``phi_i`` reads ``r_i = rhat_i(pose) + N(0, sigma^2)``
 where ``rhat_i`` is the ray's distance to the rectangle. ``fit_box`` maximises this likelihood
-over the points of the visible faces (Gauss-Newton; Huber weights, then a hard 3.5-sigma inlier
-set, which removes outliers and mixed pixels), and returns ``sigma^2 (J^T J)^-1``, which for two
-visible faces is the Cramer-Rao bound at the estimate (:func:`crlb` gives it at the truth).
-With one visible face, the range model says nothing about the position along the face: that
-coordinate then rests on the face's ends, each known to lie between the last beam on the face
-and the next beam (a uniform error over that gap, variance ``gap^2/12``), and the covariance
-says so. The camera's face colour (``face``) fixes the heading over the full circle; without it
-the heading is reported in ``(-pi/2, pi/2]`` and ``heading_resolved`` is False.
+over the beams on the visible faces by Gauss-Newton and returns ``sigma^2 (J^T J)^-1``, which for
+two visible faces is the Cramer-Rao bound at the estimate (:func:`crlb` gives it at the truth;
+it is widened by chi2/dof only when the residuals reject the model at 99.9 %). With one visible
+face the ranges say nothing about the position along the face: it then rests on the face's
+ends, each corner's bearing known to lie between the last beam on the face and the next one
+(uniform over the gap: variance ``gap^2/12``; a hidden end, anywhere the face length allows),
+and the covariance says so. The camera's face colour (``face``) fixes the heading over the full
+circle; without it the heading is reported in ``(-pi/2, pi/2]`` and ``heading_resolved`` is
+False.
 
-Pipeline of :func:`fit_box`: misses and range jumps split the scan into segments (adaptive
-breakpoint test); the segment in the bearing window is split into straight lines (split and
-merge); the line at the window centre and an adjacent, roughly perpendicular one form the box;
-hypotheses for the pose (long or short face, heading or heading + pi) are scored by face length
-and face colour; the best one seeds the fit.
+Pipeline of :func:`fit_box`:
+
+1. outline: misses and range jumps (adaptive breakpoint test) split the 5-beam running median of
+   the scan into segments, so one- or two-beam spikes and dropouts do not break a face; the
+   segment at the window's centre is split into straight lines (split and merge); the longest
+   line no longer than a box side and a roughly perpendicular neighbour are the faces;
+2. seed: four hypotheses (that line is a long or a short face; heading or heading + pi), scored
+   by how well the face lengths fit (a face may look shorter than it is, never longer) and by
+   the camera's colour (that face must face the scanner, preferably at the camera's bearing);
+3. robust stage: Huber-weighted Gauss-Newton from the seed;
+4. rounds, until the inliers no longer change: every beam whose ray hits the box as fitted and
+   whose range lies within 3.5 sigma of the spread predicted from the estimate and its
+   covariance is on a visible face (also beams the segmentation cut off at grazing incidence);
+   a beam at a depth edge reading more than 2 sigma farther is taken for a mixed pixel; plain
+   Gauss-Newton on those beams.
 
 :func:`paper_two_point` is the 2008 baseline (method ``'paper'``): the two end points of the
 same box outline are taken as corners, the centre is the circle intersection at the half
@@ -101,22 +112,6 @@ def _face_dims(length_m: float, width_m: float) -> tuple[np.ndarray, np.ndarray]
     return depth, half
 
 
-def _rays_vs_faces(pose, ux, uy, depth, half):
-    """Ranges (N, 4) of each ray to each face's line, and how far outside the face it lands
-    (``excess``, inf where the face is not visible along the ray)."""
-    x, y, t = pose
-    phi = t + HALF_PI * np.arange(4)
-    nx, ny = np.cos(phi), np.sin(phi)
-    a = ux[:, None] * nx + uy[:, None] * ny
-    b = nx * x + ny * y + depth
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = b / a
-        s = -(r * ux[:, None] - x) * ny + (r * uy[:, None] - y) * nx
-    excess = np.maximum(np.abs(s) - half, 0.0)
-    excess[~((a < 0) & (b < 0))] = np.inf
-    return r, excess
-
-
 def ray_cast_box(pose, angles, length_m: float, width_m: float):
     """Exact ranges from the origin along ``angles`` to the rectangle at ``pose``.
 
@@ -124,11 +119,10 @@ def ray_cast_box(pose, angles, length_m: float, width_m: float):
     """
     angles = np.asarray(angles, float)
     depth, half = _face_dims(length_m, width_m)
-    r, excess = _rays_vs_faces(np.asarray(pose, float), np.cos(angles), np.sin(angles), depth, half)
-    r = np.where(excess == 0.0, r, np.inf)
-    f = np.argmin(r, axis=1)
-    rr = r[np.arange(len(angles)), f]
-    return rr, np.where(np.isfinite(rr), f, -1)
+    f, ok, r, _, excess = _model(np.asarray(pose, float), np.cos(angles), np.sin(angles), depth,
+                                 half, with_excess=True)
+    hit = ok & (excess == 0.0)
+    return np.where(hit, r, np.inf), np.where(hit, f, -1)
 
 
 def fisher_information(pose, angles, sigma_r: float, length_m: float, width_m: float,
