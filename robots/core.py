@@ -27,10 +27,11 @@ from protocol import frames as F
 from protocol import messages as m
 
 from .behaviour import STOP, Behaviour, BehaviourParams, Command, State
+from .calibration import CalibrationPrior, calibrated_step
 from .blob import BlobDetector
 from .laser_box import BoxFit, fit_box, ray_cast_box
 from .localisation import box_in_base, box_in_map
-from .odometry import OdometryParams, odometry_step, ticks_to_distances
+from .odometry import OdometryParams, ticks_to_distances
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,7 @@ class RobotConfig:
     robot_id: str
     start_pose: tuple[float, float, float]
     odometry: OdometryParams
+    calibration: CalibrationPrior = field(default_factory=CalibrationPrior)
     start_sigma: tuple[float, float, float] = (1e-3, 1e-3, 1e-3)  # the start pose is given
     max_wheel_speed_m_s: float = 0.5
     box_length_m: float = 1.0
@@ -85,6 +87,7 @@ def config_from_scenario(sc, robot_id: str, seed: int | None = None) -> RobotCon
         odometry=OdometryParams(wheel_separation_m=r.encoders.wheel_separation_m,
                                 k_left_m=r.encoders.slip_var_m2_per_m,
                                 k_right_m=r.encoders.slip_var_m2_per_m),
+        calibration=CalibrationPrior(r.encoders.radius_sigma, r.encoders.separation_sigma),
         max_wheel_speed_m_s=r.max_wheel_speed_m_s,
         box_length_m=box.length_m if box else 1.0,
         box_width_m=box.width_m if box else 0.5,
@@ -145,7 +148,12 @@ class RobotCore:
     def _reset_pose(self) -> None:
         self.pose = np.array(self.cfg.start_pose, dtype=float)
         self.pose[2] = F.wrap_angle(self.pose[2])
-        self.P = np.diag(np.square(self.cfg.start_sigma))
+        self.P6 = self.cfg.calibration.initial_covariance(np.diag(np.square(self.cfg.start_sigma)))
+
+    @property
+    def P(self) -> np.ndarray:
+        """The pose covariance (3x3), calibration errors included."""
+        return self.P6[:3, :3]
 
     def _next_seq(self, topic: str) -> int:
         s = self._seq[topic]
@@ -206,7 +214,8 @@ class RobotCore:
             if abs(ds_l) > limit or abs(ds_r) > limit:
                 self.counters["encoder_glitches"] += 1  # counter reset or corrupt: re-baseline
             else:
-                self.pose, self.P = odometry_step(self.pose, self.P, ds_l, ds_r, self.cfg.odometry)
+                self.pose, self.P6 = calibrated_step(self.pose, self.P6, ds_l, ds_r,
+                                                     self.cfg.odometry)
                 self._v = ((ds_l + ds_r) / 2 / dt, (ds_r - ds_l) / self.cfg.odometry.wheel_separation_m / dt)
         self._last_enc_stamp = msg.stamp
         self._theta_hist.append((msg.stamp, float(self.pose[2])))

@@ -44,6 +44,9 @@ class EncoderSpec:
     right_radius_error: float = 0.0
     separation_error: float = 0.0
     rate_hz: float = 50.0
+    # What the robot knows of its own calibration (1-sigma fractions); the world ignores them.
+    radius_sigma: float = 0.0
+    separation_sigma: float = 0.0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.ticks_per_rev, int) and self.ticks_per_rev >= 1):
