@@ -46,6 +46,7 @@ class InProcessRun:
     messages: list[m.BoxObservations] = field(default_factory=list)
     contacts: dict[str, int] = field(default_factory=dict)
     min_clearance_m: dict[str, float] = field(default_factory=dict)
+    map: m.BoxMap | None = None
 
 
 def _rect_distance(px: float, py: float, pose, length: float, width: float) -> float:
@@ -87,14 +88,36 @@ def nearest_truth(world: World, p) -> tuple[str, np.ndarray]:
     return best
 
 
+def default_coordinator():
+    """The coordinator's core with its default parts (coordinator/node.py builds the same)."""
+    from coordinator.association import AssociationConfig, GatedAssociator
+    from coordinator.core import Coordinator
+    from coordinator.fusion import FusionConfig, SplitCIFuser
+    from coordinator.tracks import IdAllocator, TrackConfig, TrackManager
+
+    manager = TrackManager(SplitCIFuser(FusionConfig()), TrackConfig(), IdAllocator(1))
+    return Coordinator(GatedAssociator(AssociationConfig()), manager)
+
+
+def box_map(coord, stamp: float, seq: int) -> m.BoxMap:
+    boxes = [m.FusedBox(stamp=max(0.0, t.stamp_s), seq=seq, source="coordinator",
+                        box_id=t.track_id, pose=m.PoseCov.from_arrays(t.mean, t.covariance),
+                        state=t.state, robots=t.robots, n_observations=t.n_obs,
+                        faces=t.faces[:16]) for t in coord.tracks.values()]
+    return m.BoxMap(stamp=stamp, seq=seq, source="coordinator", boxes=boxes)
+
+
 def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetector | None = None,
-        contact_gap_m: float = 0.005) -> InProcessRun:
-    """Run the closed loop for ``duration_s`` of sim time."""
+        contact_gap_m: float = 0.005, coordinator: bool = False) -> InProcessRun:
+    """Run the closed loop for ``duration_s`` of sim time. With ``coordinator``, the
+    coordinator's core fuses the observations as they come (``InProcessRun.map``)."""
     world = World(scenario)
     sampler = Sampler(world)
     detector = detector or BlobDetector.default()
     ids = list(robot_ids) if robot_ids is not None else [r.robot_id for r in scenario.robots]
     cores = {rid: RobotCore(config_from_scenario(scenario, rid), detector) for rid in ids}
+    coord = default_coordinator() if coordinator else None
+    next_map = 0.0
     res = InProcessRun(world, cores, contacts={rid: 0 for rid in ids},
                        min_clearance_m={rid: math.inf for rid in ids})
     touching = {rid: False for rid in ids}
@@ -112,11 +135,17 @@ def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetect
                     world.command(out.robot_id, out.left_m_s, out.right_m_s)
                 elif isinstance(out, m.BoxObservations):
                     res.messages.append(out)
+                    if coord is not None:
+                        coord.process_batch(out)
                     for o in out.observations:
                         tid, t = nearest_truth(world, o.pose.as_array())
                         e = pose_error(o.pose.as_array(), t)
                         res.checks.append(ObservationCheck(out.robot_id, out.stamp, o, tid, e,
                                                            mahalanobis2(e, o.pose.covariance)))
+        if coord is not None and world.time >= next_map:
+            next_map = world.time + 0.2
+            coord.tick(world.time)
+            res.map = box_map(coord, world.time, world.steps)
         if world.steps % 10 == 0:
             for rid, gap in clearances(world).items():
                 if rid not in cores:

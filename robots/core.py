@@ -48,6 +48,7 @@ class RobotConfig:
     box_width_m: float = 0.5
     faces: tuple[str, ...] = m.DEFAULT_FACE_COLOURS
     laser_sigma_m: float = 0.01
+    laser_bias_sigma_m: float = 0.0  # uncertainty of a constant range offset of this scanner
     sensor_timeout_s: float = 1.0
     restart_jump_s: float = 1.0
     pose_period_s: float = 0.1
@@ -93,9 +94,19 @@ def config_from_scenario(sc, robot_id: str, seed: int | None = None) -> RobotCon
         box_width_m=box.width_m if box else 0.5,
         faces=tuple(box.faces) if box else m.DEFAULT_FACE_COLOURS,
         laser_sigma_m=max(r.laser.sigma_m, 1e-3),
+        laser_bias_sigma_m=r.laser.bias_sigma_m,
         label_diameter_m=box.label_diameter_m if box else 0.2,
         behaviour=BehaviourParams(robot_radius_m=r.radius_m),
         seed=sc.seed * 1000 + ids.index(robot_id) if seed is None else seed)
+
+
+def range_bias_covariance(box_in_laser, bias_sigma_m: float) -> np.ndarray:
+    """What an unknown constant range offset (1-sigma ``bias_sigma_m``) adds to a box pose
+    fitted in the laser frame: it shifts every hit, so the box, along the line of sight. It is
+    common to every scan, so it is added after averaging them."""
+    phi = math.atan2(box_in_laser[1], box_in_laser[0])
+    u = np.array([math.cos(phi), math.sin(phi), 0.0])
+    return bias_sigma_m**2 * np.outer(u, u)
 
 
 def combine_fits(fits: list[BoxFit]) -> tuple[np.ndarray, np.ndarray]:
@@ -382,6 +393,7 @@ class RobotCore:
         if len(self._fits) < self.cfg.measure_scans:
             return []
         rel_laser, P_laser = combine_fits(self._fits)
+        P_laser = P_laser + range_bias_covariance(rel_laser, self.cfg.laser_bias_sigma_m)
         fit0 = self._fits[-1]
         self._fits = []
         mount = scan.mount.as_array()

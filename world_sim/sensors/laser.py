@@ -44,6 +44,7 @@ class LaserSpec:
     range_max_m: float = 8.0
     sigma_m: float = 0.01
     bias_m: float = 0.0
+    bias_sigma_m: float = 0.0  # what the robot knows of its bias (1-sigma); the world ignores it
     mixed_prob: float = 0.0
     mixed_jump_m: float = 0.2
     dropout_prob: float = 0.0
