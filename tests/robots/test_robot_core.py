@@ -171,3 +171,12 @@ def test_bad_config_is_refused():
     with pytest.raises(ValueError, match="start_pose"):
         RobotConfig(robot_id="r1", start_pose=(0.0, float("nan"), 0.0),
                     odometry=OdometryParams(wheel_separation_m=0.3))
+
+
+def test_range_bias_uncertainty_lies_along_the_line_of_sight():
+    from robots.core import range_bias_covariance
+
+    P = range_bias_covariance([3.0, 3.0, 0.4], 0.02)
+    w, V = np.linalg.eigh(P)
+    np.testing.assert_allclose(w, [0.0, 0.0, 0.02**2], atol=1e-15)
+    np.testing.assert_allclose(np.abs(V[:, 2]), [math.sqrt(0.5), math.sqrt(0.5), 0.0], atol=1e-12)
