@@ -172,5 +172,14 @@ class Coordinator:
         return ev
 
 
+def fused_box(t: Track, source: str, seq: int) -> msgs.FusedBox:
+    """A track as the FusedBox message the map carries."""
+    return msgs.FusedBox(
+        stamp=max(0.0, t.stamp_s), seq=seq, source=source, box_id=t.track_id,
+        pose=msgs.PoseCov.from_arrays(t.mean, t.covariance), state=t.state, robots=t.robots,
+        n_observations=t.n_obs, faces=t.faces[:16], heading_known=t.heading_known,
+    )
+
+
 def _dist(a: Track, b: Track) -> float:
     return math.hypot(*(a.mean[:2] - b.mean[:2]))

@@ -45,7 +45,7 @@ from protocol.session import (
 )
 
 from .association import CHI2_3_999, AssociationConfig, GatedAssociator
-from .core import Changes, Coordinator
+from .core import Changes, Coordinator, fused_box
 from .fusion import FusionConfig, SplitCIFuser
 from .store import State, StateError, StateStore
 from .tracks import IdAllocator, Track, TrackConfig, TrackManager
@@ -53,14 +53,6 @@ from .tracks import IdAllocator, Track, TrackConfig, TrackManager
 log = logging.getLogger("boxpush.coordinator")
 QUEUE_SIZE = 10_000
 STATS_EVERY_S = 30.0
-
-
-def fused_box(t: Track, source: str, seq: int) -> msgs.FusedBox:
-    return msgs.FusedBox(
-        stamp=max(0.0, t.stamp_s), seq=seq, source=source, box_id=t.track_id,
-        pose=msgs.PoseCov.from_arrays(t.mean, t.covariance), state=t.state, robots=t.robots,
-        n_observations=t.n_obs, faces=t.faces[:16],
-    )
 
 
 class CoordinatorNode:

@@ -100,10 +100,9 @@ def default_coordinator():
 
 
 def box_map(coord, stamp: float, seq: int) -> m.BoxMap:
-    boxes = [m.FusedBox(stamp=max(0.0, t.stamp_s), seq=seq, source="coordinator",
-                        box_id=t.track_id, pose=m.PoseCov.from_arrays(t.mean, t.covariance),
-                        state=t.state, robots=t.robots, n_observations=t.n_obs,
-                        faces=t.faces[:16]) for t in coord.tracks.values()]
+    from coordinator.core import fused_box
+
+    boxes = [fused_box(t, "coordinator", seq) for t in coord.tracks.values()]
     return m.BoxMap(stamp=stamp, seq=seq, source="coordinator", boxes=boxes)
 
 

@@ -283,6 +283,8 @@ class FusedBox(Message):
     robots: tuple[str, ...] = fld(List(NAME, 1000), default=(), doc="robots that contributed")
     n_observations: int = fld(Int(0), default=0, doc="observations fused")
     faces: tuple[str, ...] = fld(List(NAME, 16), default=(), doc="label colours seen")
+    heading_known: bool = fld(Bool(), default=False,
+                              doc="face colours fixed the heading (else it is ambiguous by pi)")
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
