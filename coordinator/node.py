@@ -48,7 +48,7 @@ from .association import CHI2_3_999, AssociationConfig, GatedAssociator
 from .core import Changes, Coordinator, fused_box
 from .fusion import FusionConfig, SplitCIFuser
 from .store import State, StateError, StateStore
-from .tracks import IdAllocator, Track, TrackConfig, TrackManager
+from .tracks import IdAllocator, TrackConfig, TrackManager
 
 log = logging.getLogger("boxpush.coordinator")
 QUEUE_SIZE = 10_000
