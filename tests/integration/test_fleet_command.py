@@ -1,0 +1,97 @@
+"""`boxpush fleet`, the one local command: report, picture, and children always cleaned up."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from support import REPO, child_env, free_port
+
+pytestmark = pytest.mark.integration
+
+
+def children_of(port: int) -> list[int]:
+    """Pids of processes whose command line names the fleet's endpoint."""
+    out = subprocess.run(["ps", "-ww", "-eo", "pid=,args="], capture_output=True,
+                         text=True).stdout
+    return [int(line.split()[0]) for line in out.splitlines()
+            if f"127.0.0.1:{port}" in line and "fleet.cli" in line and " fleet " not in line]
+
+
+def start_fleet(port, *args):
+    return subprocess.Popen(
+        [sys.executable, "-m", "fleet.cli", "fleet", "--port", str(port), *args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO, env=child_env())
+
+
+def finish(p, timeout=120):
+    try:
+        return p.communicate(timeout=timeout)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+
+
+def wait_children(p, port, n, timeout=30):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        pids = children_of(port)
+        if len(pids) >= n:
+            return pids
+        if p.poll() is not None:
+            raise AssertionError(f"the fleet exited early: {p.communicate()}")
+        time.sleep(0.2)
+    raise AssertionError(f"fewer than {n} children after {timeout} s: {children_of(port)}")
+
+
+def test_duration_run_reports_json_and_draws_the_map(tmp_path):
+    port = free_port()
+    png = tmp_path / "map.png"
+    p = start_fleet(port, "--duration", "45", "--realtime-factor", "0", "--json",
+                    "--png", str(png))
+    out, err = finish(p, 180)
+    assert p.returncode == 0, err[-3000:]
+    rep = json.loads(out)
+    assert rep["sim_time_s"] >= 45 and rep["crashed"] == []
+    assert len(rep["boxes"]) >= 2 and rep["rmse_m"] < 0.2
+    assert sum(r["observations"] for r in rep["robots"].values()) >= 3
+    assert png.stat().st_size > 10_000
+    assert "t=" in err  # progress went to stderr
+    assert children_of(port) == []
+
+
+def test_sigint_ends_with_a_report_and_no_children(tmp_path):
+    port = free_port()
+    p = start_fleet(port)
+    wait_children(p, port, 6)
+    time.sleep(3)
+    p.send_signal(signal.SIGINT)
+    out, err = finish(p, 60)
+    assert p.returncode == 0, err[-3000:]
+    assert "boxpush fleet report" in out
+    time.sleep(0.5)
+    assert children_of(port) == []
+
+
+def test_a_crashed_child_is_named_and_everything_stops(tmp_path):
+    port = free_port()
+    p = start_fleet(port, "--json")
+    pids = wait_children(p, port, 6)
+    out = subprocess.run(["ps", "-ww", "-o", "pid=,args=", "-p", ",".join(map(str, pids))],
+                         capture_output=True, text=True).stdout
+    [robot2] = [int(x.split()[0]) for x in out.splitlines() if "--id r2" in x]
+    os.kill(robot2, signal.SIGKILL)
+    out, err = finish(p, 60)
+    assert p.returncode == 1
+    rep = json.loads(out)
+    assert [c["name"] for c in rep["crashed"]] == ["robot-r2"]
+    assert "robot-r2 exited" in err
+    time.sleep(0.5)
+    assert children_of(port) == []
