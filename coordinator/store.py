@@ -146,7 +146,7 @@ def track_from_json(d, path: str) -> Track:
         raise _Bad(f"{path}.indep", "the total covariance is not positive definite")
     tid = _name(_get(d, "track_id", path), f"{path}.track_id")
     if id_serial(tid) < 1:
-        raise _Bad(f"{path}.track_id", f"expected b<serial>, got {tid!r}")
+        raise _Bad(f"{path}.track_id", f"expected m<serial>, got {tid!r}")
     state = _get(d, "state", path)
     if state not in TRACK_STATES:
         raise _Bad(f"{path}.state", f"must be one of {TRACK_STATES}, got {state!r}")

@@ -16,7 +16,7 @@ Life cycle (:class:`TrackConfig` holds every threshold)::
     confirmed --(no observation for stale_after_s)--------> stale --(observed)--> confirmed
     stale     --(no observation for remove_after_s)-------> removed
 
-Ids are ``b<serial>`` from an :class:`IdAllocator`; a serial is never issued twice, so ids of
+Ids are ``m<serial>`` from an :class:`IdAllocator`; a serial is never issued twice, so ids of
 removed or merged tracks are never reused.
 """
 
@@ -32,6 +32,7 @@ from protocol.frames import mahalanobis2, pose_error, wrap_angle
 from .fusion import Estimate
 
 FACE_ORDER = ("red", "green", "blue", "yellow")
+ID_PREFIX = "m"  # map ids m1, m2, ...: never confused with the scenario's box ids
 
 
 @dataclass(frozen=True, eq=False)
@@ -88,8 +89,9 @@ class Track:
 
 
 def id_serial(track_id: str) -> int:
-    """The serial number of a ``b<serial>`` id (-1 for an id of another form)."""
-    return int(track_id[1:]) if track_id[:1] == "b" and track_id[1:].isdigit() else -1
+    """The serial number of an ``m<serial>`` id (-1 for an id of another form)."""
+    p = len(ID_PREFIX)
+    return int(track_id[p:]) if track_id[:p] == ID_PREFIX and track_id[p:].isdigit() else -1
 
 
 def sorted_faces(faces) -> tuple[str, ...]:
@@ -98,7 +100,7 @@ def sorted_faces(faces) -> tuple[str, ...]:
 
 
 class IdAllocator:
-    """Issues ``b1``, ``b2``, ... ; ``next_serial`` is persisted so a restart never reuses one."""
+    """Issues ``m1``, ``m2``, ... ; ``next_serial`` is persisted so a restart never reuses one."""
 
     def __init__(self, next_serial: int = 1) -> None:
         self.next_serial = max(1, int(next_serial))
@@ -106,7 +108,7 @@ class IdAllocator:
     def issue(self) -> str:
         s = self.next_serial
         self.next_serial += 1
-        return f"b{s}"
+        return f"{ID_PREFIX}{s}"
 
     def reserve_past(self, serial: int) -> None:
         self.next_serial = max(self.next_serial, serial + 1)

@@ -124,7 +124,7 @@ def test_map_queries_liveliness_and_bad_payloads(procs, router, tmp_path):
         assert isinstance(ok[0][1], msgs.FusedBox) and ok[0][1].state == "confirmed"
         ok, err = _get(s, keys.all_map_boxes(FLEET))
         assert sorted(m.box_id for _, m in ok) == sorted(boxes)
-        ok, err = _get(s, keys.map_box(FLEET, "b999"))
+        ok, err = _get(s, keys.map_box(FLEET, "m999"))
         assert not ok and err and "unknown box" in err[0]
 
         t2.undeclare()

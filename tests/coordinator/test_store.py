@@ -22,7 +22,7 @@ def _track(serial: int, rng) -> Track:
     A = rng.normal(size=(3, 3)) * 0.01
     est = Estimate(rng.uniform(-5, 5, 3), A @ A.T + np.eye(3) * 1e-6,
                    {"r1": np.diag(rng.uniform(1e-4, 1e-2, 3)), "r2": np.eye(3) * 1e-5})
-    return Track(f"b{serial}", est, "confirmed", 1.5, 2.25 + serial, ("r1", "r2"), 4 + serial,
+    return Track(f"m{serial}", est, "confirmed", 1.5, 2.25 + serial, ("r1", "r2"), 4 + serial,
                  ("red", "blue"), True, 3, 1)
 
 
@@ -59,7 +59,7 @@ def test_next_serial_never_below_a_stored_id(tmp_path):
     (lambda d: d["tracks"][0]["indep"].__setitem__(0, [1.0, 2.0, 3.0]), r"tracks\[0\]\.indep"),
     (lambda d: d["tracks"][0].pop("state"), r"tracks\[0\]\.state: missing"),
     (lambda d: d["tracks"][0].update(track_id="b/1"), r"tracks\[0\]\.track_id"),
-    (lambda d: d["tracks"][1].update(track_id="b1"), r"duplicate track ids"),
+    (lambda d: d["tracks"][1].update(track_id="m1"), r"duplicate track ids"),
     (lambda d: d.update(version=99), r"version"),
     (lambda d: d.update(next_serial=-1), r"next_serial"),
 ])
@@ -113,7 +113,7 @@ tracks = []
 for k in range(1, 100000):
     est = Estimate(rng.uniform(-5, 5, 3), np.eye(3) * 1e-3,
                    {f"r{j}": np.eye(3) * 1e-4 for j in range(8)})
-    tracks.append(Track(f"b{k}", est, "confirmed", 0.0, float(k), ("r1",), k))
+    tracks.append(Track(f"m{k}", est, "confirmed", 0.0, float(k), ("r1",), k))
     store.save(State(tuple(tracks[-400:]), k + 1, float(k)))
     if k == 1:
         print("writing", flush=True)
@@ -136,7 +136,7 @@ def test_sigkill_during_writes_leaves_a_readable_map(procs, tmp_path):
         s = state.load()
         state.unlock()
         # A whole file: its last track is b<next_serial - 1>, its clock that serial.
-        assert s is not None and s.tracks[-1].track_id == f"b{s.next_serial - 1}"
+        assert s is not None and s.tracks[-1].track_id == f"m{s.next_serial - 1}"
         assert s.now_s == s.next_serial - 1 and len(s.tracks) == min(400, s.next_serial - 1)
         last = max(last, s.next_serial)
     assert last > 2

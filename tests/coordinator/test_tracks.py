@@ -83,7 +83,7 @@ def test_ids_are_never_reused_after_removal():
     feed(c, "r1", 6.0, m(1, 1, 0, stamp=6.0))
     assert set(c.tracks).isdisjoint(first)
     a = IdAllocator(7)
-    assert [a.issue(), a.issue()] == ["b7", "b8"]
+    assert [a.issue(), a.issue()] == ["m7", "m8"]
 
 
 def test_restored_tracks_reserve_their_ids():
@@ -92,7 +92,7 @@ def test_restored_tracks_reserve_their_ids():
     restored = list(c.tracks.values())
     c2 = make(tracks=restored)  # allocator starts at 1, the tracks push it past b1
     feed(c2, "r1", 1.0, m(5, 5, 0, stamp=1.0))
-    assert sorted(c2.tracks) == ["b1", "b2"]
+    assert sorted(c2.tracks) == ["m1", "m2"]
 
 
 def test_heading_is_known_only_after_enough_face_votes_and_one_wrong_face_cannot_flip_it():
@@ -128,10 +128,10 @@ def test_duplicate_tracks_are_merged_into_the_older_id():
     """A scan that reports one box twice (a split segment) makes two tracks: merged at once."""
     c = make()
     ch = feed(c, "r1", 0.0, m(1, 1, 0), m(1.01, 1, 0.01))
-    assert list(c.tracks) == ["b1"] and ch.removed == {"b2"} and ch.updated == {"b1"}
-    t = c.tracks["b1"]
+    assert list(c.tracks) == ["m1"] and ch.removed == {"m2"} and ch.updated == {"m1"}
+    t = c.tracks["m1"]
     assert t.n_obs == 2 and t.robots == ("r1",)
-    assert "b2 merged into b1" in c.drain_events()
+    assert "m2 merged into m1" in c.drain_events()
 
 
 def test_merge_keeps_the_confirmed_track_and_unions_what_it_knows():
@@ -206,7 +206,7 @@ def test_box_pushed_while_seen_keeps_its_id_and_ends_where_the_box_is():
         rid = ("r1", "r2")[k % 2]
         feed(c, rid, 0.5 * k, m(2 + 0.01 * k, 2, 0.3, robot=rid, stamp=0.5 * k, sd=0.02))
     (t,) = c.tracks.values()
-    assert t.track_id == "b1" and t.state == "confirmed"
+    assert t.track_id == "m1" and t.state == "confirmed"
     assert abs(t.mean[0] - 3.99) < 0.06
 
 
