@@ -25,7 +25,7 @@ WORKDIR /app
 # 1. Dependencies, from pyproject.toml only: cached until pyproject.toml changes.
 COPY pyproject.toml ./
 RUN python -c "import tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; \
-print('\n'.join(p['dependencies'] + ['setuptools>=68', 'wheel']))" > /tmp/requirements.txt \
+print('\n'.join(p['dependencies'] + ['setuptools>=77', 'wheel']))" > /tmp/requirements.txt \
     && pip install -r /tmp/requirements.txt \
     && rm /tmp/requirements.txt
 

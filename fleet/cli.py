@@ -31,6 +31,17 @@ BENCHES: dict[str, tuple[str, str]] = {
 }
 
 
+class DefaultsFormatter(argparse.HelpFormatter):
+    """Shows an option's default unless its help already says it or there is none."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if ("default" in text or not action.option_strings
+                or action.default in (None, False, argparse.SUPPRESS)):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="boxpush",
@@ -39,7 +50,8 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     wanted = argv[0] if argv else None
     for name, (module, help_) in COMMANDS.items():
-        p = sub.add_parser(name, help=help_, description=help_)
+        p = sub.add_parser(name, help=help_, description=help_,
+                           formatter_class=DefaultsFormatter)
         if name == wanted:
             mod = importlib.import_module(module)
             mod.add_arguments(p)
@@ -49,7 +61,8 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
         bsub = pb.add_subparsers(dest="bench", metavar="BENCH", required=True)
         bwanted = argv[1] if wanted == "bench" and len(argv) > 1 else None
         for name, (module, help_) in BENCHES.items():
-            p = bsub.add_parser(name, help=help_, description=help_)
+            p = bsub.add_parser(name, help=help_, description=help_,
+                                formatter_class=DefaultsFormatter)
             if name == bwanted:
                 mod = importlib.import_module(module)
                 mod.add_arguments(p)

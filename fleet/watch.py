@@ -1,13 +1,16 @@
 """``boxpush watch [KEYEXPR]``: print decoded boxpush messages live.
 
-By default everything under ``boxpush/<fleet>/**`` except camera frames and scans (name a key
-expression to see those). Robot poses are shown as a compact table, refreshed as they arrive.
+By default every message under ``boxpush/<fleet>/**``, one line each, except camera frames, scans
+and encoder counts (name a key expression to see those). ``--poses`` shows only robot poses: on a
+terminal as a compact table redrawn as they arrive, otherwise one line each. It ends on Ctrl-C,
+after ``--count`` messages, or when its output is closed (``| head``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import threading
 
@@ -37,9 +40,19 @@ def run(args: argparse.Namespace) -> int:
     default_filter = args.keyexpr is None
     lock = threading.Lock()
     seen = [0]
+    closed = [False]
     poses: dict[str, str] = {}
 
     def on_sample(sample: zenoh.Sample) -> None:
+        if stop.is_set():
+            return
+        try:
+            show(sample)
+        except (BrokenPipeError, ValueError):  # the reader went away (| head): stop quietly
+            closed[0] = True
+            stop.set()
+
+    def show(sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         if default_filter and key.endswith(NOISY):
             return
@@ -56,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
             elif args.json:
                 print(json.dumps({"key": key, "message": to_jsonable(msg, max_array=16)}),
                       flush=True)
-            elif isinstance(msg, m.RobotPose) and sys.stdout.isatty():
+            elif isinstance(msg, m.RobotPose) and args.poses and sys.stdout.isatty():
                 poses[msg.robot_id] = f"{msg.robot_id:<6s} t={msg.stamp:8.2f} {pose_cells(msg.pose)}"
                 sys.stdout.write("\x1b[2J\x1b[H" + "\n".join(poses[k] for k in sorted(poses)) + "\n")
                 sys.stdout.flush()
@@ -70,4 +83,9 @@ def run(args: argparse.Namespace) -> int:
         sub = session.declare_subscriber(expr, on_sample)
         stop.wait()
         sub.undeclare()
+    if closed[0]:
+        try:  # keep Python from complaining about the closed pipe at exit
+            sys.stdout = open(os.devnull, "w")
+        except OSError:
+            pass
     return 0

@@ -22,6 +22,7 @@ import contextlib
 import json
 import logging
 import os
+import re
 import signal
 import threading
 import time
@@ -126,9 +127,15 @@ def open_session(conf: zenoh.Config) -> Iterator[zenoh.Session]:
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as e:
-        where = conf.get_json("connect/endpoints") if json.loads(conf.get_json("mode")) != "router" \
-            else conf.get_json("listen/endpoints")
-        raise SetupError(f"cannot open a zenoh session ({where}): {e}") from None
+        router = json.loads(conf.get_json("mode")) == "router"
+        eps = json.loads(conf.get_json("listen/endpoints" if router else "connect/endpoints"))
+        if isinstance(eps, dict):  # per-mode endpoints from a config file
+            eps = eps.get(json.loads(conf.get_json("mode")) or "client", [])
+        where = ", ".join(eps or []) or "the configured endpoints"
+        why = re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(e)).strip()
+        hint = ("is the port free?" if router else
+                "is a router running there? start one with `boxpush router` or pass --connect")
+        raise SetupError(f"cannot open a zenoh session on {where}: {why} ({hint})") from None
     try:
         yield session
     finally:
