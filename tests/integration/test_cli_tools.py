@@ -79,3 +79,19 @@ def test_watch_prints_decoded_messages(procs, router):
     lines = [x for x in out.splitlines() if "RobotPose" in x]
     assert len(lines) == 3 and "boxpush/default/robots/r1/pose" in lines[0]
     assert "y=   2.000" in lines[0] and "th=   28.6deg" in lines[0]
+
+
+def test_watch_ends_quietly_when_its_reader_goes(procs, router):
+    watch = subprocess.Popen(
+        [sys.executable, "-m", "fleet.cli", "watch", "--connect", router],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO, env=child_env())
+    try:
+        procs.start("pub", [sys.executable, str(REPO / "tests" / "peer.py"), "pub", router,
+                            keys.pose("default", "r1"), "400"])
+        assert "RobotPose" in watch.stdout.readline()
+        watch.stdout.close()  # like `| head -1`
+        assert watch.wait(15) == 0
+        assert "Traceback" not in watch.stderr.read()
+    finally:
+        if watch.poll() is None:
+            watch.kill()
