@@ -140,14 +140,13 @@ class RobotCore:
         self._ticks: tuple[int, int] | None = None
         self._theta_hist: deque[tuple[float, float]] = deque(maxlen=200)
         self._points_base = np.zeros((0, 2))
-        self._scan: m.Scan | None = None
         self._blobs: list = []
         self._fx = 0.0
         self._blob_theta: float | None = None
         self._fits: list[BoxFit] = []
         self._rejects = 0
         self._last_enc_stamp = 0.0
-        self._target: tuple[str, float] | None = None  # colour, bearing in laser frame
+        self._target: tuple[str, float] | None = None  # colour and size (px) of the blob measured
         self._next = {"pose": 0.0, "cmd": 0.0, "status": 0.0}
         self._cmd = STOP
         self._v = (0.0, 0.0)
@@ -194,6 +193,7 @@ class RobotCore:
         self._reset_pose()
         self.now = stamp
         self._last_seq.clear()
+        self._last_seen = dict.fromkeys(self._last_seen)  # the old timeline's stamps mean nothing
         self._ticks = None
         self._theta_hist.clear()
         self._fits.clear()
@@ -227,7 +227,8 @@ class RobotCore:
             else:
                 self.pose, self.P6 = calibrated_step(self.pose, self.P6, ds_l, ds_r,
                                                      self.cfg.odometry)
-                self._v = ((ds_l + ds_r) / 2 / dt, (ds_r - ds_l) / self.cfg.odometry.wheel_separation_m / dt)
+                d = self.cfg.odometry.wheel_separation_m
+                self._v = ((ds_l + ds_r) / 2 / dt, (ds_r - ds_l) / d / dt)
         self._last_enc_stamp = msg.stamp
         self._theta_hist.append((msg.stamp, float(self.pose[2])))
         out = self._control()
@@ -239,7 +240,6 @@ class RobotCore:
             return []
         self.counters["scans"] += 1
         t0 = time.perf_counter()
-        self._scan = msg
         r = np.minimum(msg.ranges.astype(float), msg.range_max_m)
         a = msg.angles
         pts = np.column_stack([r * np.cos(a), r * np.sin(a)])
