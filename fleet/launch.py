@@ -91,7 +91,9 @@ class Children:
             proc = subprocess.Popen(
                 [sys.executable, "-m", "fleet.cli", *args], stdout=out, stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent,
-                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                # Own process group: a Ctrl-C at the terminal reaches only the fleet, which
+                # takes its report first and then ends the children itself.
+                start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
         child = Child(name, proc, path)
         self.items.append(child)
         return child
@@ -203,8 +205,8 @@ def run(args: argparse.Namespace) -> int:
         print(Observer.report_text(report))
     if crashed:
         for c in crashed:
-            print(f"fleet: {c['name']} exited with code {c['returncode']}; its last lines:\n"
-                  f"{c['log_tail']}", file=sys.stderr)
+            print(f"fleet: {c['name']} exited with code {c['returncode']}; its last lines "
+                  f"(whole log in {children.log_dir}):\n{c['log_tail']}", file=sys.stderr)
         return 1
     return 0
 
