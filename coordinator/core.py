@@ -104,6 +104,11 @@ class Coordinator:
     def process_batch(self, batch: msgs.BoxObservations) -> Changes:
         return self.process(batch.robot_id, batch.stamp, measurements_from(batch))
 
+    def clock(self, stamp_s: float) -> Changes:
+        """The world's clock says it is ``stamp_s``: age the tracks even when nobody observes."""
+        self._advance_clock(stamp_s)
+        return self.tick(self.now_s)
+
     def tick(self, now_s: float) -> Changes:
         """Age every track to sim time ``now_s`` (stale, removed)."""
         ch = Changes()

@@ -2,6 +2,8 @@
 
 Keys (``<f>`` is the fleet):
 
+* subscribes ``boxpush/<f>/world/clock`` (Clock), so tracks age on sim time (stale, removed)
+  even while nobody observes them;
 * subscribes ``boxpush/<f>/robots/*/boxes`` (BoxObservations); a payload that does not decode,
   whose ``robot_id`` is not the key's robot, or whose ``frame_id`` is not ``map`` is counted and
   logged, never fatal;
@@ -142,6 +144,9 @@ class CoordinatorNode:
                                     self._on_boxes, self.errors, handler_error_log=log))
         self._decl.append(s.liveliness().declare_subscriber(
             keys.all_alive(f, "robot"), self._on_alive, history=True))
+        self._decl.append(subscribe(s, keys.clock(f), msgs.Clock,
+                                    lambda m, _k: self._enqueue(("clock", m.stamp)), self.errors,
+                                    handler_error_log=log))
         self._decl.append(s.declare_queryable(keys.map_(f), self._on_map_query, complete=True))
         self._decl.append(s.declare_queryable(keys.all_map_boxes(f), self._on_box_query,
                                               complete=True))
@@ -160,11 +165,18 @@ class CoordinatorNode:
         """Handle what is queued (waiting up to ``timeout_s``), then save and publish."""
         ch, alive_changed = Changes(), False
         for item in self._drain(timeout_s):
-            if item[0] == "boxes":
-                ch.add(self.core.process_batch(item[1]))
-                self.n_batches += 1
-            else:
-                alive_changed |= self._robot_seen(item[1], item[2])
+            try:
+                if item[0] == "boxes":
+                    ch.add(self.core.process_batch(item[1]))
+                    self.n_batches += 1
+                elif item[0] == "clock":
+                    ch.add(self.core.clock(item[1]))
+                else:
+                    alive_changed |= self._robot_seen(item[1], item[2])
+            except Exception as e:  # one bad batch must not end the map; counted and logged
+                self.errors.add("worker", e)
+                if self.errors.counts["worker"] == 1:
+                    log.exception("processing %s failed", item[0])
         for e in self.core.drain_events():
             log.info("track %s", e)
         now = time.monotonic()
@@ -267,7 +279,7 @@ class CoordinatorNode:
         states = [t.state for t in self.core.tracks.values()]
         log.info("%d tracks (%d confirmed, %d stale), %d batches, %d measurements, "
                  "rejected %s", len(states), states.count("confirmed"), states.count("stale"),
-                 self.n_batches, self.core.n_measurements, dict(self.errors.counts))
+                 self.n_batches, self.core.n_measurements, self.errors.snapshot())
 
     def close(self) -> None:
         if self._save_dirty:
@@ -281,8 +293,7 @@ class CoordinatorNode:
             p.undeclare()
         if self._map_pub is not None:
             self._map_pub.undeclare()
-        if time.monotonic() - self._last_stats > 1.0:
-            self._log_stats()
+        self._log_stats()  # the final counts, always
 
 
 # --- command line --------------------------------------------------------------------------

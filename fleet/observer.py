@@ -142,7 +142,7 @@ class Observer:
                 },
                 "n_true_boxes": len(self.truth.boxes) if self.truth else 0,
                 "n_map_boxes": len(self.map.boxes) if self.map else 0,
-                "decode_errors": dict(self.errors.counts),
+                "decode_errors": self.errors.snapshot(),
             }
         out.update(sc.as_dict() if sc else {"boxes": [], "rmse_m": None, "mean_nees": None,
                                             "unmatched_boxes": [], "missed_truth": []})

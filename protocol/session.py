@@ -190,7 +190,13 @@ class ErrorCounter:
 
     @property
     def total(self) -> int:
-        return sum(self.counts.values())
+        with self._lock:
+            return sum(self.counts.values())
+
+    def snapshot(self) -> dict[str, int]:
+        """The counts by kind, copied under the lock (callbacks add to them concurrently)."""
+        with self._lock:
+            return dict(self.counts)
 
 
 class MessagePublisher:

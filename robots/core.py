@@ -30,7 +30,7 @@ from .behaviour import STOP, Behaviour, BehaviourParams, Command, State
 from .calibration import CalibrationPrior, calibrated_step
 from .blob import BlobDetector
 from .laser_box import BoxFit, fit_box, ray_cast_box
-from .localisation import box_in_base, box_in_map
+from .localisation import box_in_base, box_in_map, combine_fits, range_bias_covariance
 from .odometry import OdometryParams, ticks_to_distances
 
 
@@ -98,31 +98,6 @@ def config_from_scenario(sc, robot_id: str, seed: int | None = None) -> RobotCon
         label_diameter_m=box.label_diameter_m if box else 0.2,
         behaviour=BehaviourParams(robot_radius_m=r.radius_m),
         seed=sc.seed * 1000 + ids.index(robot_id) if seed is None else seed)
-
-
-def range_bias_covariance(box_in_laser, bias_sigma_m: float) -> np.ndarray:
-    """What an unknown constant range offset (1-sigma ``bias_sigma_m``) adds to a box pose
-    fitted in the laser frame: it shifts every hit, so the box, along the line of sight. It is
-    common to every scan, so it is added after averaging them."""
-    phi = math.atan2(box_in_laser[1], box_in_laser[0])
-    u = np.array([math.cos(phi), math.sin(phi), 0.0])
-    return bias_sigma_m**2 * np.outer(u, u)
-
-
-def combine_fits(fits: list[BoxFit]) -> tuple[np.ndarray, np.ndarray]:
-    """Information-weighted mean of fits of one box from one place (independent range noise)."""
-    ref = fits[0].pose
-    info = np.zeros((3, 3))
-    acc = np.zeros(3)
-    for f in fits:
-        d = F.pose_error(f.pose, ref)
-        W = np.linalg.inv(f.covariance)
-        info += W
-        acc += W @ d
-    P = np.linalg.inv(info)
-    mean = ref + P @ acc
-    mean[2] = F.wrap_angle(mean[2])
-    return mean, F.symmetrize(P)
 
 
 class RobotCore:
@@ -244,7 +219,7 @@ class RobotCore:
         a = msg.angles
         pts = np.column_stack([r * np.cos(a), r * np.sin(a)])
         self._points_base = F.transform_points(msg.mount.as_array(), pts)
-        out = self._measure(msg)
+        out = self._measure(msg) + self._control_without_encoders()
         self._latency.append(time.perf_counter() - t0)
         return out
 
@@ -253,7 +228,7 @@ class RobotCore:
             return []
         self.counters["frames"] += 1
         if self.behaviour.state not in (State.SEARCH, State.CENTRE):
-            return []
+            return self._control_without_encoders()
         t0 = time.perf_counter()
         blobs = self.detector.detect(msg.image, fx=msg.fx, cx=msg.cx)
         # Bearings in the base frame: camera mount heading plus the bearing in the camera.
@@ -268,7 +243,7 @@ class RobotCore:
         self._fx = msg.fx
         self.counters["blobs"] += len(blobs)
         self._latency.append(time.perf_counter() - t0)
-        return []
+        return self._control_without_encoders()
 
     def check_sensors(self, now: float | None = None) -> list[str]:
         """Faults for sensors silent longer than ``sensor_timeout_s`` (sim time)."""
@@ -281,6 +256,15 @@ class RobotCore:
         return faults
 
     # --- control, measurement -----------------------------------------------------------
+
+    def _control_without_encoders(self) -> list[m.Message]:
+        """The control tick normally runs on encoder samples; when they stop but other sensors
+        go on, run it here so the robot stops and its status says why."""
+        seen = self._last_seen["encoders"]
+        if self.now > self.cfg.sensor_timeout_s and (
+                seen is None or self.now - seen > self.cfg.sensor_timeout_s):
+            return self._control()
+        return []
 
     def _control(self) -> list[m.Message]:
         now = self.now
@@ -392,7 +376,7 @@ class RobotCore:
         self._fits.append(fit)
         if len(self._fits) < self.cfg.measure_scans:
             return []
-        rel_laser, P_laser = combine_fits(self._fits)
+        rel_laser, P_laser, face = combine_fits(self._fits)
         P_laser = P_laser + range_bias_covariance(rel_laser, self.cfg.laser_bias_sigma_m)
         fit0 = self._fits[-1]
         self._fits = []
@@ -403,7 +387,7 @@ class RobotCore:
             pose=m.PoseCov.from_arrays(glob, P_glob),
             relative=m.PoseCov.from_arrays(rel, P_rel),
             robot_pose=m.PoseCov.from_arrays(self.pose, self.P),
-            face=fit0.face if fit0.heading_resolved else "",
+            face=face,
             n_faces=fit0.n_faces, n_points=int(fit0.n_points),
             residual_m=float(fit0.residual_m), method=fit0.method)
         beh.measured(self.now, (float(glob[0]), float(glob[1])), ok=True)

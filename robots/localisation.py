@@ -17,9 +17,11 @@ Nothing here imports zenoh.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from protocol.frames import compose_with_cov
+from protocol.frames import compose_with_cov, pose_error, symmetrize, wrap_angle
 
 ZERO = np.zeros((3, 3))
 
@@ -50,3 +52,37 @@ def box_in_map(robot, P_robot, mount, box_in_laser, P_box,
     _check("robot", robot, P_robot)
     base, P_base = box_in_base(mount, box_in_laser, P_box, P_mount)
     return compose_with_cov(robot, P_robot, base, P_base)
+
+
+def range_bias_covariance(box_in_laser, bias_sigma_m: float) -> np.ndarray:
+    """What an unknown constant range offset (1-sigma ``bias_sigma_m``) adds to a box pose
+    fitted in the laser frame: it shifts every hit, so the box, along the line of sight. It is
+    common to every scan, so it is added after averaging them."""
+    phi = math.atan2(box_in_laser[1], box_in_laser[0])
+    u = np.array([math.cos(phi), math.sin(phi), 0.0])
+    return bias_sigma_m**2 * np.outer(u, u)
+
+
+def combine_fits(fits) -> tuple[np.ndarray, np.ndarray, str]:
+    """Information-weighted mean of fits (robots.laser_box.BoxFit) of one box from one place
+    (independent range noise): ``(pose, covariance, face)``.
+
+    A fit whose heading is known only modulo pi (no face colour) is first put on the branch
+    nearest the reference, a fit with a resolved heading if there is one; ``face`` is that fit's
+    colour, '' if no fit resolved the heading."""
+    resolved = [f for f in fits if f.heading_resolved]
+    ref_fit = resolved[0] if resolved else fits[0]
+    ref = np.asarray(ref_fit.pose, float)
+    info = np.zeros((3, 3))
+    acc = np.zeros(3)
+    for f in fits:
+        d = pose_error(f.pose, ref)
+        if not f.heading_resolved and abs(d[2]) > math.pi / 2:
+            d[2] = wrap_angle(d[2] + math.pi)  # the same rectangle, turned half a turn
+        W = np.linalg.inv(f.covariance)
+        info += W
+        acc += W @ d
+    P = np.linalg.inv(info)
+    mean = ref + P @ acc
+    mean[2] = wrap_angle(mean[2])
+    return mean, symmetrize(P), ref_fit.face if resolved else ""

@@ -112,9 +112,10 @@ class RobotNode:
                 if self.core is not None:
                     self.core.decode_errors = self.errors.total
                 self._handle(kind, msg)
-            except Exception:  # a bug must not end the robot; it is counted and logged
-                self.errors.add("worker", RuntimeError(kind))
-                log.exception("processing %s failed", kind)
+            except Exception as e:  # a bug must not end the robot; it is counted and logged
+                self.errors.add("worker", e)
+                if self.errors.counts["worker"] == 1:  # the first with its traceback
+                    log.exception("processing %s failed", kind)
 
     def _silent_status(self) -> None:
         fault = ("no sensor data from the world",)

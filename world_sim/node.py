@@ -205,7 +205,7 @@ class WorldNode:
         log.info("sim t=%.2f s, factor %.2f, scans %d, frames %d (skipped %d), commands %d, "
                  "rejected %s", self.world.time, self.measured_factor(), self.stats["scans"],
                  self.stats["frames"], self.stats["frames_skipped"], self.stats["commands"],
-                 dict(self.errors.counts) or 0)
+                 self.errors.snapshot() or 0)
 
     def close(self) -> None:
         try:

@@ -249,3 +249,16 @@ def test_config_errors_name_the_field():
         TrackConfig(confirm_hits=0)
     with pytest.raises(ValueError, match="remove_after_s"):
         TrackConfig(stale_after_s=10.0, remove_after_s=5.0)
+
+
+def test_the_world_clock_ages_tracks_nobody_observes():
+    c = make(TrackConfig(confirm_hits=3, stale_after_s=30.0, remove_after_s=100.0))
+    for k in range(3):
+        feed(c, "r1", float(k), m(1, 1, 0, stamp=float(k)))
+    [tid] = list(c.tracks)
+    assert c.tracks[tid].state == "confirmed"
+    assert not c.clock(20.0)  # not stale yet
+    ch = c.clock(40.0)
+    assert c.tracks[tid].state == "stale" and tid in ch.updated
+    ch = c.clock(200.0)
+    assert tid not in c.tracks and tid in ch.removed and ch.ids_changed

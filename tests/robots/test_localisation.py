@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from robots.localisation import box_in_base, box_in_map
+from robots.laser_box import BoxFit
+from robots.localisation import box_in_base, box_in_map, combine_fits, range_bias_covariance
 
 Z = np.zeros((3, 3))
 
@@ -60,3 +61,34 @@ def test_bad_input_names_the_argument():
         box_in_base([0, 0, 0], [1, 0, 0], -np.eye(3))
     with pytest.raises(ValueError, match="not symmetric"):
         box_in_base([0, 0, 0], [1, 0, 0], np.array([[1, 2, 0], [0, 1, 0], [0, 0, 1.0]]))
+
+
+def test_combine_fits_is_the_information_weighted_mean():
+    P1, P2 = np.diag([1e-4, 4e-4, 1e-4]), np.diag([4e-4, 1e-4, 1e-4])
+    f = [BoxFit(np.array([1.0, 0.0, math.pi - 0.01]), P1, 20, 2, 0.01, "rect-ml"),
+         BoxFit(np.array([1.1, 0.1, -math.pi + 0.01]), P2, 20, 2, 0.01, "rect-ml")]
+    mean, P, face = combine_fits(f)
+    np.testing.assert_allclose(mean[:2], [1.02, 0.08], atol=1e-9)
+    assert abs(abs(mean[2]) - math.pi) < 1e-9  # averaged across the +-pi cut
+    np.testing.assert_allclose(P, np.diag([0.8e-4, 0.8e-4, 0.5e-4]), atol=1e-12)
+
+
+def test_range_bias_uncertainty_lies_along_the_line_of_sight():
+    P = range_bias_covariance([3.0, 3.0, 0.4], 0.02)
+    w, V = np.linalg.eigh(P)
+    np.testing.assert_allclose(w, [0.0, 0.0, 0.02**2], atol=1e-15)
+    np.testing.assert_allclose(np.abs(V[:, 2]), [math.sqrt(0.5), math.sqrt(0.5), 0.0], atol=1e-12)
+
+
+def test_combine_fits_puts_unresolved_headings_on_one_branch():
+    P = np.diag([1e-4, 1e-4, 1e-4])
+    a, b = math.pi / 2 - 0.01, -math.pi / 2 + 0.01  # the same box, folded differently
+    fits = [BoxFit(np.array([2.0, 0.0, a]), P, 20, 2, 0.01, "rect-ml"),
+            BoxFit(np.array([2.0, 0.0, b]), P, 20, 2, 0.01, "rect-ml"),
+            BoxFit(np.array([2.0, 0.0, a]), P, 20, 2, 0.01, "rect-ml")]
+    mean, _, face = combine_fits(fits)
+    assert abs(abs(mean[2]) - math.pi / 2) < 0.02 and face == ""
+    resolved = BoxFit(np.array([2.0, 0.0, b]), P, 20, 2, 0.01, "rect-ml", face="red",
+                      heading_resolved=True)
+    mean, _, face = combine_fits(fits + [resolved])
+    assert abs(mean[2] - b) < 0.02 and face == "red"

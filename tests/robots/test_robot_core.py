@@ -10,8 +10,7 @@ import pytest
 from protocol import messages as m
 from robots.behaviour import State
 from robots.blob import BlobDetector
-from robots.core import RobotConfig, RobotCore, combine_fits
-from robots.laser_box import BoxFit
+from robots.core import RobotConfig, RobotCore
 from robots.odometry import OdometryParams
 
 TPR, R, D = 1024, 0.05, 0.3
@@ -157,26 +156,23 @@ def test_wheel_commands_respect_the_speed_limit(detector):
     assert cmd.right_m_s > cmd.left_m_s  # still turning left
 
 
-def test_combine_fits_is_the_information_weighted_mean():
-    P1, P2 = np.diag([1e-4, 4e-4, 1e-4]), np.diag([4e-4, 1e-4, 1e-4])
-    f = [BoxFit(np.array([1.0, 0.0, math.pi - 0.01]), P1, 20, 2, 0.01, "rect-ml"),
-         BoxFit(np.array([1.1, 0.1, -math.pi + 0.01]), P2, 20, 2, 0.01, "rect-ml")]
-    mean, P = combine_fits(f)
-    np.testing.assert_allclose(mean[:2], [1.02, 0.08], atol=1e-9)
-    assert abs(abs(mean[2]) - math.pi) < 1e-9  # averaged across the +-pi cut
-    np.testing.assert_allclose(P, np.diag([0.8e-4, 0.8e-4, 0.5e-4]), atol=1e-12)
-
-
 def test_bad_config_is_refused():
     with pytest.raises(ValueError, match="start_pose"):
         RobotConfig(robot_id="r1", start_pose=(0.0, float("nan"), 0.0),
                     odometry=OdometryParams(wheel_separation_m=0.3))
 
 
-def test_range_bias_uncertainty_lies_along_the_line_of_sight():
-    from robots.core import range_bias_covariance
 
-    P = range_bias_covariance([3.0, 3.0, 0.4], 0.02)
-    w, V = np.linalg.eigh(P)
-    np.testing.assert_allclose(w, [0.0, 0.0, 0.02**2], atol=1e-15)
-    np.testing.assert_allclose(np.abs(V[:, 2]), [math.sqrt(0.5), math.sqrt(0.5), 0.0], atol=1e-12)
+def test_silent_encoders_stop_the_robot_and_show_in_status(detector):
+    c = core(detector, sensor_timeout_s=0.5)
+    for k in range(1, 60):
+        feed_sensors(c, 0.02 * k, k)
+    outs = []
+    for k in range(60, 200, 5):  # scans and frames go on; no more encoder samples
+        t = 0.02 * k
+        outs += c.on_scan(scan(t, k // 5)) + c.on_camera(frame(t, k // 5))
+    assert c.behaviour.state is State.STOPPED
+    cmds = [o for o in outs if isinstance(o, m.WheelCommand)]
+    assert cmds and (cmds[-1].left_m_s, cmds[-1].right_m_s) == (0.0, 0.0)
+    status = [o for o in outs if isinstance(o, m.RobotStatus)][-1]
+    assert not status.sensors_ok and any("encoders" in f for f in status.faults)
