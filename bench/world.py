@@ -197,6 +197,7 @@ def e2e_factor(n: int, sim_s: float) -> tuple[float, float]:
     fraction of the expected camera frames that arrived."""
     import zenoh
 
+    from fleet.launch import die_with_parent
     from protocol import keys
     from protocol.session import make_config
 
@@ -211,7 +212,8 @@ def e2e_factor(n: int, sim_s: float) -> tuple[float, float]:
         env = {**os.environ, "BOXPUSH_LOG": "WARNING"}
         cmd = [sys.executable, "-m", "fleet.cli"]
         router = subprocess.Popen([*cmd, "router", "--listen", ep], env=env,
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                  preexec_fn=die_with_parent)
         world = None
         try:
             time.sleep(1.0)
@@ -232,7 +234,7 @@ def e2e_factor(n: int, sim_s: float) -> tuple[float, float]:
                 world = subprocess.Popen([*cmd, "world", "--scenario", str(path), "--connect", ep,
                                           "--realtime-factor", "0", "--duration", str(sim_s)],
                                          env=env, stdout=subprocess.DEVNULL,
-                                         stderr=subprocess.DEVNULL)
+                                         stderr=subprocess.DEVNULL, preexec_fn=die_with_parent)
                 world.wait(600)
                 for sub in subs:
                     sub.undeclare()
@@ -243,7 +245,11 @@ def e2e_factor(n: int, sim_s: float) -> tuple[float, float]:
             for p in (world, router):
                 if p is not None and p.poll() is None:
                     p.terminate()
-                    p.wait(10)
+                    try:
+                        p.wait(10)
+                    except subprocess.TimeoutExpired:
+                        p.kill()
+                        p.wait()
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

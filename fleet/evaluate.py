@@ -1,10 +1,10 @@
 """Compare a fused box map with the ground truth (evaluation only; robots never see the truth).
 
 Each fused box is matched to the nearest true box (one to one, by position, within
-``max_match_m``); its error is ``estimate - truth`` with the heading wrapped. A box is symmetric
-by pi only when no face colour was seen, so the heading error is taken as is: the map claims a
-full heading. NEES is ``e^T P^-1 e`` over (x, y, theta): consistent estimates average 3 (the
-chi-square(3) mean).
+``max_match_m``); its error is ``estimate - truth`` with the heading wrapped. A box whose
+heading the map does not know (``FusedBox.heading_known`` false: no face colour fixed it) is
+symmetric by pi, so its heading error is taken on the nearer branch. NEES is ``e^T P^-1 e``
+over (x, y, theta): consistent estimates average 3 (the chi-square(3) mean).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from protocol import messages as m
-from protocol.frames import mahalanobis2, pose_error
+from protocol.frames import mahalanobis2, pose_error, wrap_angle
 
 
 
@@ -95,6 +95,8 @@ def score_map(boxes: tuple[m.FusedBox, ...] | list[m.FusedBox], truth: m.Truth,
             continue
         b, t = est[r], tru[c]
         e = pose_error(b.pose.as_array(), t.pose.as_array())
+        if not b.heading_known and abs(e[2]) > math.pi / 2:
+            e[2] = wrap_angle(e[2] + math.pi)  # the map says the heading is ambiguous by pi
         matched.append(BoxError(
             box_id=b.box_id, truth_id=t.box_id, state=b.state, error_m=float(math.hypot(e[0], e[1])),
             heading_error_rad=float(e[2]), nees=mahalanobis2(e, b.pose.covariance),

@@ -58,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """Runs in the child before exec: SIGTERM it when the fleet process dies."""
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
@@ -90,7 +90,7 @@ class Children:
         with open(path, "ab") as out:
             proc = subprocess.Popen(
                 [sys.executable, "-m", "fleet.cli", *args], stdout=out, stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent,
+                stdin=subprocess.DEVNULL, preexec_fn=die_with_parent,
                 # Own process group: a Ctrl-C at the terminal reaches only the fleet, which
                 # takes its report first and then ends the children itself.
                 start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
@@ -138,6 +138,10 @@ def run(args: argparse.Namespace) -> int:
         except (OSError, ValueError) as e:
             raise SetupError(f"scenario {args.scenario}: {e}") from None
         robot_ids = [r.robot_id for r in scenario.robots]
+    if args.png:
+        folder = Path(args.png).resolve().parent
+        if not folder.is_dir() or not os.access(folder, os.W_OK):
+            raise SetupError(f"--png {args.png}: cannot write into {folder}")
     if args.robots is not None and not args.attach:
         if not 0 <= args.robots <= len(robot_ids):
             raise SetupError(f"--robots {args.robots}: the scenario has {len(robot_ids)} robots")

@@ -18,6 +18,7 @@ import zenoh
 
 from protocol import codec, keys
 from protocol import messages as m
+from protocol.errors import SetupError
 from protocol.session import Shutdown, add_zenoh_arguments, config_from_args, open_session
 
 from .format import pose_cells, summary, to_jsonable
@@ -80,7 +81,10 @@ def run(args: argparse.Namespace) -> int:
                 stop.set()
 
     with open_session(config_from_args(args)) as session:
-        sub = session.declare_subscriber(expr, on_sample)
+        try:
+            sub = session.declare_subscriber(expr, on_sample)
+        except zenoh.ZError as e:
+            raise SetupError(f"cannot subscribe to {expr!r}: {e}") from None
         stop.wait()
         sub.undeclare()
     if closed[0]:

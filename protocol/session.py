@@ -51,6 +51,16 @@ def _split(values: list[str] | None) -> list[str]:
     return out
 
 
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not v >= 0:
+        raise argparse.ArgumentTypeError(f"expected seconds >= 0, got {text!r}")
+    return v
+
+
 def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "client") -> None:
     """Add the Zenoh and fleet options every role shares."""
     g = parser.add_argument_group("zenoh")
@@ -63,8 +73,8 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "cl
                    help=f"zenoh session mode (default {default_mode})")
     g.add_argument("--config", metavar="FILE",
                    help="zenoh JSON5 config file (env ZENOH_CONFIG); flags override it")
-    g.add_argument("--connect-timeout", type=float, metavar="S",
-                   default=float(os.environ.get("BOXPUSH_CONNECT_TIMEOUT", "30")),
+    g.add_argument("--connect-timeout", type=_seconds, metavar="S",
+                   default=os.environ.get("BOXPUSH_CONNECT_TIMEOUT", "30"),
                    help="seconds a client waits for its router at start (default 30)")
     parser.add_argument("--fleet", default=os.environ.get("BOXPUSH_FLEET", DEFAULT_FLEET),
                         type=lambda s: check_name(s, "fleet name"),

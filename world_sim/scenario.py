@@ -277,7 +277,11 @@ def _spec(cls, reader: _Reader, ints: tuple[str, ...] = (), **fixed):
     try:
         return cls(**kw)
     except ValueError as e:
-        field = next((f.name for f in fields(cls) if f.name in str(e)), "")
+        text = str(e)
+        hits = sorted((text.find(f.name), f.name) for f in fields(cls) if f.name in text)
+        field = hits[0][1] if hits else ""  # the field the message names first
+        if field.endswith("_rad") and reader.has(field[:-4] + "_deg"):
+            field = field[:-4] + "_deg"  # as the file spelled it
         raise reader.err(field, str(e)) if field else ScenarioError(reader.path, str(e),
                                                                    reader.source) from None
 
