@@ -15,7 +15,7 @@ ROOT = "boxpush"
 DEFAULT_FLEET = "default"
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_-]{0,63}$")
 
-ROLES = ("router", "world", "robot", "coordinator", "fleet", "watch")
+ROLES = ("router", "world", "robot", "coordinator")
 WORLD_ROBOT_TOPICS = ("encoders", "scan", "camera")
 ROBOT_TOPICS = ("cmd", "pose", "boxes", "status")
 

@@ -6,7 +6,7 @@ tests call it directly.
 Rates: each robot's encoders, laser and camera run at their spec's ``rate_hz``; a sample is taken
 at the first physics step at or after its due time and stamped with that step's sim time (so at
 100 Hz physics a 32 Hz laser has up to one step of jitter, and the mean rate is exact). Robot
-``i`` of ``N`` starts its laser and camera ``i / N`` of a period late, which spreads the render
+``i`` of ``N`` (from 0) starts its laser and camera ``(i + 1) / N`` of a period late, which spreads the render
 load over the steps. Sequence numbers count per robot and topic from 0, plus one counter each for
 clock and truth.
 
