@@ -46,10 +46,14 @@ def test_map_answers_with_the_fused_box(procs, router, tmp_path):
             for r, p in pubs.items():
                 p.put(observation(r, i, 3.0 + 0.001 * i))
             time.sleep(0.1)
-        time.sleep(1.0)
-    res = boxpush("map", "--json", "--connect", router)
-    assert res.returncode == 0, res.stderr
-    bm = json.loads(res.stdout)
+    deadline = time.monotonic() + 30
+    while True:  # until the coordinator has fused all six
+        res = boxpush("map", "--json", "--connect", router)
+        assert res.returncode == 0, res.stderr
+        bm = json.loads(res.stdout)
+        if (bm["boxes"] and bm["boxes"][0]["n_observations"] >= 6) or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
     assert bm["schema"] == "boxpush.BoxMap"
     [box] = bm["boxes"]
     assert box["state"] == "confirmed" and set(box["robots"]) == {"r1", "r2"}

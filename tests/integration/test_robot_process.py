@@ -122,7 +122,10 @@ def test_bad_payloads_on_robot_sensor_keys_are_counted_not_fatal(procs, router):
         sub = subscribe(session, keys.status("default", "r1"), m.RobotStatus,
                         lambda msg, _k: status.append(msg), ErrorCounter(
                             __import__("logging").getLogger("test")))
-        time.sleep(1.0)
+        deadline = time.monotonic() + 20
+        while not status and time.monotonic() < deadline:  # a status: the robot is subscribed
+            time.sleep(0.05)
+        assert status, procs.log("robot")
         for k in ("encoders", "scan", "camera"):
             for payload in (b"\x00garbage", b"", np.arange(10).tobytes()):
                 session.put(keys.world_robot("default", "r1", k), payload)
