@@ -12,11 +12,11 @@ import cv2
 import numpy as np
 
 from protocol import messages as m
+from world_sim.scene import LABEL_COLOURS_BGR
 
 PX_PER_M = 60
 MARGIN_PX = 30
-BGR = {"red": (40, 40, 220), "green": (40, 170, 40), "blue": (220, 60, 40),
-       "yellow": (20, 200, 220), "cyan": (200, 200, 20), "magenta": (200, 40, 200)}
+BGR = LABEL_COLOURS_BGR  # the colours the world paints the labels with
 PATH_COLOURS = [(200, 90, 0), (0, 140, 255), (160, 0, 160), (0, 160, 110), (90, 90, 200),
                 (150, 120, 0), (0, 90, 160), (120, 0, 60)]
 

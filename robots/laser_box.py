@@ -436,6 +436,7 @@ def _choose_seed(seeds, face_index, bearing, depth, half):
 
 
 def _wrap(a: float) -> float:
+    """Scalar protocol.frames.wrap_angle, for the fit's inner loop (no numpy round trip)."""
     return math.pi - (math.pi - a) % (2.0 * math.pi)
 
 
