@@ -17,7 +17,7 @@ import numpy as np
 from protocol import messages as m
 from protocol.frames import mahalanobis2, pose_error
 from robots.blob import BlobDetector
-from robots.core import RobotCore, config_from_scenario
+from robots.core import RobotCore, box_model, config_from_scenario, label_colours
 from world_sim.sampler import Sampler
 from world_sim.world import World
 
@@ -112,7 +112,8 @@ def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetect
     coordinator's core fuses the observations as they come (``InProcessRun.map``)."""
     world = World(scenario)
     sampler = Sampler(world)
-    detector = detector or BlobDetector.default()
+    if detector is None:
+        detector = BlobDetector.calibrated(label_colours(box_model(scenario)[3]))
     ids = list(robot_ids) if robot_ids is not None else [r.robot_id for r in scenario.robots]
     cores = {rid: RobotCore(config_from_scenario(scenario, rid), detector) for rid in ids}
     coord = default_coordinator() if coordinator else None

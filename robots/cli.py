@@ -18,7 +18,7 @@ from protocol.errors import SetupError
 from protocol.session import (Shutdown, add_zenoh_arguments, config_from_args, open_session,
                               setup_logging)
 
-from .core import RobotConfig, RobotCore, config_from_scenario
+from .core import RobotConfig, RobotCore, config_from_scenario, label_colours
 from .odometry import OdometryParams
 
 log = logging.getLogger("boxpush.robot")
@@ -46,7 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def core_config_factory(args: argparse.Namespace):
-    """A function that builds the RobotConfig once the first encoder message is in."""
+    """``(faces, make)``: the box face colours, and a function that builds the RobotConfig once
+    the first encoder message is in."""
     if args.scenario:
         from world_sim.scenario import ScenarioError, load
 
@@ -57,8 +58,11 @@ def core_config_factory(args: argparse.Namespace):
         if args.id not in {r.robot_id for r in sc.robots}:
             raise SetupError(f"robot {args.id!r} is not in {args.scenario} "
                              f"(robots: {', '.join(r.robot_id for r in sc.robots)})")
-        cfg = config_from_scenario(sc, args.id, args.seed)
-        return lambda _first: cfg
+        try:
+            cfg = config_from_scenario(sc, args.id, args.seed)
+        except ValueError as e:
+            raise SetupError(f"scenario {args.scenario}: {e}") from None
+        return cfg.faces, lambda _first: cfg
     if args.start is None:
         raise SetupError("give --scenario FILE or --start x,y,theta")
 
@@ -67,7 +71,7 @@ def core_config_factory(args: argparse.Namespace):
                            odometry=OdometryParams(wheel_separation_m=first.wheel_separation_m,
                                                    k_left_m=1e-5, k_right_m=1e-5),
                            seed=args.seed or 0)
-    return make_from_start
+    return m.DEFAULT_FACE_COLOURS, make_from_start
 
 
 def run(args: argparse.Namespace) -> int:
@@ -75,8 +79,8 @@ def run(args: argparse.Namespace) -> int:
     from .node import RobotNode
 
     setup_logging()
-    make_config = core_config_factory(args)
-    detector = BlobDetector.default()
+    faces, make_config = core_config_factory(args)
+    detector = BlobDetector.calibrated(label_colours(faces))
     stop = Shutdown().install()
     with open_session(config_from_args(args)) as session:
         node = RobotNode(session, args.fleet, args.id,

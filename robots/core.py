@@ -76,13 +76,47 @@ class RobotConfig:
             raise ValueError("measure_scans must be >= 1 and min_points >= 3")
 
 
+NO_LABEL = ("", "none")
+
+
+def box_model(sc) -> tuple[float, float, float, tuple[str, ...]]:
+    """The one box a robot expects: ``(length_m, width_m, label_diameter_m, faces)``.
+
+    The robot cannot tell boxes apart before it measures them, so every box of the scenario must
+    share the size and label size, and a colour must always mark the same face (a face may have
+    no label, 'none'). ``faces`` merges the layouts. Raises ValueError naming the first box that
+    breaks this."""
+    if not sc.boxes:
+        return 1.0, 0.5, 0.2, m.DEFAULT_FACE_COLOURS
+    first = sc.boxes[0]
+    faces = ["none"] * 4
+    for b in sc.boxes:
+        if (b.length_m, b.width_m, b.label_diameter_m) != (first.length_m, first.width_m,
+                                                           first.label_diameter_m):
+            raise ValueError(f"box {b.box_id}: robots assume one box size and label size "
+                             f"(those of {first.box_id})")
+        for k, colour in enumerate(b.faces):
+            if colour in NO_LABEL:
+                continue
+            if faces[k] not in NO_LABEL and faces[k] != colour or (
+                    colour in faces and faces.index(colour) != k):
+                raise ValueError(f"box {b.box_id}: colour {colour!r} on face {k} breaks the "
+                                 f"face layout {tuple(faces)} the robots rely on")
+            faces[k] = colour
+    return first.length_m, first.width_m, first.label_diameter_m, tuple(faces)
+
+
+def label_colours(faces) -> tuple[str, ...]:
+    return tuple(c for c in faces if c not in NO_LABEL)
+
+
 def config_from_scenario(sc, robot_id: str, seed: int | None = None) -> RobotConfig:
     """What robot ``robot_id`` of scenario ``sc`` (world_sim.scenario.Scenario) knows of itself:
     start pose, nominal wheels and slip noise, limits, footprint, laser noise, box size and face
     colours. Never the truth, nor the systematic wheel errors the world simulates."""
     ids = [r.robot_id for r in sc.robots]
     r = sc.robots[ids.index(robot_id)]
-    box = sc.boxes[0] if sc.boxes else None
+    length, width, label, faces = box_model(sc)
     return RobotConfig(
         robot_id=robot_id, start_pose=tuple(r.start_pose),
         odometry=OdometryParams(wheel_separation_m=r.encoders.wheel_separation_m,
@@ -90,12 +124,10 @@ def config_from_scenario(sc, robot_id: str, seed: int | None = None) -> RobotCon
                                 k_right_m=r.encoders.slip_var_m2_per_m),
         calibration=CalibrationPrior(r.encoders.radius_sigma, r.encoders.separation_sigma),
         max_wheel_speed_m_s=r.max_wheel_speed_m_s,
-        box_length_m=box.length_m if box else 1.0,
-        box_width_m=box.width_m if box else 0.5,
-        faces=tuple(box.faces) if box else m.DEFAULT_FACE_COLOURS,
+        box_length_m=length, box_width_m=width, faces=faces,
         laser_sigma_m=max(r.laser.sigma_m, 1e-3),
         laser_bias_sigma_m=r.laser.bias_sigma_m,
-        label_diameter_m=box.label_diameter_m if box else 0.2,
+        label_diameter_m=label,
         behaviour=BehaviourParams(robot_radius_m=r.radius_m),
         seed=sc.seed * 1000 + ids.index(robot_id) if seed is None else seed)
 

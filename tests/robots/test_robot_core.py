@@ -176,3 +176,20 @@ def test_silent_encoders_stop_the_robot_and_show_in_status(detector):
     assert cmds and (cmds[-1].left_m_s, cmds[-1].right_m_s) == (0.0, 0.0)
     status = [o for o in outs if isinstance(o, m.RobotStatus)][-1]
     assert not status.sensors_ok and any("encoders" in f for f in status.faults)
+
+
+def test_box_model_merges_layouts_and_refuses_what_robots_cannot_tell_apart():
+    import dataclasses
+
+    from robots.core import box_model, label_colours
+    from world_sim.scenario import DENSE_SCENARIO, load
+
+    sc = load(DENSE_SCENARIO)  # one box has labels on its end faces only
+    assert box_model(sc) == (1.0, 0.5, 0.2, ("red", "green", "blue", "yellow"))
+    assert label_colours(("red", "none", "blue", "")) == ("red", "blue")
+    swapped = dataclasses.replace(sc.boxes[1], faces=("green", "red", "blue", "yellow"))
+    with pytest.raises(ValueError, match="face layout"):
+        box_model(dataclasses.replace(sc, boxes=(sc.boxes[0], swapped)))
+    bigger = dataclasses.replace(sc.boxes[1], length_m=1.2)
+    with pytest.raises(ValueError, match="one box size"):
+        box_model(dataclasses.replace(sc, boxes=(sc.boxes[0], bigger)))
