@@ -30,7 +30,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from protocol.frames import pose_error, relative
-from robots.laser_box import crlb, fit_box, paper_two_point
+from robots.laser_box import crlb, fit_box, nearest_face, paper_two_point
 from world_sim.scene import Box, Scene
 from world_sim.sensors.laser import LaserSpec, simulate_scan
 
@@ -58,16 +58,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def camera_face(rel) -> tuple[str, float]:
-    """The colour and bearing of the visible face whose centre is nearest (what the camera
-    centres on), for a box at ``rel`` in the laser frame."""
-    best = None
-    for k, colour in enumerate(COLOURS):
-        a = rel[2] + k * math.pi / 2
-        d = 0.5 if k % 2 == 0 else 0.25
-        p = rel[:2] + d * np.array([math.cos(a), math.sin(a)])
-        if best is None or np.hypot(*p) < best[0]:
-            best = (np.hypot(*p), colour, math.atan2(p[1], p[0]))
-    return best[1], best[2]
+    """The colour and bearing of the face the camera centres on, for a box at ``rel`` in the
+    laser frame."""
+    return nearest_face(rel, faces=COLOURS)
 
 
 def run_row(range_m: float, yaw_deg: float, sigma: float, trials: int, rng) -> dict:

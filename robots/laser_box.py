@@ -804,3 +804,18 @@ def paper_two_point(ranges, angles, window_rad=None, *, length_m: float = 1.0,
     P = (J * sig**2) @ J.T + 1e-12 * np.eye(3)
     return BoxFit(pose=pose, covariance=0.5 * (P + P.T), n_points=2, n_faces=len(lines),
                   residual_m=0.0, method="paper")
+
+
+def nearest_face(box_in_laser, length_m: float = 1.0, width_m: float = 0.5,
+                 faces=DEFAULT_FACE_COLOURS) -> tuple[str, float]:
+    """``(colour, bearing)`` of the face whose centre is nearest the laser origin: the label a
+    camera at the laser would centre on, and its bearing in the laser frame."""
+    depth, _ = _face_dims(length_m, width_m)
+    best = None
+    for k, colour in enumerate(faces):
+        a = box_in_laser[2] + k * HALF_PI
+        p = np.asarray(box_in_laser[:2], float) + depth[k] * np.array([math.cos(a), math.sin(a)])
+        d = float(np.hypot(*p))
+        if best is None or d < best[0]:
+            best = (d, colour, math.atan2(p[1], p[0]))
+    return best[1], best[2]

@@ -14,6 +14,7 @@ from robots.laser_box import (
     crlb,
     fisher_information,
     fit_box,
+    nearest_face,
     paper_two_point,
     ray_cast_box,
     segment_scan,
@@ -48,15 +49,7 @@ def window(box_pose, laser=LASER, half=0.35):
 def face_colour(box_pose, laser=LASER):
     """``(colour, bearing)`` of the visible face whose centre is nearest the laser: the label the
     camera would centre on, and its bearing in the laser frame."""
-    rel = relative(laser, box_pose)
-    best = None
-    for k, c in enumerate(("red", "green", "blue", "yellow")):
-        a = rel[2] + k * math.pi / 2
-        d = 0.5 if k % 2 == 0 else 0.25
-        p = rel[:2] + d * np.array([math.cos(a), math.sin(a)])
-        if best is None or np.hypot(*p) < best[0]:
-            best = (np.hypot(*p), c, math.atan2(p[1], p[0]))
-    return best[1], best[2]
+    return nearest_face(relative(laser, box_pose))
 
 
 def fit_seen(r, box, colour=True, **kw):
@@ -231,3 +224,11 @@ def test_fisher_information_and_segmentation():
     px = np.r_[np.linspace(0, 1, 20), np.ones(10)]
     py = np.r_[np.zeros(20), np.linspace(0.05, 0.5, 10)]
     assert split_lines(px, py, 0.02) == [(0, 20), (20, 30)]
+
+
+def test_nearest_face_closed_form():
+    # Box 3 m ahead, turned so its -x (blue) face looks back at the laser.
+    colour, bearing = nearest_face(np.array([3.0, 0.0, 0.0]))
+    assert colour == "blue" and abs(bearing) < 1e-12
+    colour, bearing = nearest_face(np.array([0.0, 2.0, 0.0]))  # to the left: its -y face
+    assert colour == "yellow" and bearing == pytest.approx(math.pi / 2)
