@@ -7,6 +7,9 @@ Keys (``<f>`` is the fleet):
 * subscribes ``boxpush/<f>/robots/*/boxes`` (BoxObservations); a payload that does not decode,
   whose ``robot_id`` is not the key's robot, or whose ``frame_id`` is not ``map`` is counted and
   logged, never fatal;
+* subscribes ``boxpush/<f>/robots/*/ack`` (SensorAck): batches go to the core in stamp order
+  once every acking robot has passed their stamp (ordering.py), so the map does not depend on
+  delivery order; the clock ages tracks only up to that watermark;
 * publishes each fused box as FusedBox on ``boxpush/<f>/map/boxes/<box>`` when it changes, and a
   delete on that key when the box is removed or merged;
 * publishes the whole BoxMap on ``boxpush/<f>/map`` on change, at most once per
@@ -49,6 +52,7 @@ from protocol.session import (
 from .association import CHI2_3_999, AssociationConfig, GatedAssociator
 from .core import Changes, Coordinator, fused_box
 from .fusion import FusionConfig, SplitCIFuser
+from .ordering import ObservationOrder
 from .store import State, StateError, StateStore
 from .tracks import IdAllocator, TrackConfig, TrackManager
 
@@ -66,6 +70,9 @@ class CoordinatorNode:
         self.session, self.fleet, self.ident = session, fleet, ident
         self.core, self.store = core, store
         self.map_interval_s, self.save_interval_s = map_interval_s, save_interval_s
+        self.order = ObservationOrder()
+        self._clock: float | None = None  # the newest world clock heard
+        self._aged_to: float | None = None  # the last stamp the core was aged to
         self.errors = ErrorCounter(log)
         self._q: queue.Queue = queue.Queue(QUEUE_SIZE)
         self._lock = threading.Lock()
@@ -82,10 +89,12 @@ class CoordinatorNode:
 
     # --- Zenoh callbacks (short: enqueue, or read the snapshot) ---------------------------
 
-    def _on_boxes(self, m: msgs.BoxObservations, key: str) -> None:
+    def _on_robot(self, m: msgs.BoxObservations | msgs.SensorAck, key: str) -> None:
         rid = keys.parse(key).ident
         if m.robot_id != rid:
             self.errors.add("robot_id", ValueError(f"robot_id {m.robot_id!r} on key {key}"))
+        elif isinstance(m, msgs.SensorAck):
+            self._enqueue(("ack", rid, m.seq, m.stamp))
         elif m.frame_id != "map":
             self.errors.add("frame_id", ValueError(f"frame_id {m.frame_id!r} is not 'map'"))
         else:
@@ -140,8 +149,11 @@ class CoordinatorNode:
             for t in self.core.tracks.values():
                 self._boxes[t.track_id] = fused_box(t, self.ident, 0)
         self._map_pub = MessagePublisher(s, keys.map_(f), msgs.BoxMap)
-        self._decl.append(subscribe(s, keys.all_robots(f, "boxes"), msgs.BoxObservations,
-                                    self._on_boxes, self.errors, handler_error_log=log))
+        # Observations and acks through one subscriber, which keeps each robot's order: an
+        # ack then always comes after the observations it covers (ordering.py).
+        self._decl.append(subscribe(s, keys.all_robots_all(f),
+                                    {"boxes": msgs.BoxObservations, "ack": msgs.SensorAck},
+                                    self._on_robot, self.errors, handler_error_log=log))
         self._decl.append(s.liveliness().declare_subscriber(
             keys.all_alive(f, "robot"), self._on_alive, history=True))
         self._decl.append(subscribe(s, keys.clock(f), msgs.Clock,
@@ -164,19 +176,25 @@ class CoordinatorNode:
     def step(self, timeout_s: float) -> None:
         """Handle what is queued (waiting up to ``timeout_s``), then save and publish."""
         ch, alive_changed = Changes(), False
+        now = time.monotonic()
         for item in self._drain(timeout_s):
-            try:
-                if item[0] == "boxes":
-                    ch.add(self.core.process_batch(item[1]))
-                    self.n_batches += 1
-                elif item[0] == "clock":
-                    ch.add(self.core.clock(item[1]))
-                else:
-                    alive_changed |= self._robot_seen(item[1], item[2])
-            except Exception as e:  # one bad batch must not end the map; counted and logged
-                self.errors.add("worker", e)
-                if self.errors.counts["worker"] == 1:
-                    log.exception("processing %s failed", item[0])
+            if item[0] == "boxes":
+                self.order.push(item[1])
+            elif item[0] == "ack":
+                self.order.ack(item[1], item[2], item[3], now)
+            elif item[0] == "clock":
+                self._clock = item[1]
+            else:
+                self.order.alive(item[1], item[2])
+                alive_changed |= self._robot_seen(item[1], item[2])
+        for batch in self.order.release(now):
+            self._guarded("boxes", lambda: ch.add(self.core.process_batch(batch)))
+            self.n_batches += 1
+        if self._clock is not None:
+            t = min(self._clock, self.order.watermark(now))
+            if t != self._aged_to:
+                self._aged_to = t
+                self._guarded("clock", lambda: ch.add(self.core.clock(t)))
         for e in self.core.drain_events():
             log.info("track %s", e)
         now = time.monotonic()
@@ -194,6 +212,14 @@ class CoordinatorNode:
         if now - self._last_stats >= STATS_EVERY_S:
             self._last_stats = now
             self._log_stats()
+
+    def _guarded(self, what: str, fn) -> None:
+        try:
+            fn()
+        except Exception as e:  # one bad batch must not end the map; counted and logged
+            self.errors.add("worker", e)
+            if self.errors.counts["worker"] == 1:
+                log.exception("processing %s failed", what)
 
     def _drain(self, timeout_s: float, limit: int = 256) -> list:
         items = []

@@ -2,7 +2,8 @@
 
 The world steps physics and samples sensors (world_sim.sampler), each robot's
 :class:`robots.core.RobotCore` consumes the same messages the robot process gets over Zenoh, and
-its wheel commands go straight back into the world. Every observation is recorded with the true
+its wheel commands go back into the world at the same effect time as in the paced fleet (stamp
+plus ``pace_lag_s``, world_sim/pacing.py). Every observation is recorded with the true
 box poses at its stamp, and contacts (a robot touching a box, a wall or another robot) are
 counted from the true poses, so accuracy and safety can be judged on the very same code path.
 """
@@ -18,6 +19,7 @@ from protocol import messages as m
 from protocol.frames import mahalanobis2, pose_error
 from robots.blob import BlobDetector
 from robots.core import RobotCore, box_model, config_from_scenario, label_colours
+from world_sim.pacing import DEFAULT_LAG_S, CommandQueue
 from world_sim.sampler import Sampler
 from world_sim.world import World
 
@@ -107,11 +109,13 @@ def box_map(coord, stamp: float, seq: int) -> m.BoxMap:
 
 
 def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetector | None = None,
-        contact_gap_m: float = 0.005, coordinator: bool = False) -> InProcessRun:
+        contact_gap_m: float = 0.005, coordinator: bool = False,
+        pace_lag_s: float = DEFAULT_LAG_S) -> InProcessRun:
     """Run the closed loop for ``duration_s`` of sim time. With ``coordinator``, the
     coordinator's core fuses the observations as they come (``InProcessRun.map``)."""
     world = World(scenario)
     sampler = Sampler(world)
+    commands = CommandQueue(pace_lag_s, world.step_s)
     if detector is None:
         detector = BlobDetector.calibrated(label_colours(box_model(scenario)[3]))
     ids = list(robot_ids) if robot_ids is not None else [r.robot_id for r in scenario.robots]
@@ -122,6 +126,8 @@ def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetect
                        min_clearance_m={rid: math.inf for rid in ids})
     touching = {rid: False for rid in ids}
     while world.time < duration_s:
+        for rid, (left, right) in commands.due(world.time).items():
+            world.command(rid, left, right)
         world.step()
         s = sampler.sample(want_camera=lambda rid: rid in cores)
         inputs = [(msg, "on_encoders") for msg in s.encoders]
@@ -132,7 +138,8 @@ def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetect
                 continue
             for out in getattr(core, method)(msg):
                 if isinstance(out, m.WheelCommand):
-                    world.command(out.robot_id, out.left_m_s, out.right_m_s)
+                    commands.push(out.robot_id, out.stamp, out.seq, out.left_m_s, out.right_m_s,
+                                  world.time)
                 elif isinstance(out, m.BoxObservations):
                     res.messages.append(out)
                     if coord is not None:

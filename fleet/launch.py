@@ -115,14 +115,31 @@ class Children:
 
 
 def _port_free(port: int) -> bool:
+    """Nothing listens on 127.0.0.1:``port``. Connections of an earlier run still in TIME_WAIT
+    do not count (SO_REUSEADDR, which the router's listener sets too)."""
     import socket
 
     with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind(("127.0.0.1", port))
         except OSError:
             return False
     return True
+
+
+def _settle(obs: Observer, duration_s: float, stop: Shutdown, timeout_s: float = 20.0) -> bool:
+    """After the world held at ``duration_s``: wait until the coordinator has fused everything
+    the robots made up to then (its map's stamp reaches it). False if it did not in time."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not stop.is_set():
+        obs.refresh_map(timeout_s=1.0)
+        with obs.lock:
+            stamp = obs.map.stamp if obs.map is not None else -1.0
+        if stamp >= duration_s - 1e-6:
+            return True
+        stop.wait(0.1)
+    return False
 
 
 def run(args: argparse.Namespace) -> int:
@@ -166,8 +183,14 @@ def run(args: argparse.Namespace) -> int:
         for rid in robot_ids:
             children.start(f"robot-{rid}", "robot", "--id", rid, "--scenario", args.scenario,
                            *common)
+        # The world starts stepping once the coordinator and every robot are up (so a run
+        # does not depend on who started first), and holds at --duration for the report.
+        awaited = ["--await", "coordinator/coordinator"]
+        for rid in robot_ids:
+            awaited += ["--await", f"robot/{rid}"]
+        until = [] if args.duration is None else ["--duration", str(args.duration), "--hold"]
         children.start("world", "world", "--scenario", args.scenario, "--realtime-factor",
-                       str(args.realtime_factor), *common)
+                       str(args.realtime_factor), *awaited, *until, *common)
         if not args.quiet:
             print(f"fleet: {len(robot_ids)} robots on {endpoint}; logs in {log_dir}",
                   file=sys.stderr, flush=True)
@@ -189,8 +212,13 @@ def run(args: argparse.Namespace) -> int:
                 if not args.quiet and time.monotonic() - last_print >= 1.0:
                     last_print = time.monotonic()
                     print(obs.progress_line(), file=sys.stderr, flush=True)
+            settled = None
+            if args.duration is not None and not crashed and obs.sim_time >= args.duration:
+                settled = _settle(obs, args.duration, stop)
             obs.refresh_map()
             report = obs.report(robot_ids)
+            if settled is not None:
+                report["settled"] = settled
             report["crashed"] = crashed
             if args.png:
                 from .render import render_map_png

@@ -37,6 +37,8 @@ class Observer:
         self.true_paths: dict[str, list[tuple[float, float]]] = defaultdict(list)
         self.observations: dict[str, int] = defaultdict(int)
         self.status: dict[str, m.RobotStatus] = {}
+        self.max_lag_s: dict[str, float] = defaultdict(float)
+        self.clock: m.Clock | None = None
         self.alive: set[str] = set()
         self.gone: set[str] = set()
         self._subs = [
@@ -58,6 +60,7 @@ class Observer:
     def _on_clock(self, msg: m.Clock, _key: str) -> None:
         with self.lock:
             self.sim_time = max(self.sim_time, msg.stamp)
+            self.clock = msg
 
     def _on_truth(self, msg: m.Truth, _key: str) -> None:
         with self.lock:
@@ -86,6 +89,7 @@ class Observer:
     def _on_status(self, msg: m.RobotStatus, _key: str) -> None:
         with self.lock:
             self.status[msg.robot_id] = msg
+            self.max_lag_s[msg.robot_id] = max(self.max_lag_s[msg.robot_id], msg.lag_s)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         try:
@@ -122,9 +126,16 @@ class Observer:
             alive = len(self.alive)
             states = ",".join(f"{r}:{s.state}" for r, s in sorted(self.status.items()))
             t = self.sim_time
+            lag = max(((s.lag_s, r) for r, s in self.status.items()), default=None)
+            stalled = self.clock.stalled if self.clock else ()
+            factor = self.clock.measured_factor if self.clock else 0.0
         err = "-" if sc is None or not sc.matched else f"{sc.rmse_m:.3f} m"
-        return (f"t={t:7.1f} s  robots alive {alive}  boxes {n_boxes} ({conf} confirmed)  "
-                f"map error {err}  [{states}]")
+        behind = "-" if lag is None else f"{lag[0]:.2f} s ({lag[1]})"
+        line = (f"t={t:7.1f} s  x{factor:.1f}  robots alive {alive}  boxes {n_boxes} "
+                f"({conf} confirmed)  map error {err}  lag {behind}  [{states}]")
+        if stalled:
+            line += f"  STALLED: {','.join(stalled)}"
+        return line
 
     def report(self, robot_ids: list[str]) -> dict:
         sc = self.score()
@@ -136,6 +147,8 @@ class Observer:
                         "observations": self.observations.get(rid, 0),
                         "alive": rid in self.alive,
                         "state": self.status[rid].state if rid in self.status else None,
+                        "lag_s": round(self.status[rid].lag_s, 3) if rid in self.status else None,
+                        "max_lag_s": round(self.max_lag_s.get(rid, 0.0), 3),
                         "counters": dict(self.status[rid].counters) if rid in self.status else {},
                     }
                     for rid in sorted(set(robot_ids) | set(self.observations))
@@ -143,6 +156,8 @@ class Observer:
                 "n_true_boxes": len(self.truth.boxes) if self.truth else 0,
                 "n_map_boxes": len(self.map.boxes) if self.map else 0,
                 "decode_errors": self.errors.snapshot(),
+                "stalled": list(self.clock.stalled) if self.clock else [],
+                "measured_factor": round(self.clock.measured_factor, 3) if self.clock else None,
             }
         out.update(sc.as_dict() if sc else {"boxes": [], "rmse_m": None, "mean_nees": None,
                                             "unmatched_boxes": [], "missed_truth": []})
@@ -173,6 +188,12 @@ class Observer:
         lines.append("observations per robot: " + ", ".join(
             f"{r}={v['observations']}{'' if v['alive'] else ' (gone)'}"
             for r, v in rep["robots"].items()))
+        lines.append("most sim time a robot was behind the clock: " + ", ".join(
+            f"{r}={v.get('max_lag_s', 0.0):.2f} s" for r, v in rep["robots"].items()))
+        if rep.get("stalled"):
+            lines.append(f"stalled (no longer paced): {', '.join(rep['stalled'])}")
+        if rep.get("settled") is False:
+            lines.append("the coordinator had not fused everything up to the end in time")
         for c in rep.get("crashed", []):
             lines.append(f"CRASHED: {c['name']} (exit code {c['returncode']})")
         return "\n".join(lines)

@@ -16,8 +16,8 @@ DEFAULT_FLEET = "default"
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_-]{0,63}$")
 
 ROLES = ("router", "world", "robot", "coordinator")
-WORLD_ROBOT_TOPICS = ("encoders", "scan", "camera")
-ROBOT_TOPICS = ("cmd", "pose", "boxes", "status")
+WORLD_ROBOT_TOPICS = ("encoders", "scan", "camera", "tick")
+ROBOT_TOPICS = ("cmd", "pose", "boxes", "status", "ack")
 
 
 class KeyError_(ValueError):
@@ -50,7 +50,7 @@ def truth(fleet: str = DEFAULT_FLEET) -> str:
 
 
 def world_robot(fleet: str, robot_id: str, topic: str) -> str:
-    """``boxpush/<fleet>/world/robots/<id>/<topic>`` for topic in encoders, scan, camera."""
+    """``boxpush/<fleet>/world/robots/<id>/<topic>`` for topic in encoders, scan, camera, tick."""
     if topic not in WORLD_ROBOT_TOPICS:
         raise KeyError_(f"unknown world robot topic {topic!r}; one of {WORLD_ROBOT_TOPICS}")
     return f"{_prefix(fleet)}/world/robots/{check_name(robot_id, 'robot id')}/{topic}"
@@ -68,11 +68,21 @@ def camera(fleet: str, robot_id: str) -> str:
     return world_robot(fleet, robot_id, "camera")
 
 
+def tick(fleet: str, robot_id: str) -> str:
+    """The world's Clock for one robot, after every step and after that robot's samples."""
+    return world_robot(fleet, robot_id, "tick")
+
+
+def world_robot_all(fleet: str, robot_id: str) -> str:
+    """Every world topic of one robot (one subscriber keeps their order)."""
+    return f"{_prefix(fleet)}/world/robots/{check_name(robot_id, 'robot id')}/*"
+
+
 # --- robots --------------------------------------------------------------------------------
 
 
 def robot(fleet: str, robot_id: str, topic: str) -> str:
-    """``boxpush/<fleet>/robots/<id>/<topic>`` for topic in cmd, pose, boxes, status."""
+    """``boxpush/<fleet>/robots/<id>/<topic>`` for topic in cmd, pose, boxes, status, ack."""
     if topic not in ROBOT_TOPICS:
         raise KeyError_(f"unknown robot topic {topic!r}; one of {ROBOT_TOPICS}")
     return f"{_prefix(fleet)}/robots/{check_name(robot_id, 'robot id')}/{topic}"
@@ -94,11 +104,22 @@ def status(fleet: str, robot_id: str) -> str:
     return robot(fleet, robot_id, "status")
 
 
+def ack(fleet: str, robot_id: str) -> str:
+    """A robot's SensorAck: the newest world clock it has fully processed."""
+    return robot(fleet, robot_id, "ack")
+
+
 def all_robots(fleet: str, topic: str) -> str:
     """Subscriber expression for one topic of every robot: ``boxpush/<fleet>/robots/*/<topic>``."""
     if topic not in ROBOT_TOPICS:
         raise KeyError_(f"unknown robot topic {topic!r}; one of {ROBOT_TOPICS}")
     return f"{_prefix(fleet)}/robots/*/{topic}"
+
+
+def all_robots_all(fleet: str) -> str:
+    """Every topic of every robot: ``boxpush/<fleet>/robots/*/*`` (one subscriber keeps the
+    order of each robot's topics)."""
+    return f"{_prefix(fleet)}/robots/*/*"
 
 
 # --- coordinator ---------------------------------------------------------------------------
@@ -145,8 +166,8 @@ def everything(fleet: str = DEFAULT_FLEET) -> str:
 class ParsedKey:
     """A boxpush key taken apart.
 
-    ``kind`` is one of: ``clock``, ``truth``, ``encoders``, ``scan``, ``camera``, ``cmd``, ``pose``,
-    ``boxes``, ``status``, ``map``, ``map_box``, ``alive``. ``ident`` is the robot id, box id or
+    ``kind`` is one of: ``clock``, ``truth``, ``encoders``, ``scan``, ``camera``, ``tick``, ``cmd``, ``pose``,
+    ``boxes``, ``status``, ``ack``, ``map``, ``map_box``, ``alive``. ``ident`` is the robot id, box id or
     liveliness id where the key has one; ``role`` is set for liveliness keys.
     """
 

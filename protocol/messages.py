@@ -136,10 +136,21 @@ class Message(Record):
 
 @dataclass(frozen=True, eq=False, kw_only=True)
 class Clock(Message):
+    """The world's clock: on ``world/clock`` at the scenario's clock rate, and on each robot's
+    ``world/robots/<id>/tick`` after every physics step, after that robot's samples of the step:
+    a robot that has handled the tick stamped ``t`` has seen every sample up to ``t``."""
+
     SCHEMA: ClassVar[str] = "boxpush.Clock"
     realtime_factor: float = fld(Float(0.0, unit="1"), doc="target sim/wall speed (0: max)")
     measured_factor: float = fld(Float(0.0, unit="1"), default=0.0, doc="measured sim/wall speed")
     step_s: float = fld(Float(1e-6, 10.0, "s"), default=0.01, doc="physics step")
+    pace_lag_s: float = fld(Float(0.0, unit="s"), default=0.0,
+                            doc="most sim time the world runs ahead of a paced robot's ack; "
+                                "also the delay before a wheel command takes effect")
+    paced: tuple[str, ...] = fld(List(NAME, 1000), default=(),
+                                 doc="robots the world waits for")
+    stalled: tuple[str, ...] = fld(List(NAME, 1000), default=(),
+                                   doc="paced robots dropped from pacing after the wall timeout")
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -227,6 +238,9 @@ class Truth(Message):
 
 @dataclass(frozen=True, eq=False, kw_only=True)
 class WheelCommand(Message):
+    """Wheel rim speeds. ``stamp`` is the sensor time the command was computed for; the world
+    applies it at ``stamp + pace_lag_s`` (its Clock says the lag), never earlier."""
+
     SCHEMA: ClassVar[str] = "boxpush.WheelCommand"
     robot_id: str = fld(NAME, doc="robot id")
     left_m_s: float = fld(Float(-SPEED_LIMIT_M_S, SPEED_LIMIT_M_S, "m/s"), doc="left rim speed")
@@ -264,6 +278,21 @@ class RobotStatus(Message):
     counters: dict[str, int] = fld(Dict(Int(0)), default={}, doc="health counters by name")
     latency_s: float = fld(Float(0.0, unit="s"), default=0.0, doc="median processing latency")
     faults: tuple[str, ...] = fld(List(Str(max_len=256), 100), default=(), doc="active faults")
+    lag_s: float = fld(Float(0.0, unit="s"), default=0.0,
+                       doc="sim time from the newest Clock heard to the newest processed")
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class SensorAck(Message):
+    """A robot's progress: ``stamp`` is the newest world Clock it has fully processed (every
+    sample up to it handled, every message it caused published before this ack; 0 before the
+    first). The world paces itself on it; the coordinator orders observations by it."""
+
+    SCHEMA: ClassVar[str] = "boxpush.SensorAck"
+    robot_id: str = fld(NAME, doc="robot id")
+    cmd_seq: int = fld(Int(-1, MAX_SEQ), default=-1,
+                       doc="seq of the last WheelCommand published before this ack (-1: none)")
+    paced: bool = fld(Bool(), default=True, doc="the world should wait for this robot")
 
 
 # --- coordinator ---------------------------------------------------------------------------
@@ -306,6 +335,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     RobotPose,
     BoxObservations,
     RobotStatus,
+    SensorAck,
     FusedBox,
     BoxMap,
 )

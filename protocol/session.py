@@ -32,7 +32,7 @@ from typing import TypeVar
 
 import zenoh
 
-from . import codec
+from . import codec, keys
 from .errors import SetupError
 from .keys import DEFAULT_FLEET, check_name
 from .messages import Message
@@ -245,7 +245,7 @@ class MessagePublisher:
 def subscribe(
     session: zenoh.Session,
     key: str,
-    cls: type[M],
+    cls: type[M] | dict[str, type[Message]],
     on_message: Callable[[M, str], None],
     errors: ErrorCounter,
     *,
@@ -254,17 +254,32 @@ def subscribe(
 ) -> zenoh.Subscriber:
     """Subscribe with a callback that decodes, validates and hands over ``(message, key)``.
 
-    Bad payloads are counted in ``errors`` under ``cls.SCHEMA`` and never reach ``on_message``;
+    ``cls`` is the message type, or a map from key kinds (protocol.keys.parse) to types for a
+    wildcard ``key`` that covers several topics: samples of other kinds are ignored undecoded.
+    One subscriber keeps the order in which one publisher's samples arrived; separate
+    subscribers do not (each runs its callbacks on its own thread), so streams whose relative
+    order matters share one subscriber.
+
+    Bad payloads are counted in ``errors`` under the schema and never reach ``on_message``;
     an exception inside ``on_message`` is counted as ``handler`` (the first with its traceback,
     later ones in the rate-limited log) so it cannot kill the session's callback thread.
     """
     logger = handler_error_log or log
+    by_kind = cls if isinstance(cls, dict) else None
 
     def _cb(sample: zenoh.Sample) -> None:
+        want = cls
+        if by_kind is not None:
+            try:
+                want = by_kind.get(keys.parse(str(sample.key_expr)).kind)
+            except keys.KeyError_:
+                want = None
+            if want is None:
+                return
         try:
-            msg = codec.decode(sample.payload.to_bytes(), cls, max_bytes=max_bytes)
+            msg = codec.decode(sample.payload.to_bytes(), want, max_bytes=max_bytes)
         except codec.DecodeError as e:
-            errors.add(cls.SCHEMA, e)
+            errors.add(want.SCHEMA, e)
             return
         try:
             on_message(msg, str(sample.key_expr))

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
 
 from protocol import keys
 from protocol import messages as m
@@ -43,6 +44,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src.add_argument("--start", type=_pose, metavar="X,Y,THETA",
                      help="start pose in map (m, m, rad) when no scenario is given")
     parser.add_argument("--seed", type=int, default=None, help="seed of the robot's choices")
+    parser.add_argument("--no-pacing", dest="paced", action="store_false",
+                        help="ask the world not to wait for this robot (its acks say so); at "
+                             "realtime factor >= 1 it may then fall behind, which its status shows")
+
+
+def test_delay(robot_id: str, spec: str | None) -> float:
+    """The per-message delay (s) that ``BOXPUSH_TEST_DELAY`` (``ID=SECONDS[,ID=SECONDS]``) gives
+    this robot: a slow robot, for tests of what pacing guarantees. 0 when unset."""
+    if not spec:
+        return 0.0
+    for item in spec.split(","):
+        rid, sep, value = item.partition("=")
+        try:
+            delay = float(value)
+        except ValueError:
+            delay = -1.0
+        if not sep or not math.isfinite(delay) or not 0 <= delay <= 1:
+            raise SetupError(f"BOXPUSH_TEST_DELAY: expected ID=SECONDS (0-1 s), got {item!r}")
+        if rid.strip() == robot_id:
+            return delay
+    return 0.0
 
 
 def core_config_factory(args: argparse.Namespace):
@@ -80,12 +102,15 @@ def run(args: argparse.Namespace) -> int:
 
     setup_logging()
     faces, make_config = core_config_factory(args)
+    delay = test_delay(args.id, os.environ.get("BOXPUSH_TEST_DELAY"))
     detector = BlobDetector.calibrated(label_colours(faces))
     stop = Shutdown().install()
     with open_session(config_from_args(args)) as session:
         node = RobotNode(session, args.fleet, args.id,
-                         lambda first: RobotCore(make_config(first), detector))
-        log.info("robot %s up", args.id)
+                         lambda first: RobotCore(make_config(first), detector),
+                         paced=args.paced, delay_s=delay)
+        log.info("robot %s up (%s%s)", args.id, "paced" if args.paced else "not paced",
+                 f", test delay {delay:g} s per message" if delay else "")
         try:
             node.run(stop)
         finally:

@@ -6,9 +6,13 @@ status). It runs odometry from the start pose, blob tracking on camera frames, t
 when the behaviour measures, and the transform of each fit into the map frame, with covariances
 propagated all the way (protocol/frames.py).
 
-Time is the simulation time carried by the messages: ``now`` is the newest stamp seen. A stamp
-that goes back by more than ``restart_jump_s`` means the world restarted: the robot goes back to
-its start pose and searches again. Samples whose sequence number does not advance are dropped as
+Time is the simulation time carried by the messages: ``now`` is the newest stamp seen, and a
+wheel command is stamped with it (the world applies it at that stamp plus its pace lag). Every
+measurement uses the pose at its sensor's stamp, interpolated in the odometry history
+(robots/pose_history.py): a scan's fit and a camera frame's bearings are composed with where the
+robot was when they were taken, however late they are processed. A stamp that goes back by more
+than ``restart_jump_s`` means the world restarted: the robot goes back to its start pose and
+searches again. Samples whose sequence number does not advance are dropped as
 duplicates or out of order. A camera or laser silent for ``sensor_timeout_s`` stops the robot and
 shows in its status.
 """
@@ -30,8 +34,10 @@ from .behaviour import STOP, Behaviour, BehaviourParams, Command, State
 from .calibration import CalibrationPrior, calibrated_step
 from .blob import BlobDetector
 from .laser_box import BoxFit, fit_box, ray_cast_box
-from .localisation import box_in_base, box_in_map, combine_fits, range_bias_covariance
+from .localisation import (box_in_base, box_in_map, combine_fits, range_bias_covariance,
+                           refer_fit)
 from .odometry import OdometryParams, ticks_to_distances
+from .pose_history import PoseHistory
 
 
 @dataclass(frozen=True)
@@ -145,12 +151,12 @@ class RobotCore:
         self.now = 0.0
         self._last_seen = {"encoders": None, "scan": None, "camera": None}
         self._ticks: tuple[int, int] | None = None
-        self._theta_hist: deque[tuple[float, float]] = deque(maxlen=200)
+        self.history = PoseHistory()
         self._points_base = np.zeros((0, 2))
         self._blobs: list = []
         self._fx = 0.0
         self._blob_theta: float | None = None
-        self._fits: list[BoxFit] = []
+        self._fits: list[tuple[BoxFit, np.ndarray]] = []  # with the robot pose at the scan
         self._rejects = 0
         self._last_enc_stamp = 0.0
         self._target: tuple[str, float] | None = None  # colour and size (px) of the blob measured
@@ -159,6 +165,7 @@ class RobotCore:
         self._v = (0.0, 0.0)
         self.faults: list[str] = []
         self.decode_errors = 0  # counted by the transport edge, reported in the status
+        self.lag_s = 0.0  # sim time behind the world's newest clock, measured by the edge
 
     # --- helpers ------------------------------------------------------------------------
 
@@ -202,19 +209,16 @@ class RobotCore:
         self._last_seq.clear()
         self._last_seen = dict.fromkeys(self._last_seen)  # the old timeline's stamps mean nothing
         self._ticks = None
-        self._theta_hist.clear()
+        self.history.clear()
         self._fits.clear()
         self._next = {"pose": 0.0, "cmd": 0.0, "status": 0.0}
         self.behaviour = Behaviour(self.cfg.behaviour, self.behaviour.rng)
         self.behaviour.since = stamp
 
-    def _theta_at(self, stamp: float) -> float:
-        best = float(self.pose[2])
-        for t, th in reversed(self._theta_hist):
-            best = th
-            if t <= stamp:
-                break
-        return best
+    def pose_at(self, stamp: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """The robot's pose and covariance when a sensor sample stamped ``stamp`` was taken
+        (robots/pose_history.py), ``None`` if the odometry history does not cover it."""
+        return self.history.at(stamp)
 
     # --- inputs -------------------------------------------------------------------------
 
@@ -237,7 +241,7 @@ class RobotCore:
                 d = self.cfg.odometry.wheel_separation_m
                 self._v = ((ds_l + ds_r) / 2 / dt, (ds_r - ds_l) / d / dt)
         self._last_enc_stamp = msg.stamp
-        self._theta_hist.append((msg.stamp, float(self.pose[2])))
+        self.history.add(msg.stamp, self.pose, self.P, *self._v)
         out = self._control()
         self._latency.append(time.perf_counter() - t0)
         return out
@@ -261,6 +265,10 @@ class RobotCore:
         self.counters["frames"] += 1
         if self.behaviour.state not in (State.SEARCH, State.CENTRE):
             return self._control_without_encoders()
+        at = self.pose_at(msg.stamp)
+        if at is None:  # taken before the history (or too far ahead of it): no bearing in map
+            self.counters["frames_without_pose"] += 1
+            return self._control_without_encoders()
         t0 = time.perf_counter()
         blobs = self.detector.detect(msg.image, fx=msg.fx, cx=msg.cx)
         # Bearings in the base frame: camera mount heading plus the bearing in the camera.
@@ -271,7 +279,7 @@ class RobotCore:
         self._blobs = [dataclasses.replace(b, bearing_rad=F.wrap_angle(b.bearing_rad
                                                                        + msg.mount.theta))
                        for b in near]
-        self._blob_theta = self._theta_at(msg.stamp)
+        self._blob_theta = float(at[0][2])  # the heading when the frame was taken
         self._fx = msg.fx
         self.counters["blobs"] += len(blobs)
         self._latency.append(time.perf_counter() - t0)
@@ -389,6 +397,10 @@ class RobotCore:
             return []
         if not beh.wants_measurement(self.now) or self._target is None:
             return []
+        at = self.pose_at(scan.stamp)
+        if at is None:  # the odometry history does not reach the scan's stamp
+            self.counters["scans_without_pose"] += 1
+            return []
         colour = self._target[0]
         window = self._window(scan)
         fit = fit_box(scan.ranges, scan.angles, window, colour or None,
@@ -402,23 +414,26 @@ class RobotCore:
             self.counters[f"rejected_{why.replace(' ', '_').replace('-', '_')}"] += 1
             self._rejects += 1
             if self._rejects >= 2:  # this face does not give a good fit from here: move on
-                beh.measured(self.now, self._guess_xy(scan, window), ok=False)
+                beh.measured(self.now, self._guess_xy(scan, window, at[0]), ok=False)
                 self._target = None
             return []
-        self._fits.append(fit)
+        self._fits.append((fit, at[0]))
         if len(self._fits) < self.cfg.measure_scans:
             return []
-        rel_laser, P_laser, face = combine_fits(self._fits)
-        P_laser = P_laser + range_bias_covariance(rel_laser, self.cfg.laser_bias_sigma_m)
-        fit0 = self._fits[-1]
-        self._fits = []
+        # Every fit in the laser frame of this scan's pose, the pose the robot had at its stamp.
+        pose, P = at
         mount = scan.mount.as_array()
+        fits = [refer_fit(f, p, pose, mount) for f, p in self._fits]
+        rel_laser, P_laser, face = combine_fits(fits)
+        P_laser = P_laser + range_bias_covariance(rel_laser, self.cfg.laser_bias_sigma_m)
+        fit0 = fits[-1]
+        self._fits = []
         rel, P_rel = box_in_base(mount, rel_laser, P_laser)
-        glob, P_glob = box_in_map(self.pose, self.P, mount, rel_laser, P_laser)
+        glob, P_glob = box_in_map(pose, P, mount, rel_laser, P_laser)
         obs = m.BoxObservation(
             pose=m.PoseCov.from_arrays(glob, P_glob),
             relative=m.PoseCov.from_arrays(rel, P_rel),
-            robot_pose=m.PoseCov.from_arrays(self.pose, self.P),
+            robot_pose=m.PoseCov.from_arrays(pose, P),
             face=face,
             n_faces=fit0.n_faces, n_points=int(fit0.n_points),
             residual_m=float(fit0.residual_m), method=fit0.method)
@@ -429,14 +444,14 @@ class RobotCore:
                                   source=self.cfg.robot_id, robot_id=self.cfg.robot_id,
                                   observations=[obs])]
 
-    def _guess_xy(self, scan: m.Scan, window) -> tuple[float, float] | None:
+    def _guess_xy(self, scan: m.Scan, window, pose) -> tuple[float, float] | None:
         b = 0.5 * (window[0] + window[1])
         i = int(np.clip(round((b - scan.angle_min_rad) / scan.angle_increment_rad), 0,
                         len(scan.ranges) - 1))
         r = float(scan.ranges[i])
         if r >= scan.range_max_m:
             return None
-        p = F.transform_points(F.compose(self.pose, scan.mount.as_array()),
+        p = F.transform_points(F.compose(pose, scan.mount.as_array()),
                                [[r * math.cos(b), r * math.sin(b)]])[0]
         return (float(p[0]), float(p[1]))
 
@@ -455,4 +470,5 @@ class RobotCore:
         return m.RobotStatus(stamp=self.now, seq=self._next_seq("status"),
                              source=self.cfg.robot_id, robot_id=self.cfg.robot_id,
                              state=self.behaviour.state.value, sensors_ok=not faults,
-                             counters=counters, latency_s=lat, faults=faults)
+                             counters=counters, latency_s=lat, faults=faults,
+                             lag_s=max(0.0, self.lag_s))

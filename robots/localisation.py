@@ -17,11 +17,13 @@ Nothing here imports zenoh.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 
-from protocol.frames import compose_with_cov, pose_error, symmetrize, wrap_angle
+from protocol.frames import (compose, compose_with_cov, inverse, pose_error, relative,
+                             symmetrize, wrap_angle)
 
 ZERO = np.zeros((3, 3))
 
@@ -61,6 +63,15 @@ def range_bias_covariance(box_in_laser, bias_sigma_m: float) -> np.ndarray:
     phi = math.atan2(box_in_laser[1], box_in_laser[0])
     u = np.array([math.cos(phi), math.sin(phi), 0.0])
     return bias_sigma_m**2 * np.outer(u, u)
+
+
+def refer_fit(fit, robot_at_fit, robot_ref, mount):
+    """A fit (robots.laser_box.BoxFit) taken with the robot at ``robot_at_fit``, expressed in the
+    laser frame of the robot at ``robot_ref`` (map poses; the motion between them is taken as
+    known, odometry's error over a fraction of a second being far below the fit's)."""
+    move = compose(compose(inverse(mount), relative(robot_ref, robot_at_fit)), mount)
+    pose, P = compose_with_cov(move, ZERO, fit.pose, fit.covariance)
+    return dataclasses.replace(fit, pose=pose, covariance=P)
 
 
 def combine_fits(fits) -> tuple[np.ndarray, np.ndarray, str]:

@@ -1,9 +1,17 @@
 """The robot process's Zenoh edge: sensors in, commands and estimates out.
 
-Callbacks only decode and hand samples to one worker thread (encoders and scans through a
-queue, camera frames through a latest-value slot, since a stale frame is worth nothing); the
-worker runs :class:`robots.core.RobotCore` and publishes what it returns. A liveliness token
-``boxpush/<fleet>/alive/robot/<id>`` tells the coordinator the robot is there.
+One subscriber on ``world/robots/<id>/*`` decodes and hands samples to one worker thread
+(encoders, scans and the robot's ticks through one queue, in the order the world sent them;
+camera frames through a latest-value slot, since a stale frame is worth nothing); the worker runs :class:`robots.core.RobotCore` and
+publishes what it returns. A liveliness token ``boxpush/<fleet>/alive/robot/<id>`` tells the
+coordinator the robot is there.
+
+Pacing (world_sim/pacing.py): once the worker has handled a tick, and so every sample the world
+published to it up to then, and has published what they caused, it acks that stamp on
+``robots/<id>/ack`` (when its queue is empty, or every ``ACK_EVERY_S`` wall seconds while it
+works through a backlog), naming the last wheel command it sent. It acks 0 at start and repeats
+its newest ack while idle, so a world started later still finds it. Its status carries ``lag_s``:
+sim time from the newest tick heard to the newest handled.
 """
 
 from __future__ import annotations
@@ -14,6 +22,8 @@ import threading
 import time
 from collections.abc import Callable
 
+import zenoh
+
 from protocol import keys
 from protocol import messages as m
 from protocol.session import ErrorCounter, MessagePublisher, Shutdown, subscribe
@@ -22,41 +32,68 @@ from .core import RobotCore
 
 log = logging.getLogger("boxpush.robot")
 SILENCE_S = 2.0  # wall seconds without any sensor sample before the status says so
+ACK_EVERY_S = 0.05  # wall seconds between acks while a backlog is worked through
+ACK_REPEAT_S = 0.25  # wall seconds between repeats of the newest ack while idle
 
 
 class RobotNode:
     def __init__(self, session, fleet: str, robot_id: str,
-                 make_core: Callable[[m.Encoders], RobotCore]) -> None:
+                 make_core: Callable[[m.Encoders], RobotCore], *, paced: bool = True,
+                 delay_s: float = 0.0) -> None:
         self.session = session
         self.fleet = fleet
         self.robot_id = robot_id
         self.make_core = make_core
+        self.paced = paced
+        self.delay_s = delay_s  # test only: a slow robot (robots/cli.py, BOXPUSH_TEST_DELAY)
         self.core: RobotCore | None = None
         self.errors = ErrorCounter(log)
         self.q: queue.Queue = queue.Queue(maxsize=2000)
         self._frame: m.CameraFrame | None = None
         self._frame_lock = threading.Lock()
+        self._newest_clock = 0.0  # written by the clock callback
+        self._done = 0.0  # the newest clock stamp fully handled
+        self._cmd_seq = -1
+        self._last_ack = -1.0  # wall time
+        block = {"congestion_control": zenoh.CongestionControl.BLOCK}
         self.pubs = {
-            "cmd": MessagePublisher(session, keys.cmd(fleet, robot_id), m.WheelCommand),
+            "cmd": MessagePublisher(session, keys.cmd(fleet, robot_id), m.WheelCommand, **block),
             "pose": MessagePublisher(session, keys.pose(fleet, robot_id), m.RobotPose),
-            "boxes": MessagePublisher(session, keys.boxes(fleet, robot_id), m.BoxObservations),
+            "boxes": MessagePublisher(session, keys.boxes(fleet, robot_id), m.BoxObservations,
+                                      **block),
             "status": MessagePublisher(session, keys.status(fleet, robot_id), m.RobotStatus),
+            "ack": MessagePublisher(session, keys.ack(fleet, robot_id), m.SensorAck, **block),
         }
+        # One subscriber for all of this robot's world topics: it keeps the world's order
+        # (samples of a step, then the step's tick), which separate subscribers would not.
         self.subs = [
-            subscribe(session, keys.encoders(fleet, robot_id), m.Encoders,
-                      lambda msg, _k: self._enqueue("encoders", msg), self.errors),
-            subscribe(session, keys.scan(fleet, robot_id), m.Scan,
-                      lambda msg, _k: self._enqueue("scan", msg), self.errors),
-            subscribe(session, keys.camera(fleet, robot_id), m.CameraFrame, self._on_frame,
-                      self.errors),
+            subscribe(session, keys.world_robot_all(fleet, robot_id),
+                      {"encoders": m.Encoders, "scan": m.Scan, "camera": m.CameraFrame,
+                       "tick": m.Clock}, self._on_world, self.errors),
         ]
         self.token = session.liveliness().declare_token(keys.alive(fleet, "robot", robot_id))
+        self._ack()  # here, and paced or not, before the first sample
 
     def _enqueue(self, kind: str, msg: m.Message) -> None:
         try:
             self.q.put_nowait((kind, msg))
         except queue.Full:
             self.errors.add("queue_full", RuntimeError(f"{kind} dropped: worker behind"))
+
+    def _on_world(self, msg: m.Message, _key: str) -> None:
+        if isinstance(msg, m.CameraFrame):
+            self._on_frame(msg, _key)
+        elif isinstance(msg, m.Clock):
+            self._newest_clock = msg.stamp
+            self._enqueue("clock", msg)
+        else:
+            self._enqueue("scan" if isinstance(msg, m.Scan) else "encoders", msg)
+
+    def _ack(self) -> None:
+        self._last_ack = time.monotonic()
+        ack = m.SensorAck(stamp=self._done, seq=self.pubs["ack"].next_seq(), source=self.robot_id,
+                          robot_id=self.robot_id, cmd_seq=self._cmd_seq, paced=self.paced)
+        self.pubs["ack"].put(ack)
 
     def _on_frame(self, msg: m.CameraFrame, _key: str) -> None:
         with self._frame_lock:
@@ -68,6 +105,7 @@ class RobotNode:
             match msg:
                 case m.WheelCommand():
                     self.pubs["cmd"].put(msg)
+                    self._cmd_seq = msg.seq
                 case m.RobotPose():
                     self.pubs["pose"].put(msg)
                 case m.BoxObservations():
@@ -79,6 +117,11 @@ class RobotNode:
                     self.pubs["status"].put(msg)
 
     def _handle(self, kind: str, msg: m.Message | None) -> None:
+        if kind == "clock":
+            self._done = msg.stamp
+            if self.q.empty() or time.monotonic() - self._last_ack >= ACK_EVERY_S:
+                self._ack()
+            return
         if kind == "camera":
             with self._frame_lock:
                 msg, self._frame = self._frame, None
@@ -100,17 +143,22 @@ class RobotNode:
         last_silent_status = 0.0
         while not stop.is_set():
             try:
-                kind, msg = self.q.get(timeout=0.2)
+                kind, msg = self.q.get(timeout=0.1)
             except queue.Empty:
                 now = time.monotonic()
+                if now - self._last_ack >= ACK_REPEAT_S:
+                    self._ack()
                 if now - last_data > SILENCE_S and now - last_silent_status > 1.0:
                     last_silent_status = now
                     self._silent_status()
                 continue
             last_data = time.monotonic()
+            if self.delay_s:
+                time.sleep(self.delay_s)
             try:
                 if self.core is not None:
                     self.core.decode_errors = self.errors.total
+                    self.core.lag_s = self._newest_clock - self._done
                 self._handle(kind, msg)
             except Exception as e:  # a bug must not end the robot; it is counted and logged
                 self.errors.add("worker", e)

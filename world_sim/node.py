@@ -2,20 +2,25 @@
 
 Publishes, on the keys of protocol/keys.py (docs/protocol.md):
 
-* ``world/clock`` (:class:`~protocol.messages.Clock`, ``clock_rate_hz``), ``world/truth``
-  (:class:`~protocol.messages.Truth`, ``truth_rate_hz``; evaluation only);
 * per robot ``world/robots/<id>/encoders``, ``.../scan`` and ``.../camera`` at their rates. A
-  camera frame is rendered only while its key has a subscriber (Zenoh matching status).
+  camera frame is rendered only while its key has a subscriber (Zenoh matching status);
+* per robot ``world/robots/<id>/tick`` (:class:`~protocol.messages.Clock`) after every step,
+  after that robot's samples (the pacing handshake); ``world/clock`` at ``clock_rate_hz``;
+  ``world/truth`` (:class:`~protocol.messages.Truth`, ``truth_rate_hz``; evaluation only).
 
-Subscribes to ``robots/*/cmd`` (:class:`~protocol.messages.WheelCommand`). A bad payload, a
-command for an unknown robot or a command whose ``robot_id`` differs from its key is counted and
-logged (rate-limited) and changes nothing. A robot without a command for ``command_timeout_s``
-of sim time stops.
+Subscribes to ``robots/*/cmd`` (:class:`~protocol.messages.WheelCommand`), ``robots/*/ack``
+(:class:`~protocol.messages.SensorAck`) and the liveliness tokens. A bad payload, a message for
+an unknown robot or one whose ``robot_id`` differs from its key is counted and logged
+(rate-limited) and changes nothing. A robot without a command for ``command_timeout_s`` of sim
+time stops.
 
-Time: the sim clock advances by the physics step. With ``--realtime-factor F > 0`` the loop
-sleeps so that sim time runs ``F`` times wall time (if it cannot keep up it runs as fast as it can
-and the clock's ``measured_factor`` says so); ``0`` runs as fast as possible. Every stamp is sim
-seconds. SIGINT/SIGTERM end the loop, undeclare everything and close the session.
+Time: the sim clock advances by the physics step. Before each step the world waits for its
+paced robots (world_sim/pacing.py: never more than ``--pace-lag`` ahead of their acks, a stalled
+robot dropped after ``--pace-timeout`` wall seconds) and applies the wheel commands whose effect
+time (stamp + lag) has come. With ``--realtime-factor F > 0`` the loop also sleeps so that sim
+time runs at most ``F`` times wall time (the clock's ``measured_factor`` says what it reached);
+``0`` runs as fast as the paced robots allow. Every stamp is sim seconds. SIGINT/SIGTERM end the
+loop, undeclare everything and close the session.
 
 With ``--snapshot FILE`` and/or ``--camera-png [ROBOT=]FILE`` and no ``--duration``, the command
 only renders the start state and exits, without Zenoh.
@@ -33,6 +38,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from protocol import keys
 from protocol import messages as m
@@ -50,6 +56,7 @@ from protocol.session import (
 
 from . import scenario as scenario_mod
 from .render import Fan, draw_world, write_png
+from .pacing import DEFAULT_LAG_S, CommandQueue, Pacer
 from .sampler import Sampler
 from .sensors.camera import render_camera
 from .sensors.laser import true_ranges
@@ -76,6 +83,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "the first robot)")
     parser.add_argument("--id", default="world", type=lambda s: keys.check_name(s, "world id"),
                         help="source id stamped on every message (default world)")
+    g = parser.add_argument_group("pacing (docs/design.md, Time)")
+    g.add_argument("--pace-lag", type=float, default=DEFAULT_LAG_S, metavar="SIM_S",
+                   help="most sim time the world runs ahead of a paced robot, and the delay "
+                        f"before a wheel command takes effect (default {DEFAULT_LAG_S:g}: one "
+                        "control period)")
+    g.add_argument("--pace-timeout", type=float, default=5.0, metavar="WALL_S",
+                   help="wall seconds a paced robot may hold the world before it is reported "
+                        "stalled and no longer waited for (default 5)")
+    g.add_argument("--await", dest="await_", action="append", default=[], metavar="ROLE/ID",
+                   help="before the first step, wait for this process (robot/r1, "
+                        "coordinator/coordinator; repeatable; robot/* for every robot)")
+    g.add_argument("--await-timeout", type=float, default=60.0, metavar="WALL_S",
+                   help="longest wait for --await (default 60); then the world starts anyway")
+    g.add_argument("--hold", action="store_true",
+                   help="after --duration, stay up (publishing nothing new) until stopped")
     add_zenoh_arguments(parser)
 
 
@@ -89,6 +111,22 @@ def _camera_targets(specs: list[str], sc: scenario_mod.Scenario) -> list[tuple[s
             raise ValueError(f"--camera-png: no robot {rid!r} in the scenario (robots: "
                              f"{', '.join(sc.robot_ids)})")
         out.append((rid, Path(path)))
+    return out
+
+
+def _awaited(names: list[str], sc: scenario_mod.Scenario) -> list[str]:
+    out = []
+    for n in names:
+        role, sep, ident = n.partition("/")
+        if role == "robot" and ident == "*":
+            out += [f"robot/{r}" for r in sc.robot_ids]
+            continue
+        if not sep or role not in keys.ROLES:
+            raise ValueError(f"--await {n!r}: give ROLE/ID, ROLE one of {', '.join(keys.ROLES)}")
+        keys.check_name(ident, "--await id")
+        if role == "robot" and ident not in sc.robot_ids:
+            raise ValueError(f"--await {n!r}: no robot {ident!r} in the scenario")
+        out.append(n)
     return out
 
 
@@ -112,47 +150,132 @@ def write_pictures(world: World, snapshot: str | None, cameras: list[tuple[str, 
 
 
 class WorldNode:
-    """The world's Zenoh edge: declares publishers and the command subscriber, runs the loop."""
+    """The world's Zenoh edge: declares publishers and subscribers, runs the paced loop."""
 
     def __init__(self, session, world: World, fleet: str, realtime_factor: float,
-                 source: str = "world") -> None:
+                 source: str = "world", pacer: Pacer | None = None) -> None:
         self.world, self.fleet, self.rtf = world, fleet, max(0.0, realtime_factor)
         self.sampler = Sampler(world, source)
         self.errors = ErrorCounter(log)
-        self._lock = threading.Lock()
-        self._pending: dict[str, tuple[float, float]] = {}
+        self.pacer = pacer or Pacer(step_s=world.step_s)
+        self.commands = CommandQueue(self.pacer.lag_s, world.step_s)
+        self._cv = threading.Condition()
+        self._others: set[str] = set()  # liveliness of roles other than robots: "coordinator/id"
         self.stats = collections.Counter()
+        self.wait_wall_s = 0.0
         ids = world.scenario.robot_ids
-        self.pub_enc = {r: MessagePublisher(session, keys.encoders(fleet, r), m.Encoders) for r in ids}
-        self.pub_scan = {r: MessagePublisher(session, keys.scan(fleet, r), m.Scan) for r in ids}
-        self.pub_cam = {r: MessagePublisher(session, keys.camera(fleet, r), m.CameraFrame)
+        # Everything a robot's result depends on is sent reliably and never dropped for
+        # congestion: a slow consumer slows the world instead (the pacing makes that rare).
+        block = {"congestion_control": zenoh.CongestionControl.BLOCK}
+        self.pub_enc = {r: MessagePublisher(session, keys.encoders(fleet, r), m.Encoders, **block)
                         for r in ids}
+        self.pub_scan = {r: MessagePublisher(session, keys.scan(fleet, r), m.Scan, **block)
+                         for r in ids}
+        self.pub_cam = {r: MessagePublisher(session, keys.camera(fleet, r), m.CameraFrame, **block)
+                        for r in ids}
+        self.pub_tick = {r: MessagePublisher(session, keys.tick(fleet, r), m.Clock, **block)
+                         for r in ids}
         self.pub_truth = MessagePublisher(session, keys.truth(fleet), m.Truth)
         self.pub_clock = MessagePublisher(session, keys.clock(fleet), m.Clock)
-        self.sub = subscribe(session, keys.all_robots(fleet, "cmd"), m.WheelCommand, self._on_cmd,
-                             self.errors, handler_error_log=log)
-        self._marks: collections.deque[tuple[float, float]] = collections.deque(maxlen=64)
+        self.subs = [
+            subscribe(session, keys.all_robots(fleet, "cmd"), m.WheelCommand, self._on_cmd,
+                      self.errors, handler_error_log=log),
+            subscribe(session, keys.all_robots(fleet, "ack"), m.SensorAck, self._on_ack,
+                      self.errors, handler_error_log=log),
+            session.liveliness().declare_subscriber(keys.all_alive(fleet), self._on_alive,
+                                                    history=True),
+        ]
+        self._marks: collections.deque[tuple[float, float]] = collections.deque(maxlen=256)
 
-    def _on_cmd(self, msg: m.WheelCommand, key: str) -> None:
+    # --- callbacks: check, then hand to the pacer under the lock --------------------------
+
+    def _robot_of(self, key: str, msg, kind: str) -> str | None:
         try:
             rid = keys.parse(key).ident
         except keys.KeyError_ as e:
-            self.errors.add("cmd-bad-key", e)
-            return
+            self.errors.add(f"{kind}-bad-key", e)
+            return None
         if rid not in self.world.robots:
-            self.errors.add("cmd-unknown-robot", ValueError(f"no robot {rid!r} in this world"))
-            return
+            self.errors.add(f"{kind}-unknown-robot", ValueError(f"no robot {rid!r} in this world"))
+            return None
         if msg.robot_id != rid:
-            self.errors.add("cmd-robot-mismatch",
+            self.errors.add(f"{kind}-robot-mismatch",
                             ValueError(f"robot_id {msg.robot_id!r} on the key of {rid!r}"))
-            return
-        with self._lock:
-            self._pending[rid] = (msg.left_m_s, msg.right_m_s)
+            return None
+        return rid
 
-    def _apply_commands(self) -> None:
-        with self._lock:
-            pending, self._pending = self._pending, {}
-        for rid, (left, right) in pending.items():
+    def _on_cmd(self, msg: m.WheelCommand, key: str) -> None:
+        rid = self._robot_of(key, msg, "cmd")
+        if rid is None:
+            return
+        with self._cv:
+            if not self.commands.push(rid, msg.stamp, msg.seq, msg.left_m_s, msg.right_m_s,
+                                      self.world.time):
+                self.errors.add("cmd-future", ValueError(
+                    f"{rid}: command stamped {msg.stamp:.2f} s, world at {self.world.time:.2f} s"))
+            self.pacer.command(rid, msg.seq)
+            self._cv.notify_all()
+
+    def _on_ack(self, msg: m.SensorAck, key: str) -> None:
+        rid = self._robot_of(key, msg, "ack")
+        if rid is None:
+            return
+        with self._cv:
+            self.pacer.ack(rid, msg.seq, msg.stamp, msg.cmd_seq, msg.paced)
+            self._cv.notify_all()
+
+    def _on_alive(self, sample) -> None:
+        try:
+            k = keys.parse(str(sample.key_expr))
+        except keys.KeyError_:
+            return
+        up = sample.kind == zenoh.SampleKind.PUT
+        with self._cv:
+            if k.role == "robot":
+                self.pacer.alive(k.ident, up)
+            elif up:
+                self._others.add(f"{k.role}/{k.ident}")
+            else:
+                self._others.discard(f"{k.role}/{k.ident}")
+            self._cv.notify_all()
+
+    # --- the loop ---------------------------------------------------------------------------
+
+    def _log_pacing_events(self) -> None:
+        for e in self.pacer.drain_events():
+            log.info("pacing: %s", e)
+
+    def _robot_up(self, rid: str) -> bool:
+        """Alive, acking, and known to this session as a subscriber of its sensors: a sample
+        published now reaches it (a liveliness token can arrive before the subscriptions)."""
+        return self.pacer.ready(rid) and all(
+            p[rid].matched for p in (self.pub_enc, self.pub_scan, self.pub_cam, self.pub_tick))
+
+    def await_ready(self, names: list[str], timeout_s: float, stop: Shutdown) -> list[str]:
+        """Wait (wall ``timeout_s`` at most) until each of ``names`` is up: ``robot/<id>``
+        alive, acking and subscribed; any other ``role/<id>`` alive. Returns those missing."""
+        deadline = time.monotonic() + timeout_s
+        with self._cv:
+            while True:
+                missing = [n for n in names if not (
+                    self._robot_up(n.split("/", 1)[1]) if n.startswith("robot/")
+                    else n in self._others)]
+                left = deadline - time.monotonic()
+                if not missing or left <= 0 or stop.is_set():
+                    break
+                self._cv.wait(min(left, 0.1))
+        self._log_pacing_events()
+        return missing
+
+    def _wait_paced(self, stop: Shutdown) -> None:
+        t0 = time.monotonic()
+        with self._cv:
+            while not stop.is_set() and self.pacer.blockers(self.world.time, time.monotonic()):
+                self._cv.wait(0.05)
+            due = self.commands.due(self.world.time)
+        self.wait_wall_s += time.monotonic() - t0
+        self._log_pacing_events()
+        for rid, (left, right) in due.items():
             self.world.command(rid, left, right)
             self.stats["commands"] += 1
 
@@ -169,8 +292,18 @@ class WorldNode:
         self.stats["scans"] += len(s.scans)
         if s.truth is not None:
             self.pub_truth.put(s.truth)
-        if s.clock_due:
-            self.pub_clock.put(self.sampler.clock(self.rtf, self.measured_factor()))
+        self._publish_clock(s.clock_due)
+
+    def _publish_clock(self, shared: bool) -> None:
+        """Every robot's tick (after its samples of this step), and the shared clock if due."""
+        with self._cv:
+            paced, stalled = self.pacer.paced, self.pacer.stalled
+        factor = self.measured_factor()
+        for rid, pub in self.pub_tick.items():
+            pub.put(self.sampler.clock(self.rtf, factor, self.pacer.lag_s, paced, stalled, rid))
+        if shared:
+            self.pub_clock.put(self.sampler.clock(self.rtf, factor, self.pacer.lag_s, paced,
+                                                  stalled))
 
     def measured_factor(self) -> float:
         now = time.monotonic()
@@ -180,13 +313,18 @@ class WorldNode:
         (w0, s0), (w1, s1) = self._marks[0], self._marks[-1]
         return (s1 - s0) / (w1 - w0) if w1 > w0 else 0.0
 
-    def run(self, stop: Shutdown, duration_s: float | None = None) -> None:
+    def run(self, stop: Shutdown, duration_s: float | None = None, hold: bool = False) -> None:
+        """Step until ``stop`` (or ``duration_s`` of sim time). With ``hold``, stay up after
+        the duration (publishing nothing new) until ``stop``."""
         w = self.world
         wall0, sim0 = time.monotonic(), w.time
         next_stats = wall0 + STATS_EVERY_S
         end = None if duration_s is None else sim0 + duration_s - w.step_s / 2
+        self._publish_clock(True)  # t = start: robots ack it, paced from the first step
         while not stop.is_set() and (end is None or w.time < end):
-            self._apply_commands()
+            self._wait_paced(stop)
+            if stop.is_set():
+                break
             w.step()
             self._publish()
             now = time.monotonic()
@@ -200,19 +338,26 @@ class WorldNode:
                 next_stats = now + STATS_EVERY_S
                 self.log_stats()
         self.log_stats()
+        if hold and not stop.is_set():
+            self.pub_truth.put(self.sampler.truth())
+            log.info("holding at sim t=%.2f s until stopped", w.time)
+            stop.wait()
 
     def log_stats(self) -> None:
         log.info("sim t=%.2f s, factor %.2f, scans %d, frames %d (skipped %d), commands %d, "
-                 "rejected %s", self.world.time, self.measured_factor(), self.stats["scans"],
+                 "waited %.1f s (wall) for paced robots %s, stalled %s, rejected %s",
+                 self.world.time, self.measured_factor(), self.stats["scans"],
                  self.stats["frames"], self.stats["frames_skipped"], self.stats["commands"],
-                 self.errors.snapshot() or 0)
+                 self.wait_wall_s, ",".join(self.pacer.paced) or "-",
+                 ",".join(self.pacer.stalled) or "-", self.errors.snapshot() or 0)
 
     def close(self) -> None:
-        try:
-            self.sub.undeclare()
-        except Exception:  # already gone with the session
-            pass
-        for pubs in (self.pub_enc, self.pub_scan, self.pub_cam):
+        for s in self.subs:
+            try:
+                s.undeclare()
+            except Exception:  # already gone with the session
+                pass
+        for pubs in (self.pub_enc, self.pub_scan, self.pub_cam, self.pub_tick):
             for p in pubs.values():
                 p.undeclare()
         self.pub_truth.undeclare()
@@ -226,6 +371,8 @@ def run(args: argparse.Namespace) -> int:
         cameras = _camera_targets(args.camera_png, sc)
         if args.realtime_factor < 0 or (args.duration is not None and args.duration <= 0):
             raise ValueError("--realtime-factor must be >= 0 and --duration > 0")
+        pacer = Pacer(args.pace_lag, args.pace_timeout, sc.step_s)
+        awaited = _awaited(args.await_, sc)
         if args.command_timeout is not None:
             if not args.command_timeout > 0:
                 raise ValueError("--command-timeout must be > 0")
@@ -243,13 +390,19 @@ def run(args: argparse.Namespace) -> int:
         return 0
     stop = Shutdown().install()
     with open_session(config_from_args(args)) as session:
-        node = WorldNode(session, world, args.fleet, args.realtime_factor, args.id)
+        node = WorldNode(session, world, args.fleet, args.realtime_factor, args.id, pacer)
         token = session.liveliness().declare_token(keys.alive(args.fleet, "world", args.id))
-        log.info("world %s: %d robots, %d boxes, step %.3f s, realtime factor %g", sc.name,
-                 len(sc.robots), len(sc.boxes), sc.step_s, args.realtime_factor)
+        log.info("world %s: %d robots, %d boxes, step %.3f s, realtime factor %g, pace lag "
+                 "%g s", sc.name, len(sc.robots), len(sc.boxes), sc.step_s, args.realtime_factor,
+                 args.pace_lag)
         print("world ready", flush=True)
         try:
-            node.run(stop, args.duration)
+            if awaited:
+                missing = node.await_ready(awaited, args.await_timeout, stop)
+                if missing:
+                    log.warning("starting without %s (not up after %g s)", ", ".join(missing),
+                                args.await_timeout)
+            node.run(stop, args.duration, hold=args.hold)
         finally:
             token.undeclare()
             node.close()
