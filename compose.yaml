@@ -52,7 +52,11 @@ services:
 
   world:
     <<: *boxpush
-    command: ["world", "--scenario", "${BOXPUSH_SCENARIO:-scenarios/default.toml}"]
+    # The first step waits for the coordinator and the three robots (at most 60 s), so a run
+    # does not depend on which container started first (docs/design.md, Time).
+    command: ["world", "--scenario", "${BOXPUSH_SCENARIO:-scenarios/default.toml}",
+              "--await", "coordinator/coordinator", "--await", "robot/r1",
+              "--await", "robot/r2", "--await", "robot/r3"]
     depends_on: *after-router
 
   coordinator:

@@ -155,6 +155,9 @@ class Observer:
                 },
                 "n_true_boxes": len(self.truth.boxes) if self.truth else 0,
                 "n_map_boxes": len(self.map.boxes) if self.map else 0,
+                "map": [{"box_id": b.box_id, "state": b.state, "x": b.pose.x, "y": b.pose.y,
+                         "theta": b.pose.theta, "n_observations": b.n_observations}
+                        for b in (self.map.boxes if self.map else ())],
                 "decode_errors": self.errors.snapshot(),
                 "stalled": list(self.clock.stalled) if self.clock else [],
                 "measured_factor": round(self.clock.measured_factor, 3) if self.clock else None,

@@ -59,9 +59,12 @@ def test_duration_run_reports_json_and_draws_the_map(tmp_path):
     out, err = finish(p, 180)
     assert p.returncode == 0, err[-3000:]
     rep = json.loads(out)
-    assert rep["sim_time_s"] >= 45 and rep["crashed"] == []
-    assert len(rep["boxes"]) >= 2 and rep["rmse_m"] < 0.2
-    assert sum(r["observations"] for r in rep["robots"].values()) >= 3
+    assert rep["sim_time_s"] >= 45 and rep["crashed"] == [] and rep["settled"] is True
+    # Every box of the default world, confirmed, to a few millimetres, nothing made up.
+    assert rep["n_true_boxes"] == 4 and rep["missed_truth"] == [] and rep["unmatched_boxes"] == []
+    assert all(b["state"] == "confirmed" and b["error_m"] < 0.02 for b in rep["boxes"]), rep
+    assert rep["rmse_m"] < 0.01
+    assert sum(r["observations"] for r in rep["robots"].values()) >= 8
     assert png.stat().st_size > 10_000
     assert "t=" in err  # progress went to stderr
     assert children_of(port) == []

@@ -100,7 +100,7 @@ def test_robot_observes_boxes_that_match_the_truth(procs, router):
             alive = set(rec.alive)
         assert len(checks) >= 3, procs.log("robot")[-3000:]
         for nees, err in checks:
-            assert nees < GATE and err < 0.25, checks
+            assert nees < GATE and err < 0.1, checks
         assert gap > 0.02, f"robot came within {gap:.3f} m of a box"
         assert poses > 20 and status.sensors_ok and status.counters["observations"] >= 1
         assert status.counters["decode_errors"] == 0
