@@ -71,6 +71,7 @@ def fleet(tmp_path_factory):
         f.start_robot("r1")
         f.start_robot("r2")
         f.start("world", "world", "--scenario", SCEN, "--realtime-factor", RTF,
+                "--await", "robot/r1", "--await", "robot/r2", "--await", "coordinator/coordinator",
                 "--connect", f.ep)
         with open_session(make_config(connect=[f.ep], env={})) as session:
             f.obs = Observer(session, "default")
@@ -95,9 +96,11 @@ def test_map_converges_to_the_truth(fleet):
 
     sc = wait_for(all_found, 240, "every box confirmed in the map")
     for e in sc.matched:
-        assert e.error_m < 0.3 and abs(e.heading_error_rad) < math.radians(10), e
+        assert e.error_m < 0.05 and abs(e.heading_error_rad) < math.radians(2), e
         assert e.nees < GATE, f"{e.box_id}: overconfident (NEES {e.nees:.1f})"
-    assert sc.rmse_m < 0.15
+    assert sc.rmse_m < 0.03
+    print(f"converged: RMSE {sc.rmse_m:.4f} m, errors "
+          f"{', '.join(f'{e.box_id} {e.error_m:.4f}' for e in sc.matched)}")
 
 
 def test_late_robot_contributes(fleet):
