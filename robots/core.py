@@ -395,7 +395,8 @@ class RobotCore:
             beh.measured(self.now, None, ok=False)
             self._target = None
             return []
-        if not beh.wants_measurement(self.now) or self._target is None:
+        # Settled when the scan was taken, not when it is handled (it may come late).
+        if not beh.wants_measurement(scan.stamp) or self._target is None:
             return []
         at = self.pose_at(scan.stamp)
         if at is None:  # the odometry history does not reach the scan's stamp
