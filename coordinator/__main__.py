@@ -1,8 +1,10 @@
-"""``python -m coordinator`` is ``boxpush coordinator``."""
+"""``python -m coordinator`` is ``boxpush coordinator`` (without the fleet's command line)."""
 
 import sys
 
-from fleet.cli import main
+from protocol.session import role_main
+
+from .node import add_arguments, run
 
 if __name__ == "__main__":
-    sys.exit(main(["coordinator", *sys.argv[1:]]))
+    sys.exit(role_main("python -m coordinator", add_arguments, run))

@@ -24,6 +24,7 @@ import logging
 import os
 import re
 import signal
+import sys
 import threading
 import time
 from collections import Counter
@@ -289,6 +290,22 @@ def subscribe(
                 logger.exception("handler for %s failed", sample.key_expr)
 
     return session.declare_subscriber(key, _cb)
+
+
+def role_main(prog: str, add_arguments: Callable[[argparse.ArgumentParser], None],
+              run: Callable[[argparse.Namespace], int], argv: list[str] | None = None) -> int:
+    """``python -m <package>`` for one role without the ``boxpush`` command around it: parse,
+    run, and turn a SetupError into a message and exit code 2."""
+    parser = argparse.ArgumentParser(prog=prog)
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return int(run(args) or 0)
+    except SetupError as e:
+        print(f"{prog}: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
 
 
 def setup_logging(level: str | None = None) -> None:
