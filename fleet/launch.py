@@ -56,6 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--attach", action="store_true",
                         help="start nothing; watch the system at --connect")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument("--robots-per-process", type=int, default=1, metavar="K",
+                        help="run K robots in each robot process (one Zenoh session each); "
+                             "fewer processes fit more robots on a small machine")
 
 
 def die_with_parent() -> None:
@@ -159,6 +162,8 @@ def run(args: argparse.Namespace) -> int:
         folder = Path(args.png).resolve().parent
         if not folder.is_dir() or not os.access(folder, os.W_OK):
             raise SetupError(f"--png {args.png}: cannot write into {folder}")
+    if args.robots_per_process < 1:
+        raise SetupError(f"--robots-per-process {args.robots_per_process}: must be >= 1")
     if args.robots is not None and not args.attach:
         if not 0 <= args.robots <= len(robot_ids):
             raise SetupError(f"--robots {args.robots}: the scenario has {len(robot_ids)} robots")
@@ -180,8 +185,10 @@ def run(args: argparse.Namespace) -> int:
         children = Children(log_dir)
         children.start("router", "router", "--listen", endpoint, "--fleet", args.fleet)
         children.start("coordinator", "coordinator", "--state-dir", state_dir, *common)
-        for rid in robot_ids:
-            children.start(f"robot-{rid}", "robot", "--id", rid, "--scenario", args.scenario,
+        k = args.robots_per_process
+        for group in (robot_ids[i:i + k] for i in range(0, len(robot_ids), k)):
+            ids = [a for rid in group for a in ("--id", rid)]
+            children.start("robot-" + "-".join(group), "robot", *ids, "--scenario", args.scenario,
                            *common)
         # The world starts stepping once the coordinator and every robot are up (so a run
         # does not depend on who started first), and holds at --duration for the report.

@@ -1,4 +1,5 @@
-"""``boxpush robot --id ID [--scenario FILE | --start x,y,theta]``: one robot process.
+"""``boxpush robot --id ID [--id ID ...] [--scenario FILE | --start x,y,theta]``: a robot process
+(several robots share one process and one Zenoh session when ``--id`` is repeated).
 
 From the scenario the robot takes only what a real robot would know about itself: its start
 pose, nominal wheel geometry and noise, speed limit, footprint, the laser's noise, and the box
@@ -12,6 +13,7 @@ import argparse
 import logging
 import math
 import os
+import threading
 
 from protocol import keys
 from protocol import messages as m
@@ -37,8 +39,10 @@ def _pose(text: str) -> tuple[float, float, float]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(parser)
-    parser.add_argument("--id", required=True, type=lambda s: keys.check_name(s, "robot id"),
-                        help="robot id (as in the scenario)")
+    parser.add_argument("--id", required=True, action="append",
+                        type=lambda s: keys.check_name(s, "robot id"),
+                        help="robot id (as in the scenario); repeat it to run several robots in "
+                             "this one process, each with its own worker, on one Zenoh session")
     src = parser.add_mutually_exclusive_group()
     src.add_argument("--scenario", help="scenario TOML the robot takes its own parameters from")
     src.add_argument("--start", type=_pose, metavar="X,Y,THETA",
@@ -67,9 +71,9 @@ def test_delay(robot_id: str, spec: str | None) -> float:
     return 0.0
 
 
-def core_config_factory(args: argparse.Namespace):
-    """``(faces, make)``: the box face colours, and a function that builds the RobotConfig once
-    the first encoder message is in."""
+def core_config_factory(args: argparse.Namespace, robot_id: str):
+    """``(faces, make)``: the box face colours, and a function that builds the RobotConfig of
+    ``robot_id`` once the first encoder message is in."""
     if args.scenario:
         from world_sim.scenario import ScenarioError, load
 
@@ -77,11 +81,11 @@ def core_config_factory(args: argparse.Namespace):
             sc = load(args.scenario)
         except (OSError, ScenarioError, ValueError) as e:
             raise SetupError(f"scenario {args.scenario}: {e}") from None
-        if args.id not in {r.robot_id for r in sc.robots}:
-            raise SetupError(f"robot {args.id!r} is not in {args.scenario} "
+        if robot_id not in {r.robot_id for r in sc.robots}:
+            raise SetupError(f"robot {robot_id!r} is not in {args.scenario} "
                              f"(robots: {', '.join(r.robot_id for r in sc.robots)})")
         try:
-            cfg = config_from_scenario(sc, args.id, args.seed)
+            cfg = config_from_scenario(sc, robot_id, args.seed)
         except ValueError as e:
             raise SetupError(f"scenario {args.scenario}: {e}") from None
         return cfg.faces, lambda _first: cfg
@@ -89,7 +93,7 @@ def core_config_factory(args: argparse.Namespace):
         raise SetupError("give --scenario FILE or --start x,y,theta")
 
     def make_from_start(first: m.Encoders) -> RobotConfig:
-        return RobotConfig(robot_id=args.id, start_pose=args.start,
+        return RobotConfig(robot_id=robot_id, start_pose=args.start,
                            odometry=OdometryParams(wheel_separation_m=first.wheel_separation_m,
                                                    k_left_m=1e-5, k_right_m=1e-5),
                            seed=args.seed or 0)
@@ -101,20 +105,40 @@ def run(args: argparse.Namespace) -> int:
     from .node import RobotNode
 
     setup_logging()
-    faces, make_config = core_config_factory(args)
-    delay = test_delay(args.id, os.environ.get("BOXPUSH_TEST_DELAY"))
-    detector = BlobDetector.calibrated(label_colours(faces))
+    ids = list(dict.fromkeys(args.id))
+    if args.start is not None and len(ids) > 1:
+        raise SetupError("--start gives one start pose: use --scenario for several robots")
+    made = {rid: core_config_factory(args, rid) for rid in ids}
+    delays = {rid: test_delay(rid, os.environ.get("BOXPUSH_TEST_DELAY")) for rid in ids}
+    detectors: dict[tuple[str, ...], BlobDetector] = {}
+    for faces, _ in made.values():
+        colours = label_colours(faces)
+        if colours not in detectors:
+            detectors[colours] = BlobDetector.calibrated(colours)
     stop = Shutdown().install()
     with open_session(config_from_args(args)) as session:
-        node = RobotNode(session, args.fleet, args.id,
-                         lambda first: RobotCore(make_config(first), detector),
-                         paced=args.paced, delay_s=delay)
-        log.info("robot %s up (%s%s)", args.id, "paced" if args.paced else "not paced",
-                 f", test delay {delay:g} s per message" if delay else "")
+        nodes = []
         try:
-            node.run(stop)
+            for rid in ids:
+                faces, make_config = made[rid]
+                detector = detectors[label_colours(faces)]
+                nodes.append(RobotNode(
+                    session, args.fleet, rid,
+                    lambda first, make=make_config, det=detector: RobotCore(make(first), det),
+                    paced=args.paced, delay_s=delays[rid]))
+                log.info("robot %s up (%s%s)", rid, "paced" if args.paced else "not paced",
+                         f", test delay {delays[rid]:g} s per message" if delays[rid] else "")
+            workers = [threading.Thread(target=n.run, args=(stop,), name=f"robot-{n.robot_id}")
+                       for n in nodes[1:]]
+            for w in workers:
+                w.start()
+            if nodes:
+                nodes[0].run(stop)  # the first robot's worker is the main thread
+            for w in workers:
+                w.join()
         finally:
-            node.close()
-    log.info("robot %s stopped", args.id)
+            stop.set()
+            for n in nodes:
+                n.close()
+    log.info("robot%s %s stopped", "s" if len(ids) > 1 else "", ", ".join(ids))
     return 0
-

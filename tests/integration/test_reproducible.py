@@ -1,8 +1,8 @@
 """Same scenario and seed at realtime factor 0 give the same map, whatever the machine does.
 
-Three back-to-back runs of `boxpush fleet` on one port (so a port left in TIME_WAIT by the run
-before is reused): idle, with two CPU-bound processes beside it, and with one robot slowed by a
-per-message delay. Pacing (world_sim/pacing.py) and the coordinator's stamp order
+Back-to-back runs of `boxpush fleet` on one port (so a port left in TIME_WAIT by the run before
+is reused): idle, with two CPU-bound processes beside it, with one robot slowed by a per-message
+delay, and with the three robots sharing one process. Pacing (world_sim/pacing.py) and the coordinator's stamp order
 (coordinator/ordering.py) make the runs the same: same map ids, the same number of observations
 per box and per robot, and poses within 1 mm (in fact bit for bit: every robot sees the same
 samples in the same order, and its commands take effect at the same sim time).
@@ -22,10 +22,10 @@ pytestmark = pytest.mark.integration
 DURATION_S = "30"
 
 
-def fleet_run(port: int, **env: str) -> dict:
+def fleet_run(port: int, *args: str, **env: str) -> dict:
     p = subprocess.run(
         [sys.executable, "-m", "fleet.cli", "fleet", "--port", str(port), "--duration",
-         DURATION_S, "--realtime-factor", "0", "--json", "--quiet"],
+         DURATION_S, "--realtime-factor", "0", "--json", "--quiet", *args],
         capture_output=True, text=True, cwd=REPO, env=child_env(**env), timeout=240)
     assert p.returncode == 0, p.stderr[-3000:]
     rep = json.loads(p.stdout)
@@ -69,3 +69,6 @@ def test_same_map_idle_busy_and_with_a_slow_robot():
 
     slow = fleet_run(port, BOXPUSH_TEST_DELAY="r2=0.003")
     same_map(idle, slow)
+
+    shared = fleet_run(port, "--robots-per-process", "3")  # three robots, one process
+    same_map(idle, shared)
