@@ -225,10 +225,12 @@ class MessagePublisher:
         self._seq += 1
         return s
 
-    def put(self, msg: Message) -> None:
+    def put(self, msg: Message, payload: bytes | None = None) -> None:
+        """Publish ``msg``; ``payload``, if given, is ``codec.encode(msg)`` done once already
+        (one message for many keys)."""
         if type(msg) is not self.cls:
             raise TypeError(f"{self.key} carries {self.cls.__name__}, not {type(msg).__name__}")
-        self._pub.put(codec.encode(msg))
+        self._pub.put(codec.encode(msg) if payload is None else payload)
 
     @property
     def matched(self) -> bool:

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from protocol import keys
+from protocol import codec, keys
 from protocol import messages as m
 from protocol.frames import compose
 from protocol.session import (
@@ -299,8 +299,11 @@ class WorldNode:
         with self._cv:
             paced, stalled = self.pacer.paced, self.pacer.stalled
         factor = self.measured_factor()
-        for rid, pub in self.pub_tick.items():
-            pub.put(self.sampler.clock(self.rtf, factor, self.pacer.lag_s, paced, stalled, rid))
+        # One tick for every robot: each tick key gets one per step, so one sequence serves all.
+        tick = self.sampler.clock(self.rtf, factor, self.pacer.lag_s, paced, stalled, tick=True)
+        payload = codec.encode(tick)
+        for pub in self.pub_tick.values():
+            pub.put(tick, payload)
         if shared:
             self.pub_clock.put(self.sampler.clock(self.rtf, factor, self.pacer.lag_s, paced,
                                                   stalled))

@@ -8,8 +8,8 @@ at the first physics step at or after its due time and stamped with that step's 
 100 Hz physics a 32 Hz laser has up to one step of jitter, and the mean rate is exact). Robot
 ``i`` of ``N`` (from 0) starts its laser and camera ``(i + 1) / N`` of a period late, which spreads the render
 load over the steps. Sequence numbers count per robot and topic from 0, plus one counter each for
-clock and truth, and one per robot for its tick. :meth:`Sampler.tick` is the Clock the caller
-publishes to each robot after every step, after that robot's samples (the pacing handshake,
+clock, truth and the tick. ``Sampler.clock(..., tick=True)`` is the Clock the caller publishes
+to each robot after every step, after that robot's samples (the pacing handshake,
 world_sim/pacing.py); the shared clock runs at ``clock_rate_hz``.
 
 Randomness: each robot's encoders and laser draw from their own generator, spawned from the
@@ -191,10 +191,11 @@ class Sampler:
 
     def clock(self, realtime_factor: float, measured_factor: float, pace_lag_s: float = 0.0,
               paced: tuple[str, ...] = (), stalled: tuple[str, ...] = (),
-              robot_id: str = "") -> m.Clock:
-        """The shared clock, or with ``robot_id`` that robot's tick (its own sequence)."""
-        topic = "tick" if robot_id else "clock"
-        return m.Clock(stamp=self.world.time, seq=self.seq(robot_id, topic), source=self.source,
+              tick: bool = False) -> m.Clock:
+        """The shared clock, or with ``tick`` the step's tick, the same for every robot (each
+        robot's tick key carries one per step, so one sequence counts them all)."""
+        return m.Clock(stamp=self.world.time, seq=self.seq("", "tick" if tick else "clock"),
+                       source=self.source,
                        realtime_factor=realtime_factor,
                        measured_factor=max(0.0, measured_factor) if math.isfinite(
                            measured_factor) else 0.0, step_s=self.world.step_s,
