@@ -28,6 +28,9 @@ BENCHES: dict[str, tuple[str, str]] = {
     "fusion": ("bench.fusion", "fused box map vs single robots: RMSE and NEES consistency"),
     "accuracy": ("bench.accuracy", "laser box fit vs the Cramer-Rao bound and the paper's method"),
     "pipeline": ("bench.pipeline", "cost of odometry, blob detection and the laser box fit"),
+    "codec": ("bench.codec", "encode/decode cost per message type and messages per second"),
+    "latency": ("bench.latency", "real processes: scan -> robot observation -> fused map, wall ms"),
+    "fleet": ("bench.fleet", "real processes: robots held at realtime factor 1, sim speed at 0"),
 }
 
 
