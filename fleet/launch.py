@@ -190,21 +190,25 @@ def run(args: argparse.Namespace) -> int:
             ids = [a for rid in group for a in ("--id", rid)]
             children.start("robot-" + "-".join(group), "robot", *ids, "--scenario", args.scenario,
                            *common)
-        # The world starts stepping once the coordinator and every robot are up (so a run
-        # does not depend on who started first), and holds at --duration for the report.
-        awaited = ["--await", "coordinator/coordinator"]
-        for rid in robot_ids:
-            awaited += ["--await", f"robot/{rid}"]
-        until = [] if args.duration is None else ["--duration", str(args.duration), "--hold"]
-        children.start("world", "world", "--scenario", args.scenario, "--realtime-factor",
-                       str(args.realtime_factor), *awaited, *until, *common)
-        if not args.quiet:
-            print(f"fleet: {len(robot_ids)} robots on {endpoint}; logs in {log_dir}",
-                  file=sys.stderr, flush=True)
     crashed: list[dict] = []
     try:
         with open_session(config_from_args(args)) as session:
             obs = Observer(session, args.fleet)
+            if children is not None:
+                # The world starts after the observer subscribed (so the report counts every
+                # observation), steps once the coordinator and every robot are up (so a run
+                # does not depend on who started first), and holds at --duration.
+                awaited = ["--await", "coordinator/coordinator"]
+                for rid in robot_ids:
+                    awaited += ["--await", f"robot/{rid}"]
+                until = [] if args.duration is None else ["--duration", str(args.duration),
+                                                          "--hold"]
+                children.start("world", "world", "--scenario", args.scenario,
+                               "--realtime-factor", str(args.realtime_factor), *awaited, *until,
+                               *common)
+                if not args.quiet:
+                    print(f"fleet: {len(robot_ids)} robots on {endpoint}; logs in {log_dir}",
+                          file=sys.stderr, flush=True)
             last_print = 0.0
             while not stop.is_set():
                 stop.wait(0.2)
