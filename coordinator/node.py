@@ -7,9 +7,10 @@ Keys (``<f>`` is the fleet):
 * subscribes ``boxpush/<f>/robots/*/boxes`` (BoxObservations); a payload that does not decode,
   whose ``robot_id`` is not the key's robot, or whose ``frame_id`` is not ``map`` is counted and
   logged, never fatal;
-* subscribes ``boxpush/<f>/robots/*/ack`` (SensorAck): batches go to the core in stamp order
-  once every acking robot has passed their stamp (ordering.py), so the map does not depend on
-  delivery order; the clock ages tracks only up to that watermark;
+* subscribes ``boxpush/<f>/robots/*/ack`` (SensorAck), with the observations through one
+  subscriber on ``robots/*/*`` (which keeps each robot's order): batches go to the core in
+  stamp order once every acking robot has passed their stamp (ordering.py), so the map does not
+  depend on delivery order; the clock ages tracks only up to that watermark;
 * publishes each fused box as FusedBox on ``boxpush/<f>/map/boxes/<box>`` when it changes, and a
   delete on that key when the box is removed or merged;
 * publishes the whole BoxMap on ``boxpush/<f>/map`` on change, at most once per
@@ -176,8 +177,9 @@ class CoordinatorNode:
     def step(self, timeout_s: float) -> None:
         """Handle what is queued (waiting up to ``timeout_s``), then save and publish."""
         ch, alive_changed = Changes(), False
+        items = self._drain(timeout_s)
         now = time.monotonic()
-        for item in self._drain(timeout_s):
+        for item in items:
             if item[0] == "boxes":
                 self.order.push(item[1])
             elif item[0] == "ack":
@@ -303,9 +305,10 @@ class CoordinatorNode:
 
     def _log_stats(self) -> None:
         states = [t.state for t in self.core.tracks.values()]
-        log.info("%d tracks (%d confirmed, %d stale), %d batches, %d measurements, "
-                 "rejected %s", len(states), states.count("confirmed"), states.count("stale"),
-                 self.n_batches, self.core.n_measurements, self.errors.snapshot())
+        log.info("%d tracks (%d confirmed, %d stale), %d batches (%d waiting for the robots' "
+                 "acks), %d measurements, rejected %s", len(states), states.count("confirmed"),
+                 states.count("stale"), self.n_batches, self.order.pending,
+                 self.core.n_measurements, self.errors.snapshot())
 
     def close(self) -> None:
         if self._save_dirty:

@@ -166,9 +166,10 @@ def everything(fleet: str = DEFAULT_FLEET) -> str:
 class ParsedKey:
     """A boxpush key taken apart.
 
-    ``kind`` is one of: ``clock``, ``truth``, ``encoders``, ``scan``, ``camera``, ``tick``, ``cmd``, ``pose``,
-    ``boxes``, ``status``, ``ack``, ``map``, ``map_box``, ``alive``. ``ident`` is the robot id, box id or
-    liveliness id where the key has one; ``role`` is set for liveliness keys.
+    ``kind`` is one of: ``clock``, ``truth``, ``encoders``, ``scan``, ``camera``, ``tick``,
+    ``cmd``, ``pose``, ``boxes``, ``status``, ``ack``, ``map``, ``map_box``, ``alive``. ``ident``
+    is the robot id, box id or liveliness id where the key has one; ``role`` is set for
+    liveliness keys.
     """
 
     fleet: str

@@ -2,9 +2,9 @@
 
 One subscriber on ``world/robots/<id>/*`` decodes and hands samples to one worker thread
 (encoders, scans and the robot's ticks through one queue, in the order the world sent them;
-camera frames through a latest-value slot, since a stale frame is worth nothing); the worker runs :class:`robots.core.RobotCore` and
-publishes what it returns. A liveliness token ``boxpush/<fleet>/alive/robot/<id>`` tells the
-coordinator the robot is there.
+camera frames through a latest-value slot, since a stale frame is worth nothing); the worker
+runs :class:`robots.core.RobotCore` and publishes what it returns. A liveliness token
+``boxpush/<fleet>/alive/robot/<id>`` tells the coordinator the robot is there.
 
 Pacing (world_sim/pacing.py): once the worker has handled a tick, and so every sample the world
 published to it up to then, and has published what they caused, it acks that stamp on

@@ -2,10 +2,11 @@
 
 Back-to-back runs of `boxpush fleet` on one port (so a port left in TIME_WAIT by the run before
 is reused): idle, with two CPU-bound processes beside it, with one robot slowed by a per-message
-delay, and with the three robots sharing one process. Pacing (world_sim/pacing.py) and the coordinator's stamp order
-(coordinator/ordering.py) make the runs the same: same map ids, the same number of observations
-per box and per robot, and poses within 1 mm (in fact bit for bit: every robot sees the same
-samples in the same order, and its commands take effect at the same sim time).
+delay, and with the three robots sharing one process. Pacing (world_sim/pacing.py) and the
+coordinator's stamp order (coordinator/ordering.py) make the runs the same: same map ids, the
+same number of observations per box and per robot, and poses within 1 mm (in fact bit for bit:
+every robot sees the same samples in the same order, and its commands take effect at the same
+sim time).
 """
 
 from __future__ import annotations
