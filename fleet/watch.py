@@ -1,7 +1,8 @@
 """``boxpush watch [KEYEXPR]``: print decoded boxpush messages live.
 
-By default every message under ``boxpush/<fleet>/**``, one line each, except camera frames, scans
-and encoder counts (name a key expression to see those). ``--poses`` shows only robot poses: on a
+By default every message under ``boxpush/<fleet>/**``, one line each, except camera frames, scans,
+encoder counts, the world's per-step ticks and the robots' acks (name a key expression to see
+those). ``--poses`` shows only robot poses: on a
 terminal as a compact table redrawn as they arrive, otherwise one line each. It ends on Ctrl-C,
 after ``--count`` messages, or when its output is closed (``| head``).
 """
@@ -23,7 +24,7 @@ from protocol.session import Shutdown, add_zenoh_arguments, config_from_args, op
 
 from .format import pose_cells, summary, to_jsonable
 
-NOISY = ("/camera", "/scan", "/encoders")
+NOISY = ("/camera", "/scan", "/encoders", "/tick", "/ack")  # 10-100 Hz per robot
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
