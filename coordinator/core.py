@@ -20,9 +20,9 @@ from dataclasses import dataclass, field, replace
 
 from protocol import messages as msgs
 
-from .association import GatedAssociator
-from .fusion import observation_estimate
-from .tracks import Measurement, Track, TrackManager
+from .association import AssociationConfig, GatedAssociator
+from .fusion import FusionConfig, SplitCIFuser, observation_estimate
+from .tracks import IdAllocator, Measurement, Track, TrackConfig, TrackManager
 
 
 @dataclass
@@ -175,6 +175,17 @@ class Coordinator:
     def drain_events(self) -> list[str]:
         ev, self.events = self.events, []
         return ev
+
+
+def assemble(association: AssociationConfig = AssociationConfig(),
+             fusion: FusionConfig = FusionConfig(), tracking: TrackConfig = TrackConfig(), *,
+             tracks: Iterable[Track] = (), next_serial: int = 1,
+             now_s: float = 0.0) -> Coordinator:
+    """The coordinator's core from its parts (gated associator, split-CI fuser, track manager),
+    resumed from ``tracks`` and ``next_serial`` if given: what the node and the in-process loop
+    both run."""
+    manager = TrackManager(SplitCIFuser(fusion), tracking, IdAllocator(next_serial))
+    return Coordinator(GatedAssociator(association), manager, tracks=tracks, now_s=now_s)
 
 
 def fused_box(t: Track, source: str, seq: int) -> msgs.FusedBox:

@@ -50,12 +50,12 @@ from protocol.session import (
     subscribe,
 )
 
-from .association import CHI2_3_999, AssociationConfig, GatedAssociator
-from .core import Changes, Coordinator, fused_box
-from .fusion import FusionConfig, SplitCIFuser
+from .association import CHI2_3_999, AssociationConfig
+from .core import Changes, Coordinator, assemble, fused_box
+from .fusion import FusionConfig
 from .ordering import ObservationOrder
 from .store import State, StateError, StateStore
-from .tracks import IdAllocator, TrackConfig, TrackManager
+from .tracks import TrackConfig
 
 log = logging.getLogger("boxpush.coordinator")
 QUEUE_SIZE = 10_000
@@ -360,14 +360,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def build_core(args: argparse.Namespace, state: State | None) -> Coordinator:
     """A Coordinator from the command-line settings, resumed from ``state`` if given."""
-    fuser = SplitCIFuser(FusionConfig(q_xy_m2_s=args.q_xy, q_theta_rad2_s=args.q_theta))
     tc = TrackConfig(confirm_hits=args.confirm_hits, tentative_timeout_s=args.tentative_timeout,
                      stale_after_s=args.stale_after,
                      remove_after_s=max(args.remove_after, args.stale_after))
     state = state or State()
-    manager = TrackManager(fuser, tc, IdAllocator(state.next_serial))
-    return Coordinator(GatedAssociator(AssociationConfig(gate_chi2=args.gate_chi2)), manager,
-                       tracks=state.tracks, now_s=state.now_s)
+    return assemble(AssociationConfig(gate_chi2=args.gate_chi2),
+                    FusionConfig(q_xy_m2_s=args.q_xy, q_theta_rad2_s=args.q_theta), tc,
+                    tracks=state.tracks, next_serial=state.next_serial, now_s=state.now_s)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from coordinator.core import assemble, fused_box
 from protocol import messages as m
 from protocol.frames import mahalanobis2, pose_error
 from robots.blob import BlobDetector
@@ -90,20 +91,7 @@ def nearest_truth(world: World, p) -> tuple[str, np.ndarray]:
     return best
 
 
-def default_coordinator():
-    """The coordinator's core with its default parts (coordinator/node.py builds the same)."""
-    from coordinator.association import AssociationConfig, GatedAssociator
-    from coordinator.core import Coordinator
-    from coordinator.fusion import FusionConfig, SplitCIFuser
-    from coordinator.tracks import IdAllocator, TrackConfig, TrackManager
-
-    manager = TrackManager(SplitCIFuser(FusionConfig()), TrackConfig(), IdAllocator(1))
-    return Coordinator(GatedAssociator(AssociationConfig()), manager)
-
-
 def box_map(coord, stamp: float, seq: int) -> m.BoxMap:
-    from coordinator.core import fused_box
-
     boxes = [fused_box(t, "coordinator", seq) for t in coord.tracks.values()]
     return m.BoxMap(stamp=stamp, seq=seq, source="coordinator", boxes=boxes)
 
@@ -120,7 +108,7 @@ def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetect
         detector = BlobDetector.calibrated(label_colours(box_model(scenario)[3]))
     ids = list(robot_ids) if robot_ids is not None else [r.robot_id for r in scenario.robots]
     cores = {rid: RobotCore(config_from_scenario(scenario, rid), detector) for rid in ids}
-    coord = default_coordinator() if coordinator else None
+    coord = assemble() if coordinator else None
     next_map = 0.0
     res = InProcessRun(world, cores, contacts={rid: 0 for rid in ids},
                        min_clearance_m={rid: math.inf for rid in ids})
