@@ -80,17 +80,9 @@ def main(argv: list[str] | None = None) -> int:
     func = getattr(args, "func", None)
     if func is None:
         parser.error(f"nothing to run for {argv!r}")
-    from protocol.errors import SetupError
+    from protocol.session import run_command
 
-    try:
-        return int(func(args) or 0)
-    except SetupError as e:
-        print(f"boxpush {args.command}: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
-    except BrokenPipeError:
-        return 0
+    return run_command(f"boxpush {args.command}", func, args)
 
 
 if __name__ == "__main__":

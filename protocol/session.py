@@ -294,13 +294,10 @@ def subscribe(
     return session.declare_subscriber(key, _cb)
 
 
-def role_main(prog: str, add_arguments: Callable[[argparse.ArgumentParser], None],
-              run: Callable[[argparse.Namespace], int], argv: list[str] | None = None) -> int:
-    """``python -m <package>`` for one role without the ``boxpush`` command around it: parse,
-    run, and turn a SetupError into a message and exit code 2."""
-    parser = argparse.ArgumentParser(prog=prog)
-    add_arguments(parser)
-    args = parser.parse_args(argv)
+def run_command(prog: str, run: Callable[[argparse.Namespace], int],
+                args: argparse.Namespace) -> int:
+    """Run a command's ``run(args)``: a SetupError becomes a message and exit code 2, Ctrl-C
+    exit code 130, a reader that closed our output exit code 0."""
     try:
         return int(run(args) or 0)
     except SetupError as e:
@@ -308,6 +305,16 @@ def role_main(prog: str, add_arguments: Callable[[argparse.ArgumentParser], None
         return 2
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        return 0
+
+
+def role_main(prog: str, add_arguments: Callable[[argparse.ArgumentParser], None],
+              run: Callable[[argparse.Namespace], int], argv: list[str] | None = None) -> int:
+    """``python -m <package>`` for one role without the ``boxpush`` command around it."""
+    parser = argparse.ArgumentParser(prog=prog)
+    add_arguments(parser)
+    return run_command(prog, run, parser.parse_args(argv))
 
 
 def setup_logging(level: str | None = None) -> None:
