@@ -8,6 +8,11 @@ built in code or decoded from the wire. Every violation raises :class:`FieldErro
 field's path (``observations[2].pose.covariance``).
 
 Arrays travel as ``{"dtype": "<f4", "shape": [361], "data": <raw little-endian bytes>}``.
+
+The same records describe documents people write (TOML or JSON files: a robot's configuration, a
+scenario, the coordinator's saved state): :func:`record_from_doc` reads one, with arrays as
+nested lists, and refuses unknown keys (a typo must not fall back to a default), so every file
+and every message is validated by one mechanism, each error naming its field's path.
 """
 
 from __future__ import annotations
@@ -55,12 +60,19 @@ class Spec:
     def from_wire(self, w: Any, path: str) -> Any:
         return w
 
+    def from_doc(self, d: Any, path: str) -> Any:
+        """The value from a document (TOML, JSON): as on the wire, unless a spec says otherwise."""
+        return self.from_wire(d, path)
+
 
 @dataclass(frozen=True)
 class Float(Spec):
+    """A finite float in ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``)."""
+
     lo: float | None = None
     hi: float | None = None
     unit: str = ""
+    lo_open: bool = False
     doc_type = "float"
 
     def coerce(self, v):
@@ -73,8 +85,8 @@ class Float(Spec):
             raise FieldError(path, f"expected a number, got {_type_name(v)}")
         if not math.isfinite(v):
             raise FieldError(path, f"must be finite, got {v}")
-        if self.lo is not None and v < self.lo:
-            raise FieldError(path, f"must be >= {self.lo}, got {v}")
+        if self.lo is not None and (v <= self.lo if self.lo_open else v < self.lo):
+            raise FieldError(path, f"must be {'>' if self.lo_open else '>='} {self.lo}, got {v}")
         if self.hi is not None and v > self.hi:
             raise FieldError(path, f"must be <= {self.hi}, got {v}")
 
@@ -82,6 +94,33 @@ class Float(Spec):
         if isinstance(w, bool) or not isinstance(w, (int, float)):
             raise FieldError(path, f"expected a number, got {_type_name(w)}")
         return float(w)
+
+
+@dataclass(frozen=True)
+class Vector(Spec):
+    """A tuple of ``n`` finite floats (a pose ``[x, y, theta]``, a point ``[x, y]``)."""
+
+    n: int = 3
+    unit: str = ""
+    doc_type = "vector"
+
+    def coerce(self, v):
+        if isinstance(v, (list, tuple, np.ndarray)) and all(
+                isinstance(c, (int, float, np.floating, np.integer)) and not isinstance(c, bool)
+                for c in v):
+            return tuple(float(c) for c in v)
+        return v
+
+    def check(self, v, path):
+        what = "[x, y, theta]" if self.n == 3 else "[x, y]" if self.n == 2 else f"{self.n} numbers"
+        if (not isinstance(v, tuple) or len(v) != self.n
+                or not all(isinstance(c, float) and math.isfinite(c) for c in v)):
+            raise FieldError(path, f"must be {self.n} finite numbers {what}, got {v!r}")
+
+    def from_wire(self, w, path):
+        if not isinstance(w, list):
+            self.check(w, path)
+        return self.coerce(w)
 
 
 _ANGLE_TOL = 1e-9
@@ -242,6 +281,20 @@ class Array(Spec):
             a = a.astype(self.np_dtype)
         return a
 
+    def from_doc(self, d, path):
+        """Nested lists of numbers (a matrix as a list of rows)."""
+        def numbers(x):
+            return (isinstance(x, (int, float)) and not isinstance(x, bool)) or (
+                isinstance(x, list) and all(numbers(y) for y in x))
+        if not isinstance(d, list) or not numbers(d):
+            raise FieldError(path, f"expected a list of numbers, got {d!r}"[:200])
+        try:
+            a = np.array(d, dtype=self.np_dtype)
+        except ValueError:
+            raise FieldError(path, "rows of different lengths") from None
+        self._check_shape(a.shape, path)
+        return a
+
 
 PSD_TOL = 1e-9
 
@@ -283,6 +336,9 @@ class Nested(Spec):
     def from_wire(self, w, path):
         return record_from_wire(self.cls, w, path)
 
+    def from_doc(self, d, path):
+        return record_from_doc(self.cls, d, path)
+
 
 @dataclass(frozen=True)
 class List(Spec):
@@ -312,6 +368,11 @@ class List(Spec):
         if len(w) > self.max_len:
             raise FieldError(path, f"more than {self.max_len} items")
         return tuple(self.item.from_wire(x, f"{path}[{i}]") for i, x in enumerate(w))
+
+    def from_doc(self, d, path):
+        if not isinstance(d, list):
+            raise FieldError(path, f"expected a list, got {_type_name(d)}")
+        return tuple(self.item.from_doc(x, f"{path}[{i}]") for i, x in enumerate(d))
 
 
 @dataclass(frozen=True)
@@ -351,6 +412,11 @@ class Dict(Spec):
                 raise FieldError(path, f"keys must be strings, got {_type_name(k)}")
             out[k] = self.value.from_wire(x, f"{path}.{k}")
         return out
+
+    def from_doc(self, d, path):
+        if not isinstance(d, dict):
+            raise FieldError(path, f"expected a table, got {_type_name(d)}")
+        return {k: self.value.from_doc(x, f"{path}.{k}") for k, x in d.items()}
 
 
 def fld(spec: Spec, default: Any = MISSING, doc: str = "") -> Any:
@@ -416,6 +482,47 @@ def record_to_wire(rec: Record) -> dict[str, Any]:
     return {f.name: spec.to_wire(getattr(rec, f.name)) for f, spec in specs(type(rec))}
 
 
+def _build(cls: type, kwargs: dict, path: str) -> Any:
+    try:
+        return cls(**kwargs)
+    except FieldError as e:
+        raise (e.under(path) if path else e) from None
+
+
+def record_from_doc(cls: type, d: Any, path: str = "") -> Any:
+    """Build ``cls`` from a document's table (TOML, JSON): missing keys take their defaults,
+    unknown keys are errors, arrays are nested lists. Raises :class:`FieldError` with the path."""
+    if not isinstance(d, dict):
+        raise FieldError(path, f"must be a table, got {_type_name(d)}")
+    known = {f.name: spec for f, spec in specs(cls)}
+    for k in d:
+        if k not in known:
+            raise FieldError(f"{path}.{k}" if path else str(k), "unknown key (check the spelling)")
+    kwargs = {}
+    for f, spec in specs(cls):
+        sub = f"{path}.{f.name}" if path else f.name
+        if f.name in d:
+            kwargs[f.name] = spec.from_doc(d[f.name], sub)
+        elif f.default is MISSING and f.default_factory is MISSING:
+            raise FieldError(sub, "is required")
+    return _build(cls, kwargs, path)
+
+
+def record_to_doc(rec: Record) -> dict[str, Any]:
+    """A record as a document table (arrays as nested lists, tuples as lists)."""
+    def plain(v):
+        if isinstance(v, Record):
+            return record_to_doc(v)
+        if isinstance(v, np.ndarray):
+            return v.tolist()
+        if isinstance(v, (tuple, list)):
+            return [plain(x) for x in v]
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        return v
+    return {f.name: plain(getattr(rec, f.name)) for f, _ in specs(type(rec))}
+
+
 def record_from_wire(cls: type, w: Any, path: str = "") -> Any:
     """Build ``cls`` from its wire map: unknown keys are ignored, missing ones take defaults."""
     if not isinstance(w, dict):
@@ -427,8 +534,5 @@ def record_from_wire(cls: type, w: Any, path: str = "") -> Any:
             kwargs[f.name] = spec.from_wire(w[f.name], sub)
         elif f.default is MISSING and f.default_factory is MISSING:
             raise FieldError(sub, "missing")
-    try:
-        return cls(**kwargs)
-    except FieldError as e:
-        raise (e.under(path) if path else e) from None
+    return _build(cls, kwargs, path)
 
