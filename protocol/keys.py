@@ -73,6 +73,11 @@ def tick(fleet: str, robot_id: str) -> str:
     return world_robot(fleet, robot_id, "tick")
 
 
+def cameras_all(fleet: str) -> str:
+    """Every robot's camera frames."""
+    return f"{_prefix(fleet)}/world/robots/*/camera"
+
+
 def world_robot_all(fleet: str, robot_id: str) -> str:
     """Every world topic of one robot (one subscriber keeps their order)."""
     return f"{_prefix(fleet)}/world/robots/{check_name(robot_id, 'robot id')}/*"

@@ -19,10 +19,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import tomllib
 from dataclasses import MISSING, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 
 from . import keys
 
@@ -424,7 +427,7 @@ def fld(spec: Spec, default: Any = MISSING, doc: str = "") -> Any:
     meta = {"spec": spec, "doc": doc}
     if default is MISSING:
         return dataclasses.field(metadata=meta)
-    if isinstance(default, (list, dict, np.ndarray)):
+    if isinstance(default, (list, dict, np.ndarray, Record)):
         return dataclasses.field(default_factory=lambda d=default: spec.coerce(d), metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
 
@@ -521,6 +524,26 @@ def record_to_doc(rec: Record) -> dict[str, Any]:
             return {k: plain(x) for k, x in v.items()}
         return v
     return {f.name: plain(getattr(rec, f.name)) for f, _ in specs(type(rec))}
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A TOML file's top table. Raises :class:`FieldError` with path ``file`` (cannot read) or
+    ``toml`` (cannot parse)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as e:
+        raise FieldError("file", f"cannot read {p}: {e.strerror or e}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise FieldError("toml", str(e)) from None
+
+
+def toml_text(rec: Record, header: str = "") -> str:
+    """A record as a TOML document; ``header`` becomes its leading comment lines."""
+    lines = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines())
+    return lines + tomli_w.dumps(record_to_doc(rec))
 
 
 def record_from_wire(cls: type, w: Any, path: str = "") -> Any:
