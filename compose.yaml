@@ -73,21 +73,34 @@ services:
       retries: 40
       start_period: 2s
 
+  robot-configs:
+    <<: *boxpush
+    # Writes each robot's own configuration file (docs/robot.md) from the scenario into a volume,
+    # then exits; a robot reads only its file and the packaged camera calibration.
+    command: ["robot-config", "${BOXPUSH_SCENARIO:-scenarios/default.toml}",
+              "--id", "r1", "--id", "r2", "--id", "r3", "-o", "/var/lib/boxpush/robots"]
+    volumes:
+      - robot-configs:/var/lib/boxpush/robots
+
   robot-r1: &robot
     <<: *boxpush
-    command: ["robot", "--id", "r1", "--scenario", "${BOXPUSH_SCENARIO:-scenarios/default.toml}"]
+    command: ["robot", "/etc/boxpush/robots/r1.toml"]
+    volumes:
+      - robot-configs:/etc/boxpush/robots:ro
     depends_on:
       <<: *after-router
+      robot-configs:
+        condition: service_completed_successfully
       world:
         condition: service_started
 
   robot-r2:
     <<: *robot
-    command: ["robot", "--id", "r2", "--scenario", "${BOXPUSH_SCENARIO:-scenarios/default.toml}"]
+    command: ["robot", "/etc/boxpush/robots/r2.toml"]
 
   robot-r3:
     <<: *robot
-    command: ["robot", "--id", "r3", "--scenario", "${BOXPUSH_SCENARIO:-scenarios/default.toml}"]
+    command: ["robot", "/etc/boxpush/robots/r3.toml"]
 
   fleet:
     <<: *boxpush
@@ -108,3 +121,4 @@ services:
 
 volumes:
   coordinator-state:
+  robot-configs:

@@ -330,6 +330,7 @@ def run_system(scenario: str | Path, *, realtime_factor: float, duration_s: floa
     cap), read every child's CPU time, end every child (by pid, also on an error or Ctrl-C).
     ``res.children`` lists their pids and start times afterwards."""
     from protocol.session import make_config, open_session
+    from fleet.launch import robot_configs
     from world_sim.scenario import load
 
     sc = load(scenario)
@@ -359,10 +360,10 @@ def run_system(scenario: str | Path, *, realtime_factor: float, duration_s: floa
             rec = res.recorder = Recorder(session, fleet, robot_ids, latency)
             kids.boxpush("coordinator", "coordinator", "coordinator", *common)
             k = robots_per_process
+            configs = robot_configs(sc, robot_ids, tmp / "robots")
             for group in (robot_ids[i:i + k] for i in range(0, len(robot_ids), k)):
-                ids = [a for rid in group for a in ("--id", rid)]
-                kids.boxpush("robot-" + "-".join(group), "robot", "robot", *ids, "--scenario",
-                             str(scenario), *common)
+                kids.boxpush("robot-" + "-".join(group), "robot", "robot",
+                             *(str(configs[rid]) for rid in group), *common)
             # The world starts last, once everyone is up, so its --await returns at once and
             # the run does not depend on how long 24 Python processes take to start.
             wanted = {"coordinator/coordinator", *(f"robot/{r}" for r in robot_ids)}

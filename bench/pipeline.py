@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 
 from protocol.messages import DEFAULT_FACE_COLOURS
+from robots import label_calibration
 from robots.blob import BlobDetector
 from robots.laser_box import fit_box, paper_two_point
 from robots.odometry import OdometryParams, odometry_step, paper_midpoint_step
@@ -96,7 +97,7 @@ def measure(repeat: int) -> dict:
     row("odometry", "1 step", timed(lambda: odometry_step(pose, P, 0.010, 0.012, params), 5 * repeat),
         timed(lambda: paper_midpoint_step(pose, 0.010, 0.012, 0.3), 5 * repeat), "paper update")
 
-    detector = BlobDetector.calibrated(DEFAULT_FACE_COLOURS, np.random.default_rng(0))
+    detector = label_calibration.load().detector(DEFAULT_FACE_COLOURS)
     for w, h in ((320, 240), (640, 480)):
         seen, empty, fx, cx = frames(w, h)
         n = len(detector.detect(seen, fx, cx))

@@ -18,11 +18,15 @@ import numpy as np
 from coordinator.core import assemble, fused_box
 from protocol import messages as m
 from protocol.frames import mahalanobis2, pose_error
+from robots import label_calibration
 from robots.blob import BlobDetector
-from robots.core import RobotCore, box_model, config_from_scenario, label_colours
+from robots.config import core_config
+from robots.core import RobotCore
 from world_sim.pacing import DEFAULT_LAG_S, CommandQueue
 from world_sim.sampler import Sampler
 from world_sim.world import World
+
+from .robot_config import describe
 
 
 @dataclass(frozen=True)
@@ -98,16 +102,21 @@ def box_map(coord, stamp: float, seq: int) -> m.BoxMap:
 
 def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetector | None = None,
         contact_gap_m: float = 0.005, coordinator: bool = False,
-        pace_lag_s: float = DEFAULT_LAG_S) -> InProcessRun:
+        pace_lag_s: float = DEFAULT_LAG_S, beliefs=None) -> InProcessRun:
     """Run the closed loop for ``duration_s`` of sim time. With ``coordinator``, the
-    coordinator's core fuses the observations as they come (``InProcessRun.map``)."""
+    coordinator's core fuses the observations as they come (``InProcessRun.map``). Each robot
+    runs with its own configuration: ``beliefs[robot_id]`` (a robots.config.RobotDescription)
+    where given, else the one ``boxpush robot-config`` writes from ``scenario``; the detector is
+    the packaged camera calibration's."""
     world = World(scenario)
     sampler = Sampler(world)
     commands = CommandQueue(pace_lag_s, world.step_s)
-    if detector is None:
-        detector = BlobDetector.calibrated(label_colours(box_model(scenario)[3]))
     ids = list(robot_ids) if robot_ids is not None else [r.robot_id for r in scenario.robots]
-    cores = {rid: RobotCore(config_from_scenario(scenario, rid), detector) for rid in ids}
+    descs = {rid: (beliefs or {}).get(rid) or describe(scenario, rid) for rid in ids}
+    if detector is None:
+        colours = tuple(dict.fromkeys(c for d in descs.values() for c in d.label_colours))
+        detector = label_calibration.load().detector(colours)
+    cores = {rid: RobotCore(core_config(descs[rid]), detector) for rid in ids}
     coord = assemble() if coordinator else None
     next_map = 0.0
     res = InProcessRun(world, cores, contacts={rid: 0 for rid in ids},

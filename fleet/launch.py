@@ -56,9 +56,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--attach", action="store_true",
                         help="start nothing; watch the system at --connect")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument("--robot-configs", metavar="DIR",
+                        help="the robots' own configuration files, DIR/<id>.toml; those missing "
+                             "are written there from the scenario (`boxpush robot-config`). "
+                             "Default: written into a temp dir")
     parser.add_argument("--robots-per-process", type=int, default=1, metavar="K",
                         help="run K robots in each robot process (one Zenoh session each); "
                              "fewer processes fit more robots on a small machine")
+
+
+def robot_configs(scenario, robot_ids, folder: Path) -> dict[str, Path]:
+    """Each robot's configuration file in ``folder``: kept if there, else written from the
+    scenario."""
+    from .robot_config import write_configs
+
+    have = {rid: folder / f"{rid}.toml" for rid in robot_ids if (folder / f"{rid}.toml").is_file()}
+    missing = [rid for rid in robot_ids if rid not in have]
+    return {**have, **write_configs(scenario, missing, folder)} if missing else have
 
 
 def die_with_parent() -> None:
@@ -185,11 +199,11 @@ def run(args: argparse.Namespace) -> int:
         children = Children(log_dir)
         children.start("router", "router", "--listen", endpoint, "--fleet", args.fleet)
         children.start("coordinator", "coordinator", "--state-dir", state_dir, *common)
+        configs = robot_configs(scenario, robot_ids, Path(args.robot_configs or tmp / "robots"))
         k = args.robots_per_process
         for group in (robot_ids[i:i + k] for i in range(0, len(robot_ids), k)):
-            ids = [a for rid in group for a in ("--id", rid)]
-            children.start("robot-" + "-".join(group), "robot", *ids, "--scenario", args.scenario,
-                           *common)
+            files = [str(configs[rid]) for rid in group]
+            children.start("robot-" + "-".join(group), "robot", *files, *common)
     crashed: list[dict] = []
     try:
         with open_session(config_from_args(args)) as session:

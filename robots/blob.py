@@ -22,13 +22,13 @@ Pipeline (one :class:`ColourModel` per label colour):
    bearing. Up to ``max_per_colour`` blobs per colour are reported (the best matches first).
 
 Calibration (:meth:`ColourModel.from_patches`): the hue mean and sigma of 5x5 BGR samples of a
-label, never typed-in numbers. :func:`render_label_patches` renders those samples with the
-world's camera model (a printed label in front of the camera, several distances, angles and
-brightnesses); :meth:`BlobDetector.calibrated` builds a detector from them.
+label, never typed-in numbers. robots/label_calibration.py takes those samples from camera
+frames with labels in view (``boxpush calibrate``) and keeps the models in a file.
 
 Usage::
 
-    detector = BlobDetector.calibrated(("red", "green", "blue", "yellow"))   # once
+    from robots import label_calibration
+    detector = label_calibration.load().detector(("red", "green", "blue", "yellow"))   # once
     for blob in detector.detect(frame.image, fx=frame.fx, cx=frame.cx):
         blob.colour, blob.u_px, blob.bearing_rad, blob.size_px, blob.confidence
 
@@ -147,22 +147,6 @@ class BlobDetector:
         object.__setattr__(self, "_prepared", tuple(prepared))
         object.__setattr__(self, "_kernel", np.ones((3, 3), np.uint8))
 
-    @classmethod
-    def calibrated(cls, colours, rng: np.random.Generator | None = None,
-                   config: BlobConfig = BlobConfig()) -> "BlobDetector":
-        """Calibrate every colour from labels rendered by the world's camera model."""
-        rng = np.random.default_rng(0) if rng is None else rng
-        models = tuple(ColourModel.from_patches(c, render_label_patches(c, rng),
-                                                config.min_sigma_hue) for c in colours)
-        return cls(models, config)
-
-    @classmethod
-    def default(cls) -> "BlobDetector":
-        """The four default face colours, calibrated with a fixed seed."""
-        from protocol.messages import DEFAULT_FACE_COLOURS
-
-        return cls.calibrated(DEFAULT_FACE_COLOURS)
-
     @property
     def colours(self) -> tuple[str, ...]:
         return tuple(m.colour for m in self.models)
@@ -239,33 +223,3 @@ class BlobDetector:
                             confidence=float(np.clip(1.0 - per_px / thr, 0.0, 1.0)),
                             area_px=int(area)))
         return out
-
-
-def render_label_patches(colour: str, rng: np.random.Generator, distances=(1.5, 3.0, 5.0),
-                         yaws=(-0.6, 0.0, 0.6), frames: int = 2,
-                         pixel_noise_sigma: float = 3.0, brightness_sigma: float = 0.25):
-    """5x5 BGR samples of a ``colour`` label rendered by the world's camera model.
-
-    A box with the label on its +x face stands in front of the camera at each distance and yaw;
-    each view is rendered ``frames`` times with pixel noise and a random brightness, and the 5x5
-    patch at the label's projected centre is kept. (The robot is calibrated once, as with a
-    printed label in front of a real camera; the world's code is used only for this.)
-    """
-    from world_sim.scene import Box, Scene
-    from world_sim.sensors.camera import CameraSpec, intrinsics, render_camera
-
-    spec = CameraSpec(pixel_noise_sigma=pixel_noise_sigma, brightness_sigma=brightness_sigma)
-    fx, fy, cx, cy = intrinsics(spec)
-    patches = []
-    for d in distances:
-        for yaw in yaws:
-            box = Box(pose=(d, 0.0, math.pi + yaw), faces=(colour, "none", "none", "none"))
-            # the label centre: the +x face centre, at the label height
-            xc = d - 0.5 * box.length_m * math.cos(yaw)
-            yc = 0.5 * box.length_m * math.sin(math.pi + yaw)
-            u = int(round(cx - fx * yc / xc))
-            v = int(round(cy - fy * (box.label_centre_m - spec.mount_height_m) / xc))
-            for _ in range(frames):
-                img = render_camera((0.0, 0.0, 0.0), Scene(boxes=(box,)), spec, rng)
-                patches.append(img[v - 2:v + 3, u - 2:u + 3].copy())
-    return patches

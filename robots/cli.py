@@ -1,15 +1,18 @@
-"""``boxpush robot --id ID [--id ID ...] [--scenario FILE | --start x,y,theta]``: a robot process
-(several robots share one process and one Zenoh session when ``--id`` is repeated).
+"""``boxpush robot ROBOT_CONFIG [ROBOT_CONFIG ...]`` (or ``--id ID --start x,y,theta``): a robot
+process (several robots share one process and one Zenoh session when several files are given).
 
-From the scenario the robot takes only what a real robot would know about itself: its start
-pose, nominal wheel geometry and noise, speed limit, footprint, the laser's noise, and the box
-size and face colours. It never reads the world's truth. With ``--start`` and no scenario,
-the wheel geometry comes from the encoder messages and the rest from defaults.
+A robot knows only what its own configuration file says of it (robots/config.py: start pose,
+nominal wheels, what it believes of its calibration and laser noise, footprint, the box
+catalogue) and the label colours its camera calibration file gives (robots/label_calibration.py,
+written by ``boxpush calibrate``; the packaged one when the file names none). It never reads the
+world's scenario. With ``--id`` and ``--start`` and no file, the defaults of robots/config.py
+apply, and the wheel separation comes from the encoder messages.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import math
 import os
@@ -21,8 +24,9 @@ from protocol.errors import SetupError
 from protocol.session import (Shutdown, add_zenoh_arguments, config_from_args, open_session,
                               setup_logging)
 
-from .core import RobotConfig, RobotCore, config_from_scenario, label_colours
-from .odometry import OdometryParams
+from . import config as robot_config
+from . import label_calibration
+from .core import RobotCore
 
 log = logging.getLogger("boxpush.robot")
 
@@ -39,14 +43,17 @@ def _pose(text: str) -> tuple[float, float, float]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(parser)
-    parser.add_argument("--id", required=True, action="append",
-                        type=lambda s: keys.check_name(s, "robot id"),
-                        help="robot id (as in the scenario); repeat it to run several robots in "
-                             "this one process, each with its own worker, on one Zenoh session")
-    src = parser.add_mutually_exclusive_group()
-    src.add_argument("--scenario", help="scenario TOML the robot takes its own parameters from")
-    src.add_argument("--start", type=_pose, metavar="X,Y,THETA",
-                     help="start pose in map (m, m, rad) when no scenario is given")
+    parser.add_argument("robot_configs", nargs="*", metavar="ROBOT_CONFIG",
+                        help="the robot's own configuration file (robots/config.py); several "
+                             "run several robots in this one process, each with its own worker, "
+                             "on one Zenoh session")
+    parser.add_argument("--id", type=lambda s: keys.check_name(s, "robot id"),
+                        help="robot id, with --start and no ROBOT_CONFIG")
+    parser.add_argument("--start", type=_pose, metavar="X,Y,THETA",
+                        help="start pose in map (m, m, rad), with --id and no ROBOT_CONFIG")
+    parser.add_argument("--calibration", metavar="FILE",
+                        help="camera calibration file (`boxpush calibrate`), instead of the one "
+                             "the configuration names")
     parser.add_argument("--seed", type=int, default=None, help="seed of the robot's choices")
     parser.add_argument("--no-pacing", dest="paced", action="store_false",
                         help="ask the world not to wait for this robot (its acks say so); at "
@@ -71,61 +78,68 @@ def test_delay(robot_id: str, spec: str | None) -> float:
     return 0.0
 
 
-def core_config_factory(args: argparse.Namespace, robot_id: str):
-    """``(faces, make)``: the box face colours, and a function that builds the RobotConfig of
-    ``robot_id`` once the first encoder message is in."""
-    if args.scenario:
-        from world_sim.scenario import ScenarioError, load
+def descriptions(args: argparse.Namespace) -> list[tuple[robot_config.RobotDescription, str]]:
+    """``(description, the file it came from)`` of every robot this process runs."""
+    if args.robot_configs:
+        if args.id or args.start:
+            raise SetupError("give ROBOT_CONFIG files, or --id and --start, not both")
+        out = []
+        for path in args.robot_configs:
+            try:
+                out.append((robot_config.load(path), path))
+            except robot_config.ConfigError as e:
+                raise SetupError(str(e)) from None
+        ids = [d.id for d, _ in out]
+        dup = [i for k, i in enumerate(ids) if i in ids[:k]]
+        if dup:
+            raise SetupError(f"robot {dup[0]!r} is configured twice")
+        return out
+    if not (args.id and args.start):
+        raise SetupError("give a ROBOT_CONFIG file (`boxpush robot-config` writes one), or --id ID "
+                         "and --start x,y,theta")
+    return [(robot_config.RobotDescription(id=args.id, start_pose=args.start), "")]
 
-        try:
-            sc = load(args.scenario)
-        except (OSError, ScenarioError, ValueError) as e:
-            raise SetupError(f"scenario {args.scenario}: {e}") from None
-        if robot_id not in {r.robot_id for r in sc.robots}:
-            raise SetupError(f"robot {robot_id!r} is not in {args.scenario} "
-                             f"(robots: {', '.join(r.robot_id for r in sc.robots)})")
-        try:
-            cfg = config_from_scenario(sc, robot_id, args.seed)
-        except ValueError as e:
-            raise SetupError(f"scenario {args.scenario}: {e}") from None
-        return cfg.faces, lambda _first: cfg
-    if args.start is None:
-        raise SetupError("give --scenario FILE or --start x,y,theta")
 
-    def make_from_start(first: m.Encoders) -> RobotConfig:
-        return RobotConfig(robot_id=robot_id, start_pose=args.start,
-                           odometry=OdometryParams(wheel_separation_m=first.wheel_separation_m,
-                                                   k_left_m=1e-5, k_right_m=1e-5),
-                           seed=args.seed or 0)
-    return m.DEFAULT_FACE_COLOURS, make_from_start
+def detector_for(desc: robot_config.RobotDescription, source: str, override: str | None):
+    """The blob tracker for this robot's label colours, from its calibration file."""
+    path = (override or robot_config.calibration_path(desc, source)
+            or label_calibration.DEFAULT_FILE)
+    try:
+        return label_calibration.load(path).detector(desc.label_colours)
+    except label_calibration.CalibrationError as e:
+        raise SetupError(f"robot {desc.id}: {e}") from None
+
+
+def make_core(desc: robot_config.RobotDescription, detector, seed: int | None, from_file: bool):
+    """A function that builds the robot's core once its first encoder message is in (without a
+    file, the wheel separation is the one the encoders state)."""
+    cfg = robot_config.core_config(desc, seed)
+
+    def make(first: m.Encoders) -> RobotCore:
+        c = cfg
+        if not from_file:
+            c = dataclasses.replace(c, odometry=dataclasses.replace(
+                c.odometry, wheel_separation_m=first.wheel_separation_m), wheel_radius_m=None)
+        return RobotCore(c, detector)
+    return make
 
 
 def run(args: argparse.Namespace) -> int:
-    from .blob import BlobDetector
     from .node import RobotNode
 
     setup_logging()
-    ids = list(dict.fromkeys(args.id))
-    if args.start is not None and len(ids) > 1:
-        raise SetupError("--start gives one start pose: use --scenario for several robots")
-    made = {rid: core_config_factory(args, rid) for rid in ids}
-    delays = {rid: test_delay(rid, os.environ.get("BOXPUSH_TEST_DELAY")) for rid in ids}
-    detectors: dict[tuple[str, ...], BlobDetector] = {}
-    for faces, _ in made.values():
-        colours = label_colours(faces)
-        if colours not in detectors:
-            detectors[colours] = BlobDetector.calibrated(colours)
+    robots = descriptions(args)
+    delays = {d.id: test_delay(d.id, os.environ.get("BOXPUSH_TEST_DELAY")) for d, _ in robots}
+    makers = {d.id: make_core(d, detector_for(d, src, args.calibration), args.seed, bool(src))
+              for d, src in robots}
+    ids = list(makers)
     stop = Shutdown().install()
     with open_session(config_from_args(args)) as session:
         nodes = []
         try:
             for rid in ids:
-                faces, make_config = made[rid]
-                detector = detectors[label_colours(faces)]
-                nodes.append(RobotNode(
-                    session, args.fleet, rid,
-                    lambda first, make=make_config, det=detector: RobotCore(make(first), det),
-                    paced=args.paced, delay_s=delays[rid]))
+                nodes.append(RobotNode(session, args.fleet, rid, makers[rid], paced=args.paced,
+                                       delay_s=delays[rid]))
                 log.info("robot %s up (%s%s)", rid, "paced" if args.paced else "not paced",
                          f", test delay {delays[rid]:g} s per message" if delays[rid] else "")
             workers = [threading.Thread(target=n.run, args=(stop,), name=f"robot-{n.robot_id}")

@@ -23,124 +23,27 @@ import dataclasses
 import math
 import time
 from collections import Counter, deque
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from protocol import frames as F
 from protocol import messages as m
 
-from .behaviour import STOP, Behaviour, BehaviourParams, Command, State
-from .calibration import CalibrationPrior, calibrated_step
+from .behaviour import STOP, Behaviour, Command, State
+from .calibration import calibrated_step
+from .config import RobotConfig
 from .blob import BlobDetector
 from .laser_box import BoxFit, fit_box, ray_cast_box
 from .localisation import (box_in_base, box_in_map, combine_fits, range_bias_covariance,
                            refer_fit)
-from .odometry import OdometryParams, ticks_to_distances
+from .odometry import ticks_to_distances
 from .pose_history import PoseHistory
-
-
-@dataclass(frozen=True)
-class RobotConfig:
-    """What a robot knows about itself and the boxes (never the truth)."""
-
-    robot_id: str
-    start_pose: tuple[float, float, float]
-    odometry: OdometryParams
-    calibration: CalibrationPrior = field(default_factory=CalibrationPrior)
-    start_sigma: tuple[float, float, float] = (1e-3, 1e-3, 1e-3)  # the start pose is given
-    max_wheel_speed_m_s: float = 0.5
-    box_length_m: float = 1.0
-    box_width_m: float = 0.5
-    faces: tuple[str, ...] = m.DEFAULT_FACE_COLOURS
-    laser_sigma_m: float = 0.01
-    laser_bias_sigma_m: float = 0.0  # uncertainty of a constant range offset of this scanner
-    sensor_timeout_s: float = 1.0
-    restart_jump_s: float = 1.0
-    pose_period_s: float = 0.1
-    cmd_period_s: float = 0.04
-    status_period_s: float = 1.0
-    measure_scans: int = 3
-    min_points: int = 8
-    max_residual_m: float = 0.03
-    max_see_through: int = 2  # beams that pass through a fitted box before the fit is refused
-    label_diameter_m: float = 0.2
-    blob_range_ratio: float = 2.0  # laser range vs the range the label's size implies
-    max_range_m: float = 6.5  # farther labels are not worth centring on; farther fits refused
-    behaviour: BehaviourParams = field(default_factory=BehaviourParams)
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        if len(self.start_pose) != 3 or not all(math.isfinite(v) for v in self.start_pose):
-            raise ValueError(f"start_pose must be three finite numbers, got {self.start_pose!r}")
-        for name in ("max_wheel_speed_m_s", "box_length_m", "box_width_m", "laser_sigma_m",
-                     "sensor_timeout_s", "pose_period_s", "cmd_period_s", "status_period_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be > 0, got {v!r}")
-        if self.measure_scans < 1 or self.min_points < 3:
-            raise ValueError("measure_scans must be >= 1 and min_points >= 3")
-
-
-NO_LABEL = ("", "none")
-
-
-def box_model(sc) -> tuple[float, float, float, tuple[str, ...]]:
-    """The one box a robot expects: ``(length_m, width_m, label_diameter_m, faces)``.
-
-    The robot cannot tell boxes apart before it measures them, so every box of the scenario must
-    share the size and label size, and a colour must always mark the same face (a face may have
-    no label, 'none'). ``faces`` merges the layouts. Raises ValueError naming the first box that
-    breaks this."""
-    if not sc.boxes:
-        return 1.0, 0.5, 0.2, m.DEFAULT_FACE_COLOURS
-    first = sc.boxes[0]
-    faces = ["none"] * 4
-    for b in sc.boxes:
-        if (b.length_m, b.width_m, b.label_diameter_m) != (first.length_m, first.width_m,
-                                                           first.label_diameter_m):
-            raise ValueError(f"box {b.box_id}: robots assume one box size and label size "
-                             f"(those of {first.box_id})")
-        for k, colour in enumerate(b.faces):
-            if colour in NO_LABEL:
-                continue
-            if faces[k] not in NO_LABEL and faces[k] != colour or (
-                    colour in faces and faces.index(colour) != k):
-                raise ValueError(f"box {b.box_id}: colour {colour!r} on face {k} breaks the "
-                                 f"face layout {tuple(faces)} the robots rely on")
-            faces[k] = colour
-    return first.length_m, first.width_m, first.label_diameter_m, tuple(faces)
-
-
-def label_colours(faces) -> tuple[str, ...]:
-    return tuple(c for c in faces if c not in NO_LABEL)
-
-
-def config_from_scenario(sc, robot_id: str, seed: int | None = None) -> RobotConfig:
-    """What robot ``robot_id`` of scenario ``sc`` (world_sim.scenario.Scenario) knows of itself:
-    start pose, nominal wheels and slip noise, limits, footprint, laser noise, box size and face
-    colours. Never the truth, nor the systematic wheel errors the world simulates."""
-    ids = [r.robot_id for r in sc.robots]
-    r = sc.robots[ids.index(robot_id)]
-    length, width, label, faces = box_model(sc)
-    return RobotConfig(
-        robot_id=robot_id, start_pose=tuple(r.start_pose),
-        odometry=OdometryParams(wheel_separation_m=r.encoders.wheel_separation_m,
-                                k_left_m=r.encoders.slip_var_m2_per_m,
-                                k_right_m=r.encoders.slip_var_m2_per_m),
-        calibration=CalibrationPrior(r.encoders.radius_sigma, r.encoders.separation_sigma),
-        max_wheel_speed_m_s=r.max_wheel_speed_m_s,
-        box_length_m=length, box_width_m=width, faces=faces,
-        laser_sigma_m=max(r.laser.sigma_m, 1e-3),
-        laser_bias_sigma_m=r.laser.bias_sigma_m,
-        label_diameter_m=label,
-        behaviour=BehaviourParams(robot_radius_m=r.radius_m),
-        seed=sc.seed * 1000 + ids.index(robot_id) if seed is None else seed)
 
 
 class RobotCore:
     def __init__(self, config: RobotConfig, detector: BlobDetector) -> None:
         self.cfg = config
+        self.box = config.boxes[0]
         self.detector = detector
         self.counters: Counter[str] = Counter()
         self._seq: Counter[str] = Counter()
@@ -230,7 +133,8 @@ class RobotCore:
         prev, self._ticks = self._ticks, (msg.left_ticks, msg.right_ticks)
         if prev is not None:
             dl, dr = msg.left_ticks - prev[0], msg.right_ticks - prev[1]
-            ds_l, ds_r = ticks_to_distances(dl, dr, msg.ticks_per_rev, msg.wheel_radius_m)
+            radius = self.cfg.wheel_radius_m or msg.wheel_radius_m
+            ds_l, ds_r = ticks_to_distances(dl, dr, msg.ticks_per_rev, radius)
             dt = max(msg.stamp - self._last_enc_stamp, 1e-3)
             limit = 3.0 * self.cfg.max_wheel_speed_m_s * dt + 0.01
             if abs(ds_l) > limit or abs(ds_r) > limit:
@@ -274,7 +178,7 @@ class RobotCore:
         # Bearings in the base frame: camera mount heading plus the bearing in the camera.
         # Labels whose apparent size puts them beyond max_range_m are left for later.
         near = [b for b in blobs
-                if b.size_px > 0 and msg.fx * self.cfg.label_diameter_m / b.size_px
+                if b.size_px > 0 and msg.fx * self.box.label_diameter_m / b.size_px
                 <= self.cfg.max_range_m * 1.2]
         self._blobs = [dataclasses.replace(b, bearing_rad=F.wrap_angle(b.bearing_rad
                                                                        + msg.mount.theta))
@@ -350,7 +254,7 @@ class RobotCore:
         if float(np.hypot(fit.pose[0], fit.pose[1])) > self.cfg.max_range_m:
             return "too far"
         # Free space: beams that the fitted box would stop but that read farther through it.
-        pred, _ = ray_cast_box(fit.pose, scan.angles, self.cfg.box_length_m, self.cfg.box_width_m)
+        pred, _ = ray_cast_box(fit.pose, scan.angles, self.box.length_m, self.box.width_m)
         margin = max(0.05, 5.0 * self.cfg.laser_sigma_m)
         through = np.isfinite(pred) & (scan.ranges > pred + margin)
         if int(through.sum()) > self.cfg.max_see_through:
@@ -358,7 +262,7 @@ class RobotCore:
         # The label's apparent size says roughly how far the face is.
         size_px = self._target[1] if self._target else 0.0
         if size_px > 0.0 and self._fx:
-            r_cam = self._fx * self.cfg.label_diameter_m / size_px
+            r_cam = self._fx * self.box.label_diameter_m / size_px
             r_fit = float(np.hypot(fit.pose[0], fit.pose[1]))
             k = self.cfg.blob_range_ratio
             if not r_cam / k <= r_fit <= r_cam * k:
@@ -381,7 +285,7 @@ class RobotCore:
         i = int(np.clip(round((b - scan.angle_min_rad) / scan.angle_increment_rad), 0,
                         len(scan.ranges) - 1))
         r0 = float(np.median(scan.ranges[max(0, i - 2): i + 3]))
-        half = math.atan2(0.5 * math.hypot(self.cfg.box_length_m, self.cfg.box_width_m) + 0.1,
+        half = math.atan2(0.5 * math.hypot(self.box.length_m, self.box.width_m) + 0.1,
                           max(r0, 0.3))
         return (b - half, b + half)
 
@@ -405,8 +309,8 @@ class RobotCore:
         colour = self._target[0]
         window = self._window(scan)
         fit = fit_box(scan.ranges, scan.angles, window, colour or None,
-                      length_m=self.cfg.box_length_m, width_m=self.cfg.box_width_m,
-                      sigma_r=self.cfg.laser_sigma_m, faces=self.cfg.faces,
+                      length_m=self.box.length_m, width_m=self.box.width_m,
+                      sigma_r=self.cfg.laser_sigma_m, faces=tuple(self.box.faces),
                       range_max_m=scan.range_max_m, range_min_m=scan.range_min_m)
         self.counters["fits"] += 1
         why = "no fit" if fit is None else self._implausible(fit, scan)

@@ -34,6 +34,17 @@ def wait_port(port: int, timeout: float = 10.0) -> None:
     raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
 
 
+def robot_config_files(folder: Path, scenario, *robot_ids: str, **belief: float) -> list[str]:
+    """Each robot's own configuration file, written from ``scenario`` (a path or a Scenario) as
+    `boxpush robot-config` does, for `boxpush robot FILE ...`."""
+    from fleet.robot_config import write_configs
+    from world_sim.scenario import load
+
+    sc = load(scenario) if isinstance(scenario, (str, Path)) else scenario
+    return [str(p) for p in write_configs(sc, robot_ids or sc.robot_ids, Path(folder),
+                                          **belief).values()]
+
+
 def child_env(**extra: str) -> dict[str, str]:
     env = dict(os.environ)
     env.pop("ZENOH_CONFIG", None)

@@ -100,13 +100,13 @@ def test_fleet_bench_quick_scales_runs_flat_out_and_counts_cpu():
 
 @pytest.mark.parametrize("n", [1, 2, 7, 16, 24])
 def test_generated_scenario_has_n_robots_one_box_model_and_room(n):
-    from robots.core import box_model
+    from fleet.robot_config import catalogue
 
     sc = loads(fleet_bench.scenario_toml(n))
     assert sc.robot_ids == tuple(f"r{i + 1}" for i in range(n))
     assert (sc.arena.width_m, sc.arena.depth_m) == fleet_bench.ARENA_M
     assert len(sc.boxes) == 12
-    box_model(sc)  # robots accept it: one size, one face layout
+    assert len(catalogue(sc)) == 1  # one box size, one face layout
     items = [r.start_pose[:2] for r in sc.robots] + [b.pose[:2] for b in sc.boxes]
     gaps = [((ax - bx) ** 2 + (ay - by) ** 2) ** 0.5
             for i, (ax, ay) in enumerate(items) for bx, by in items[i + 1:]]

@@ -15,7 +15,7 @@ from scipy.stats import chi2
 from fleet.evaluate import score_map
 from fleet.observer import Observer
 from protocol.session import make_config, open_session
-from support import Procs, free_port, wait_port
+from support import Procs, free_port, robot_config_files, wait_port
 from world_sim.scenario import DEFAULT_SCENARIO
 
 pytestmark = pytest.mark.integration
@@ -30,6 +30,8 @@ class Fleet:
         self.port = free_port()
         self.ep = f"tcp/127.0.0.1:{self.port}"
         self.state_dir = str(tmp / "state")
+        self.configs = dict(zip(("r1", "r2", "r3"),
+                                robot_config_files(tmp / "robots", SCEN, "r1", "r2", "r3")))
         self.p = {}
 
     def start(self, name, *args):
@@ -45,7 +47,7 @@ class Fleet:
                    "--connect", self.ep)
 
     def start_robot(self, rid):
-        self.start(f"robot-{rid}", "robot", "--id", rid, "--scenario", SCEN, "--connect", self.ep)
+        self.start(f"robot-{rid}", "robot", self.configs[rid], "--connect", self.ep)
 
     def alive_or_log(self, *names):
         for n in names:

@@ -89,7 +89,7 @@ def test_a_crashed_child_is_named_and_everything_stops(tmp_path):
     pids = wait_children(p, port, 6)
     out = subprocess.run(["ps", "-ww", "-o", "pid=,args=", "-p", ",".join(map(str, pids))],
                          capture_output=True, text=True).stdout
-    [robot2] = [int(x.split()[0]) for x in out.splitlines() if "--id r2" in x]
+    [robot2] = [int(x.split()[0]) for x in out.splitlines() if "robots/r2.toml" in x]
     os.kill(robot2, signal.SIGKILL)
     out, err = finish(p, 60)
     assert p.returncode == 1

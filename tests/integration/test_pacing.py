@@ -13,6 +13,7 @@ import pytest
 from protocol import keys
 from protocol import messages as m
 from protocol.session import ErrorCounter, make_config, open_session, subscribe
+from support import robot_config_files
 from world_sim.scenario import DEFAULT_SCENARIO
 
 pytestmark = pytest.mark.integration
@@ -46,10 +47,11 @@ class Clocks:
         raise AssertionError(f"timed out after {timeout} s waiting for {what}; last {self.now()}")
 
 
-def test_hung_robot_is_dropped_from_pacing_and_rejoins(procs, router):
+def test_hung_robot_is_dropped_from_pacing_and_rejoins(procs, router, tmp_path):
     common = ["--connect", router]
-    r1 = procs.boxpush("robot-r1", "robot", "--id", "r1", "--scenario", SCEN, *common)
-    r2 = procs.boxpush("robot-r2", "robot", "--id", "r2", "--scenario", SCEN, *common)
+    c1, c2 = robot_config_files(tmp_path, SCEN, "r1", "r2")
+    r1 = procs.boxpush("robot-r1", "robot", c1, *common)
+    r2 = procs.boxpush("robot-r2", "robot", c2, *common)
     procs.boxpush("world", "world", "--scenario", SCEN, "--realtime-factor", "0",
                   "--pace-timeout", "2", "--await", "robot/r1", "--await", "robot/r2", *common)
     with open_session(make_config(connect=[router], env={})) as session:

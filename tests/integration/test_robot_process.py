@@ -17,6 +17,7 @@ from protocol import keys
 from protocol import messages as m
 from protocol.frames import mahalanobis2, pose_error
 from protocol.session import ErrorCounter, make_config, open_session, subscribe
+from support import robot_config_files
 from world_sim.scenario import DEFAULT_SCENARIO
 
 pytestmark = pytest.mark.integration
@@ -80,12 +81,12 @@ class Recorder:
             (self.alive.add if sample.kind == zenoh.SampleKind.PUT else self.alive.discard)(ident)
 
 
-def test_robot_observes_boxes_that_match_the_truth(procs, router):
+def test_robot_observes_boxes_that_match_the_truth(procs, router, tmp_path):
     common = ["--connect", router]
+    (config,) = robot_config_files(tmp_path, DEFAULT_SCENARIO, "r1")
     procs.boxpush("world", "world", "--scenario", str(DEFAULT_SCENARIO), "--realtime-factor", "3",
                   *common)
-    robot = procs.boxpush("robot", "robot", "--id", "r1", "--scenario", str(DEFAULT_SCENARIO),
-                          *common)
+    robot = procs.boxpush("robot", "robot", config, *common)
     with open_session(make_config(connect=[router], env={})) as session:
         rec = Recorder(session)
         deadline = time.monotonic() + 90

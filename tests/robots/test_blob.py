@@ -1,5 +1,6 @@
-"""Blob tracking on frames rendered by the world's camera model: distances, angles, brightness,
-red's wrap-around, frames with no label, and calibration from rendered labels."""
+"""Blob tracking on frames rendered by the world's camera model (with the packaged camera
+calibration, learnt from the calibration world's frames): distances, angles, brightness, red's
+wrap-around, frames with no label."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ import cv2
 import numpy as np
 import pytest
 
-from robots.blob import CENTRE, NO_HUE, Blob, BlobDetector, ColourModel, render_label_patches
+from robots import label_calibration
+from robots.blob import CENTRE, NO_HUE, Blob, BlobDetector, ColourModel
 from world_sim.scene import LABEL_COLOURS_BGR, Box, Scene, arena_walls
 from world_sim.sensors.camera import CameraSpec, intrinsics, render_camera
 
@@ -21,7 +23,7 @@ FACES = ("red", "green", "blue", "yellow")
 
 @pytest.fixture(scope="module")
 def detector():
-    return BlobDetector.calibrated(FACES, np.random.default_rng(0))
+    return label_calibration.load().detector(FACES)
 
 
 def facing_box(distance, bearing, yaw, face=0, **kw):
@@ -47,16 +49,16 @@ def hue_of(colour):
     return float(cv2.cvtColor(np.uint8([[LABEL_COLOURS_BGR[colour]]]), cv2.COLOR_BGR2HSV)[0, 0, 0])
 
 
-def test_calibration_comes_from_rendered_labels(detector):
+def test_packaged_calibration_matches_the_label_colours(detector):
     assert detector.colours == FACES
     for m in detector.models:
         d = (m.hue_mean - hue_of(m.colour) + 90) % 180 - 90
         assert abs(d) < 1.0, m.colour
         assert 1.5 <= m.hue_sigma < 4.0
         assert m.template.shape == (5, 5) and abs(int(m.template.mean()) - CENTRE) <= 1
-    patches = render_label_patches("green", np.random.default_rng(1), distances=(2.0,), yaws=(0.0,),
-                                   frames=1)
-    assert len(patches) == 1 and patches[0].shape == (5, 5, 3)
+
+
+def test_colour_models_refuse_what_is_not_a_label():
     with pytest.raises(ValueError, match="not a saturated label"):
         ColourModel.from_patches("grey", [np.full((5, 5, 3), 128, np.uint8)])
     with pytest.raises(ValueError, match="5x5x3"):

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from protocol import messages as m
+from protocol.messages import DEFAULT_FACE_COLOURS
+from robots import label_calibration
 from robots.behaviour import State
-from robots.blob import BlobDetector
 from robots.core import RobotConfig, RobotCore
 from robots.odometry import OdometryParams
 
@@ -18,7 +19,7 @@ TPR, R, D = 1024, 0.05, 0.3
 
 @pytest.fixture(scope="module")
 def detector():
-    return BlobDetector.default()
+    return label_calibration.load().detector(DEFAULT_FACE_COLOURS)
 
 
 def core(detector, **kw):
@@ -178,18 +179,3 @@ def test_silent_encoders_stop_the_robot_and_show_in_status(detector):
     assert not status.sensors_ok and any("encoders" in f for f in status.faults)
 
 
-def test_box_model_merges_layouts_and_refuses_what_robots_cannot_tell_apart():
-    import dataclasses
-
-    from robots.core import box_model, label_colours
-    from world_sim.scenario import DENSE_SCENARIO, load
-
-    sc = load(DENSE_SCENARIO)  # one box has labels on its end faces only
-    assert box_model(sc) == (1.0, 0.5, 0.2, ("red", "green", "blue", "yellow"))
-    assert label_colours(("red", "none", "blue", "")) == ("red", "blue")
-    swapped = dataclasses.replace(sc.boxes[1], faces=("green", "red", "blue", "yellow"))
-    with pytest.raises(ValueError, match="face layout"):
-        box_model(dataclasses.replace(sc, boxes=(sc.boxes[0], swapped)))
-    bigger = dataclasses.replace(sc.boxes[1], length_m=1.2)
-    with pytest.raises(ValueError, match="one box size"):
-        box_model(dataclasses.replace(sc, boxes=(sc.boxes[0], bigger)))

@@ -12,10 +12,12 @@ import pytest
 from scipy.stats import chi2
 
 from fleet.inprocess import nearest_truth
+from fleet.robot_config import describe
 from protocol import messages as m
 from protocol.frames import compose, mahalanobis2, pose_error, relative, wrap_angle
-from robots.blob import BlobDetector
-from robots.core import RobotConfig, RobotCore, box_model, config_from_scenario, label_colours
+from robots import label_calibration
+from robots.config import RobotConfig, core_config
+from robots.core import RobotCore
 from robots.laser_box import fit_box
 from robots.localisation import box_in_map
 from robots.odometry import OdometryParams
@@ -32,7 +34,7 @@ DT = 0.02  # 50 Hz encoders
 
 @pytest.fixture(scope="module")
 def detector():
-    return BlobDetector.default()
+    return label_calibration.load().detector(m.DEFAULT_FACE_COLOURS)
 
 
 def make_core(detector, **kw) -> RobotCore:
@@ -164,8 +166,9 @@ def run_world(delay_encoders: int, duration_s: float = 15.0, rid: str = "r1"):
     world = World(sc)
     sampler = Sampler(world)
     commands = CommandQueue(DEFAULT_LAG_S, world.step_s)
-    detector = BlobDetector.calibrated(label_colours(box_model(sc)[3]))
-    core = RobotCore(config_from_scenario(sc, rid), detector)
+    desc = describe(sc, rid)
+    detector = label_calibration.load().detector(desc.label_colours)
+    core = RobotCore(core_config(desc), detector)
     truth = {0: world.robot_pose(rid)}
     batches: list[m.BoxObservations] = []
     late: list[list] = []  # [encoder samples still to wait, message, handler]
@@ -323,7 +326,7 @@ def turning_cases(detector, slip_var: float | None, n_late: int, t_core: float =
         truth[world.steps] = world.robot_pose(rid)
         s = sampler.sample(want_camera=lambda r: False)
         if core is None and world.time >= t_core and s.encoders:
-            core = RobotCore(dataclasses.replace(config_from_scenario(sc, rid),
+            core = RobotCore(dataclasses.replace(core_config(describe(sc, rid)),
                                                  start_pose=world.robot_pose(rid)), detector)
         if core is None:
             continue
