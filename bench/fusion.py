@@ -1,6 +1,6 @@
 """``boxpush bench fusion [--json]``: accuracy and consistency of the fused box map.
 
-Synthetic multi-robot runs (coordinator/synthetic.py): robots drive between viewpoints, stop and
+Synthetic multi-robot runs (bench/synthetic.py): robots drive between viewpoints, stop and
 scan; each robot's pose error is a random walk shared by every observation it makes until it
 moves again, reported honestly as its covariance; laser fit noise is independent; some faces are
 missing (heading ambiguous by pi) or wrong. Every run is fed, message by message, to the
@@ -35,7 +35,7 @@ from scipy.stats import chi2
 from coordinator.association import GatedAssociator
 from coordinator.core import Coordinator
 from coordinator.fusion import CovarianceIntersectionFuser, IndependentFuser, SplitCIFuser
-from coordinator.synthetic import Score, SyntheticConfig, generate, score
+from bench.synthetic import Score, SyntheticConfig, generate, score
 from coordinator.tracks import TrackManager
 
 FUSERS = (SplitCIFuser, CovarianceIntersectionFuser, IndependentFuser)

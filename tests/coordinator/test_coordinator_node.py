@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from coordinator.synthetic import batch, observation
+from bench.synthetic import batch, observation
 from protocol import codec, keys
 from protocol import frames as F
 from protocol import messages as msgs

@@ -21,7 +21,7 @@ from coordinator.fusion import (
     observation_estimate,
     split_ci,
 )
-from coordinator.synthetic import SyntheticConfig, generate, score
+from bench.synthetic import SyntheticConfig, generate, score
 from coordinator.tracks import TrackManager
 from protocol import frames as F
 

@@ -10,7 +10,7 @@ import pytest
 from coordinator.association import GatedAssociator
 from coordinator.core import Coordinator, measurements_from
 from coordinator.fusion import Estimate, SplitCIFuser
-from coordinator.synthetic import batch, observation
+from bench.synthetic import batch, observation
 from coordinator.tracks import IdAllocator, Measurement, TrackConfig, TrackManager
 
 

@@ -36,7 +36,7 @@ from scipy.optimize import linear_sum_assignment
 from protocol import frames as F
 from protocol import messages as msgs
 
-from .tracks import FACE_ORDER, Track
+from coordinator.tracks import FACE_ORDER, Track
 
 BOX_L_M, BOX_W_M = 1.0, 0.5
 
