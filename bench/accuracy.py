@@ -27,9 +27,9 @@ import json
 import math
 
 import numpy as np
-from scipy.stats import chi2
 
 from protocol.frames import pose_error, relative
+from protocol.stats import nees_band
 from robots.laser_box import crlb, fit_box, nearest_face, paper_two_point
 from world_sim.scene import Box, Scene
 from world_sim.sensors.laser import LaserSpec, simulate_scan
@@ -107,7 +107,7 @@ def run_row(range_m: float, yaw_deg: float, sigma: float, trials: int, rng) -> d
     ours_th = math.sqrt(np.mean(ours[:, 2] ** 2))
     paper_pos = math.sqrt(np.mean(paper[:, 0] ** 2 + paper[:, 1] ** 2))
     paper_th = math.sqrt(np.mean(paper[:, 2] ** 2))
-    lo, hi = chi2.ppf(0.025, 3 * n) / n, chi2.ppf(0.975, 3 * n) / n
+    lo, hi = nees_band(n)
     mean_nees = float(np.mean(nees))
     return {
         "range_m": range_m, "yaw_deg": yaw_deg, "sigma_m": sigma, "trials": n, "fails": fails,
@@ -138,7 +138,7 @@ def summary(rows: list[dict]) -> dict:
     if target:
         n = sum(r["trials"] for r in target)
         pooled = sum(r["nees"] * r["trials"] for r in target) / n
-        band = [chi2.ppf(0.025, 3 * n) / n, chi2.ppf(0.975, 3 * n) / n]
+        band = list(nees_band(n))
         out.update({
             "max_ours_over_crlb_pos": max(r["ours_over_crlb_pos"] for r in target),
             "max_ours_over_crlb_theta": max(r["ours_over_crlb_theta"] for r in target),

@@ -15,7 +15,7 @@ coordinator core with three fusers, and to one core per robot alone:
 
 Reported: position RMSE (m) over every matched box, its ratio to the best single robot's, the mean
 NEES over (x, y, theta) against the chi-square 95 % band for the mean of n samples
-(``chi2.ppf([.025, .975], 3 n) / n``; boxes of one run share robot errors, so the band is, if
+(``protocol.stats.nees_band(n)``; boxes of one run share robot errors, so the band is, if
 anything, too narrow), the share of NEES above the chi-square(3) 95 % quantile (5 % if
 consistent), boxes seen but without a confirmed track (``missed``) and confirmed tracks matching
 no box (``extra``), and the median core time per message with its ratio to the
@@ -30,13 +30,13 @@ import math
 import time
 
 import numpy as np
-from scipy.stats import chi2
 
 from coordinator.association import GatedAssociator
 from coordinator.core import Coordinator
 from coordinator.fusion import CovarianceIntersectionFuser, IndependentFuser, SplitCIFuser
 from bench.synthetic import Score, SyntheticConfig, generate, score
 from coordinator.tracks import TrackManager
+from protocol.stats import nees_band, quantile
 
 FUSERS = (SplitCIFuser, CovarianceIntersectionFuser, IndependentFuser)
 
@@ -71,13 +71,13 @@ def _summary(scores: list[Score], times: list[float], unseen: int) -> dict:
     pos = np.concatenate([s.pos_err_m for s in scores]) if scores else np.zeros(0)
     nees = np.concatenate([s.nees for s in scores]) if scores else np.zeros(0)
     n = len(nees)
-    lo, hi = (chi2.ppf([0.025, 0.975], 3 * n) / n) if n else (math.nan, math.nan)
+    lo, hi = nees_band(n) if n else (math.nan, math.nan)
     mean_nees = float(nees.mean()) if n else math.nan
     return {
         "rmse_m": float(np.sqrt(np.mean(pos**2))) if n else math.nan,
         "mean_nees": mean_nees, "nees_band": [float(lo), float(hi)],
         "nees_inside_band": bool(lo <= mean_nees <= hi),
-        "share_nees_above_chi2_95": float(np.mean(nees > chi2.ppf(0.95, 3))) if n else math.nan,
+        "share_nees_above_chi2_95": float(np.mean(nees > quantile(0.95, 3))) if n else math.nan,
         "boxes_scored": n, "missed_seen": sum(s.missed for s in scores) - unseen,
         "extra": sum(s.extra for s in scores),
         "median_us_per_message": float(np.median(times) * 1e6) if times else math.nan,

@@ -23,10 +23,10 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from protocol.frames import wrap_angle
+from protocol.stats import CHI2_3_999
 
 from .tracks import Measurement, Track
 
-CHI2_3_999 = 16.266  # chi-square(3) 99.9 % quantile
 _INFEASIBLE = 1e9
 
 

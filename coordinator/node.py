@@ -49,8 +49,9 @@ from protocol.session import (
     setup_logging,
     subscribe,
 )
+from protocol.stats import CHI2_3_999
 
-from .association import CHI2_3_999, AssociationConfig
+from .association import AssociationConfig
 from .core import Changes, Coordinator, assemble, fused_box
 from .fusion import FusionConfig
 from .ordering import ObservationOrder

@@ -28,6 +28,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from protocol.frames import mahalanobis2, pose_error, wrap_angle
+from protocol.stats import CHI2_3_9999
 
 from .fusion import Estimate
 
@@ -125,7 +126,7 @@ class TrackConfig:
     merge_distance_m: float = 0.35   # two boxes' centres cannot be closer (0.5 m wide boxes)
     heading_votes: int = 2           # net face votes that make a heading known
     relocate_radius_m: float = 1.5   # how far a box may be pushed unseen and keep its id
-    same_box_chi2: float = 21.11     # chi-square(3) 99.99 %: two estimates of one box agree
+    same_box_chi2: float = CHI2_3_9999  # two estimates of one box agree
 
     def __post_init__(self) -> None:
         if self.confirm_hits < 1:

@@ -20,14 +20,6 @@ from protocol.frames import mahalanobis2, pose_error, wrap_angle
 
 
 
-def nees_band(n: int, dof: int = 3, p: float = 0.95) -> tuple[float, float]:
-    """The two-sided ``p`` band of the mean NEES of ``n`` consistent ``dof``-dim estimates."""
-    from scipy.stats import chi2
-
-    a = (1.0 - p) / 2.0
-    return (chi2.ppf(a, n * dof) / n, chi2.ppf(1.0 - a, n * dof) / n)
-
-
 @dataclass(frozen=True)
 class BoxError:
     box_id: str

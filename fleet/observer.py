@@ -16,8 +16,9 @@ import zenoh
 from protocol import keys
 from protocol import messages as m
 from protocol.session import ErrorCounter, subscribe
+from protocol.stats import nees_band
 
-from .evaluate import MapScore, nees_band, score_map
+from .evaluate import MapScore, score_map
 from .mapquery import query_map
 
 log = logging.getLogger("boxpush.observer")

@@ -60,6 +60,7 @@ import numpy as np
 
 from protocol.frames import wrap_angle
 from protocol.messages import DEFAULT_FACE_COLOURS
+from protocol.stats import quantile_999_fast
 
 HALF_PI = 0.5 * math.pi
 
@@ -679,12 +680,6 @@ def _depth_edge(idx, inl, r, sigma_r) -> np.ndarray:
     return inl & (left | right)
 
 
-def _chi2_999(dof: int) -> float:
-    """The chi-square 99.9 % quantile (Wilson-Hilferty approximation, within 1 % for dof >= 5)."""
-    a = 2.0 / (9.0 * dof)
-    return dof * (1.0 - a + 3.0902 * math.sqrt(a)) ** 3
-
-
 def _select_inliers(pose, P, r, ang, beams, depth, half, sigma_r, cfg):
     """The beams among ``beams`` that lie on the box as fitted: the ray hits a visible face and
     the range is within 3.5 sigma of the spread predicted from ``pose`` and its covariance
@@ -730,7 +725,7 @@ def _solve(pose, keep, f, seen, r, ang, depth, half, sigma_r, cfg, face) -> BoxF
     P = np.linalg.inv(H)
     dof = max(len(e) - 3, 1)
     chi2 = float(e @ e) / sigma_r**2
-    if chi2 > _chi2_999(dof):  # the residuals say the model or sigma is off: widen honestly
+    if chi2 > quantile_999_fast(dof):  # the residuals say the model or sigma is off: widen honestly
         P *= chi2 / dof
     return BoxFit(pose=pose, covariance=0.5 * (P + P.T), n_points=len(keep), n_faces=len(seen),
                   residual_m=rms, method="rect-ml", face=face or "", faces_seen=tuple(seen),

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
-from scipy.stats import chi2
 
+from bench.synthetic import SyntheticConfig, generate, score
 from coordinator.association import GatedAssociator
 from coordinator.core import Coordinator
 from coordinator.fusion import (
@@ -21,9 +21,9 @@ from coordinator.fusion import (
     observation_estimate,
     split_ci,
 )
-from bench.synthetic import SyntheticConfig, generate, score
 from coordinator.tracks import TrackManager
 from protocol import frames as F
+from protocol.stats import nees_band
 
 
 def _est(mean, indep, **shared):
@@ -137,7 +137,7 @@ def _two_robots_trial(rng, fuser, n_scans=6, singles=True):
 
 def test_consistency_under_shared_robot_errors():
     n = 200
-    band = chi2.ppf([0.025, 0.975], 3 * n) / n
+    band = nees_band(n)
     out = {}
     for fuser in (SplitCIFuser(), IndependentFuser(), CovarianceIntersectionFuser()):
         rng = np.random.default_rng(7)

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
+from bench.synthetic import batch, observation
 from coordinator.association import GatedAssociator
 from coordinator.core import Coordinator, measurements_from
 from coordinator.fusion import Estimate, SplitCIFuser
-from bench.synthetic import batch, observation
 from coordinator.tracks import IdAllocator, Measurement, TrackConfig, TrackManager
 
 

@@ -6,11 +6,11 @@ from __future__ import annotations
 import math
 
 import pytest
-from scipy.stats import chi2
 
 from fleet import inprocess
-from fleet.evaluate import nees_band, score_map
+from fleet.evaluate import score_map
 from protocol import messages as m
+from protocol.stats import nees_band, quantile
 from world_sim.scenario import DENSE_SCENARIO, load
 
 
@@ -39,7 +39,7 @@ def test_fused_boxes_are_accurate(dense):
 
 def test_fused_covariances_are_not_overconfident(dense):
     _, score = dense
-    assert all(e.nees < chi2.ppf(0.999, 3) for e in score.matched), score.matched
+    assert all(e.nees < quantile(0.999, 3) for e in score.matched), score.matched
     assert score.mean_nees < nees_band(len(score.matched))[1]
 
 

@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from fleet.evaluate import nees_band, score_map
+from fleet.evaluate import score_map
 from protocol import messages as m
+from protocol.stats import nees_band
 
 P = np.diag([1e-4, 1e-4, 1e-4])
 

@@ -10,18 +10,18 @@ import signal
 import time
 
 import pytest
-from scipy.stats import chi2
 
 from fleet.evaluate import score_map
 from fleet.observer import Observer
 from protocol.session import make_config, open_session
+from protocol.stats import quantile
 from support import Procs, free_port, wait_port
 from world_sim.scenario import DEFAULT_SCENARIO
 
 pytestmark = pytest.mark.integration
 SCEN = str(DEFAULT_SCENARIO)
 RTF = "3"
-GATE = chi2.ppf(0.999, 3)
+GATE = quantile(0.999, 3)
 
 
 class Fleet:

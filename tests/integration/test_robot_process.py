@@ -11,16 +11,16 @@ import time
 import numpy as np
 import pytest
 import zenoh
-from scipy.stats import chi2
 
 from protocol import keys
 from protocol import messages as m
 from protocol.frames import mahalanobis2, pose_error
 from protocol.session import ErrorCounter, make_config, open_session, subscribe
+from protocol.stats import quantile
 from world_sim.scenario import DEFAULT_SCENARIO
 
 pytestmark = pytest.mark.integration
-GATE = chi2.ppf(0.999, 3)
+GATE = quantile(0.999, 3)
 
 
 def _rect_gap(px, py, b: m.TruthBox):

@@ -6,12 +6,12 @@ import math
 
 import numpy as np
 import pytest
-from scipy.stats import chi2
 
 from fleet import inprocess
+from protocol.stats import quantile
 from world_sim.scenario import DEFAULT_SCENARIO, load
 
-GATE = chi2.ppf(0.999, 3)
+GATE = quantile(0.999, 3)
 
 
 @pytest.fixture(scope="module")

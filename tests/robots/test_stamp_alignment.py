@@ -9,11 +9,11 @@ import math
 
 import numpy as np
 import pytest
-from scipy.stats import chi2
 
 from fleet.inprocess import nearest_truth
 from protocol import messages as m
 from protocol.frames import compose, mahalanobis2, pose_error, relative, wrap_angle
+from protocol.stats import quantile
 from robots.blob import BlobDetector
 from robots.core import RobotConfig, RobotCore, box_model, config_from_scenario, label_colours
 from robots.laser_box import fit_box
@@ -270,7 +270,7 @@ def test_delayed_observations_use_the_true_pose_at_the_scan_stamp(runs):
 
 
 def test_same_box_same_answer_delayed_or_not(runs):
-    gate = chi2.ppf(0.999, 3)
+    gate = quantile(0.999, 3)
 
     def first_by_box(run):
         batches, world = run[0], run[3]
