@@ -29,13 +29,13 @@ import math
 import numpy as np
 
 from protocol.frames import pose_error, relative
+from protocol.messages import DEFAULT_FACE_COLOURS
 from protocol.stats import nees_band
 from robots.laser_box import crlb, fit_box, nearest_face, paper_two_point
 from world_sim.scene import Box, Scene
 from world_sim.sensors.laser import LaserSpec, simulate_scan
 
 BEARING = 0.2
-COLOURS = ("red", "green", "blue", "yellow")
 
 
 def _floats(text: str) -> list[float]:
@@ -60,7 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def camera_face(rel) -> tuple[str, float]:
     """The colour and bearing of the face the camera centres on, for a box at ``rel`` in the
     laser frame."""
-    return nearest_face(rel, faces=COLOURS)
+    return nearest_face(rel, faces=DEFAULT_FACE_COLOURS)
 
 
 def run_row(range_m: float, yaw_deg: float, sigma: float, trials: int, rng) -> dict:

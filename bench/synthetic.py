@@ -35,8 +35,9 @@ from scipy.optimize import linear_sum_assignment
 
 from protocol import frames as F
 from protocol import messages as msgs
+from protocol.messages import DEFAULT_FACE_COLOURS as FACES
 
-from coordinator.tracks import FACE_ORDER, Track
+from coordinator.tracks import Track
 
 BOX_L_M, BOX_W_M = 1.0, 0.5
 
@@ -145,7 +146,7 @@ def _move(r: _Robot, cfg: SyntheticConfig, boxes: np.ndarray, dt: float,
 
 
 def _face_seen(box: np.ndarray, robot_xy: np.ndarray) -> int:
-    """Index into FACE_ORDER of the face turned toward the robot."""
+    """Index into FACES of the face turned toward the robot."""
     local = F.transform_points(F.inverse(box), robot_xy[None, :])[0]
     # The face whose outward normal is closest to the robot direction, scaled by the box shape.
     u = np.array([local[0] / (BOX_L_M / 2), local[1] / (BOX_W_M / 2)])
@@ -183,14 +184,14 @@ def _observe(r: _Robot, cfg: SyntheticConfig, boxes: np.ndarray, stamp: float,
         s_xy = cfg.fit_sigma_xy_m_per_m * rng_m
         R = np.diag([s_xy**2, s_xy**2, cfg.fit_sigma_theta_rad**2])
         z = rel + rng.multivariate_normal(np.zeros(3), R)
-        face = FACE_ORDER[_face_seen(b, r.pose[:2])]
+        face = FACES[_face_seen(b, r.pose[:2])]
         u = rng.uniform()
         if u < cfg.p_no_face:
             face = ""
             if rng.uniform() < 0.5:
                 z[2] += math.pi
         elif u < cfg.p_no_face + cfg.p_wrong_face:
-            face = FACE_ORDER[(FACE_ORDER.index(face) + 2) % 4]
+            face = FACES[(FACES.index(face) + 2) % 4]
             z[2] += math.pi
         z[2] = F.wrap_angle(z[2])
         obs.append(observation(est, r.P, z, R, face))

@@ -28,11 +28,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from protocol.frames import mahalanobis2, pose_error, wrap_angle
+from protocol.messages import DEFAULT_FACE_COLOURS
 from protocol.stats import CHI2_3_9999
 
 from .fusion import Estimate
 
-FACE_ORDER = ("red", "green", "blue", "yellow")
 ID_PREFIX = "m"  # map ids m1, m2, ...: never confused with the scenario's box ids
 
 
@@ -96,8 +96,8 @@ def id_serial(track_id: str) -> int:
 
 
 def sorted_faces(faces) -> tuple[str, ...]:
-    known = [f for f in FACE_ORDER if f in faces]
-    return tuple(known + sorted(set(faces) - set(FACE_ORDER)))
+    known = [f for f in DEFAULT_FACE_COLOURS if f in faces]
+    return tuple(known + sorted(set(faces) - set(DEFAULT_FACE_COLOURS)))
 
 
 class IdAllocator:

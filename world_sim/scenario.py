@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from protocol.keys import KeyError_, check_name
+from protocol.messages import DEFAULT_FACE_COLOURS
 
 from .scene import LABEL_COLOURS_BGR, NO_LABEL, Box, Robot, Wall, arena_walls, polygon_walls
 from .sensors.camera import CameraSpec
@@ -95,7 +96,7 @@ class BoxConfig:
     height_m: float = 0.5
     mass_kg: float = 5.0
     floor_friction: float = 0.5  # Coulomb coefficient between box and floor
-    faces: tuple[str, str, str, str] = ("red", "green", "blue", "yellow")
+    faces: tuple[str, str, str, str] = DEFAULT_FACE_COLOURS
     label_diameter_m: float = 0.2
 
     def scene_box(self, pose=None) -> Box:

@@ -25,7 +25,8 @@ from functools import cached_property
 
 import numpy as np
 
-DEFAULT_FACE_COLOURS = ("red", "green", "blue", "yellow")  # +x, +y, -x, -y faces
+from protocol.messages import DEFAULT_FACE_COLOURS  # +x, +y, -x, -y faces
+
 # Label colours (BGR, 8 bit): saturated, well separated hues (OpenCV hue 0, 60, 120, 30 ...).
 # "none" (or "") is a face without a label. Everything else in the world is low-saturation grey.
 LABEL_COLOURS_BGR: dict[str, tuple[int, int, int]] = {

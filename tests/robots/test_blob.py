@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from protocol.messages import DEFAULT_FACE_COLOURS
 from robots.blob import CENTRE, NO_HUE, Blob, BlobDetector, ColourModel, render_label_patches
 from world_sim.scene import LABEL_COLOURS_BGR, Box, Scene, arena_walls
 from world_sim.sensors.camera import CameraSpec, intrinsics, render_camera
@@ -16,7 +17,7 @@ from world_sim.sensors.camera import CameraSpec, intrinsics, render_camera
 SPEC = CameraSpec(pixel_noise_sigma=2.0)
 FX, FY, CX, CY = intrinsics(SPEC)
 WALLS = arena_walls(20.0, 16.0, origin=(-10.0, -8.0))
-FACES = ("red", "green", "blue", "yellow")
+FACES = DEFAULT_FACE_COLOURS
 
 
 @pytest.fixture(scope="module")
