@@ -22,7 +22,7 @@ Errors, as a robot's localisation would make them and report them honestly:
   ``p_wrong_face``.
 
 Box ``push_box`` (if >= 0) is moved by ``push_offset`` at sim time ``push_at_s`` (a push nobody
-saw); scoring then uses its new pose.
+saw); scoring (:func:`score`, on fleet.evaluate.match_boxes) then uses its new pose.
 """
 
 from __future__ import annotations
@@ -31,13 +31,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
+from coordinator.tracks import Track
+from fleet.evaluate import match_boxes
 from protocol import frames as F
 from protocol import messages as msgs
 from protocol.messages import DEFAULT_FACE_COLOURS as FACES
-
-from coordinator.tracks import Track
 
 BOX_L_M, BOX_W_M = 1.0, 0.5
 
@@ -242,24 +241,12 @@ class Score:
 
 
 def score(tracks: list[Track], truth: np.ndarray, max_dist_m: float = 1.0) -> Score:
-    """Match confirmed tracks to true boxes (assignment on distance) and score them. A track whose
-    heading is not known is scored on its nearer branch (it claims no more)."""
+    """Match confirmed tracks to true boxes and score them (fleet.evaluate.match_boxes: a track
+    whose heading is not known is scored on its nearer branch)."""
     conf = [t for t in tracks if t.state != "tentative"]
-    if not conf or not len(truth):
-        return Score(np.zeros(0), np.zeros(0), np.zeros(0), (), len(truth), len(conf))
-    D = np.array([[np.hypot(*(t.mean[:2] - b[:2])) for t in conf] for b in truth])
-    rows, cols = linear_sum_assignment(np.where(D <= max_dist_m, D, 1e6))
-    pos, nees, head, matched = [], [], [], []
-    for i, j in zip(rows, cols):
-        if D[i, j] > max_dist_m:
-            continue
-        t = conf[j]
-        e = F.pose_error(t.mean, truth[i])
-        if not t.heading_known and abs(e[2]) > math.pi / 2:
-            e[2] = F.wrap_angle(e[2] + math.pi)
-        pos.append(float(np.hypot(e[0], e[1])))
-        nees.append(F.mahalanobis2(e, t.covariance))
-        head.append(abs(float(e[2])))
-        matched.append((int(i), t.track_id))
-    return Score(np.array(pos), np.array(nees), np.array(head), tuple(matched),
-                 len(truth) - len(matched), len(conf) - len(matched))
+    found = match_boxes([t.mean for t in conf], [t.covariance for t in conf],
+                        [t.heading_known for t in conf], truth, max_dist_m)
+    return Score(np.array([k.error_m for k in found]), np.array([k.nees for k in found]),
+                 np.array([abs(float(k.error[2])) for k in found]),
+                 tuple((k.truth, conf[k.est].track_id) for k in found),
+                 len(truth) - len(found), len(conf) - len(found))

@@ -3,9 +3,10 @@
 The world steps physics and samples sensors (world_sim.sampler), each robot's
 :class:`robots.core.RobotCore` consumes the same messages the robot process gets over Zenoh, and
 its wheel commands go back into the world at the same effect time as in the paced fleet (stamp
-plus ``pace_lag_s``, world_sim/pacing.py). Every observation is recorded with the true
-box poses at its stamp, and contacts (a robot touching a box, a wall or another robot) are
-counted from the true poses, so accuracy and safety can be judged on the very same code path.
+plus ``pace_lag_s``, world_sim/pacing.py). Every observation is scored against the true box
+nearest to it at its stamp (fleet.evaluate), and contacts (a robot touching a box, a wall or
+another robot) are counted from the true poses, so accuracy and safety can be judged on the very
+same code path.
 """
 
 from __future__ import annotations
@@ -17,12 +18,13 @@ import numpy as np
 
 from coordinator.core import assemble, fused_box
 from protocol import messages as m
-from protocol.frames import mahalanobis2, pose_error
 from robots.blob import BlobDetector
 from robots.core import RobotCore, box_model, config_from_scenario, label_colours
 from world_sim.pacing import DEFAULT_LAG_S, CommandQueue
 from world_sim.sampler import Sampler
 from world_sim.world import World
+
+from .evaluate import nearest, pose_error_nees, position_error_m
 
 
 @dataclass(frozen=True)
@@ -38,7 +40,7 @@ class ObservationCheck:
 
     @property
     def error_m(self) -> float:
-        return float(math.hypot(self.error[0], self.error[1]))
+        return position_error_m(self.error)
 
 
 @dataclass
@@ -82,13 +84,11 @@ def clearances(world: World) -> dict[str, float]:
 
 
 def nearest_truth(world: World, p) -> tuple[str, np.ndarray]:
-    best, best_d = None, math.inf
-    for b in world.scenario.boxes:
-        t = world.box_pose(b.box_id)
-        d = math.hypot(p[0] - t[0], p[1] - t[1])
-        if d < best_d:
-            best, best_d = (b.box_id, np.array(t)), d
-    return best
+    """The id and true pose of the box nearest to the point ``p`` now."""
+    ids = [b.box_id for b in world.scenario.boxes]
+    poses = np.array([world.box_pose(i) for i in ids])
+    k = nearest(p, poses)
+    return ids[k], poses[k]
 
 
 def box_map(coord, stamp: float, seq: int) -> m.BoxMap:
@@ -134,9 +134,8 @@ def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetect
                         coord.process_batch(out)
                     for o in out.observations:
                         tid, t = nearest_truth(world, o.pose.as_array())
-                        e = pose_error(o.pose.as_array(), t)
-                        res.checks.append(ObservationCheck(out.robot_id, out.stamp, o, tid, e,
-                                                           mahalanobis2(e, o.pose.covariance)))
+                        e, nees = pose_error_nees(o.pose.as_array(), o.pose.covariance, t)
+                        res.checks.append(ObservationCheck(out.robot_id, out.stamp, o, tid, e, nees))
         if coord is not None and world.time >= next_map:
             next_map = world.time + 0.2
             coord.tick(world.time)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from fleet.evaluate import score_map
+from fleet.evaluate import match_boxes, nearest, score_map
 from protocol import messages as m
 from protocol.stats import nees_band
 
@@ -51,3 +51,12 @@ def test_a_heading_known_only_modulo_pi_is_scored_on_the_nearer_branch():
 def test_nees_band_brackets_three():
     lo, hi = nees_band(100)
     assert lo < 3.0 < hi and hi - lo < 1.0
+
+
+def test_match_boxes_pairs_one_to_one_in_truth_order_and_nearest_picks_the_closest():
+    truth_poses = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [9.0, 9.0, 0.0]])
+    found = match_boxes([[3.1, 0.0, 0.0], [0.0, 0.2, 0.0], [0.1, 0.0, 0.0]], [P, P, P],
+                        [True, True, True], truth_poses, max_dist_m=1.0)
+    assert [(k.est, k.truth) for k in found] == [(2, 0), (0, 1)]
+    assert found[1].error_m == pytest.approx(0.1) and found[1].nees == pytest.approx(100.0)
+    assert nearest((2.0, 0.1), truth_poses) == 1
