@@ -1,9 +1,11 @@
-"""Top-down pictures of the world with OpenCV (no GUI): arena, obstacles, boxes, robots, laser fans.
+"""Top-down pictures with OpenCV (no GUI): the one canvas and the drawing functions of boxpush's
+maps. ``draw_world`` draws the world (arena, obstacles, boxes, robots, laser fans); fleet/render.py
+draws the fused map over the same canvas and boxes.
 
-The picture is BGR uint8, map x to the right and map y up, ``px_per_m`` pixels per metre, a 1 m
-grid. Boxes are grey with each face drawn in its label colour (+x, +y, -x, -y); robots are dark
-discs with a heading tick, their camera field of view and, when given, the laser fan of a scan
-(the area the beams cover, hits as dots).
+The picture is BGR uint8, map x to the right and map y up, ``px_per_m`` pixels per metre, with a
+margin. In the world's picture boxes are grey with each face drawn in its label colour (+x, +y,
+-x, -y) on a 1 m grid; robots are dark discs with a heading tick, their camera field of view and,
+when given, the laser fan of a scan (the area the beams cover, hits as dots).
 
 Example::
 
@@ -38,6 +40,78 @@ HIT = (0, 110, 230)
 TEXT = (20, 20, 20)
 
 
+class Canvas:
+    """An image of the arena of ``scenario``: map metres -> pixels (y up in the map, down in the
+    image), ``px_per_m`` pixels per metre, ``margin_px`` around the arena, filled with ``fill``."""
+
+    def __init__(self, scenario: Scenario, px_per_m: float, margin_px: int = 24,
+                 fill: tuple[int, int, int] = OUTSIDE) -> None:
+        a = scenario.arena
+        self.s, self.m = px_per_m, margin_px
+        self.x0, self.y0 = a.origin
+        self.y1 = self.y0 + a.depth_m
+        w = int(round(a.width_m * px_per_m)) + 2 * margin_px
+        h = int(round(a.depth_m * px_per_m)) + 2 * margin_px
+        self.img = np.full((h, w, 3), fill, np.uint8)
+
+    def px(self, pts) -> np.ndarray:
+        """Map points (N, 2) -> integer pixel coordinates (N, 2)."""
+        p = np.asarray(pts, dtype=float).reshape(-1, 2)
+        u = self.m + (p[:, 0] - self.x0) * self.s
+        v = self.m + (self.y1 - p[:, 1]) * self.s
+        return np.round(np.stack([u, v], axis=1)).astype(np.int32)
+
+    def pt(self, x: float, y: float) -> tuple[int, int]:
+        """One map point -> its pixel (u, v)."""
+        u, v = self.px([(x, y)])[0]
+        return int(u), int(v)
+
+    def lines(self, pts, colour, thickness: int = 1, closed: bool = False) -> None:
+        """A polyline (closed: a polygon outline) through map points (N, 2)."""
+        cv2.polylines(self.img, [self.px(pts)], closed, colour, thickness, cv2.LINE_AA)
+
+    def text(self, s: str, uv: tuple[int, int], colour, scale: float = 0.45) -> None:
+        cv2.putText(self.img, s, uv, cv2.FONT_HERSHEY_SIMPLEX, scale, colour, 1, cv2.LINE_AA)
+
+
+@dataclass(frozen=True)
+class BoxStyle:
+    """How :func:`draw_box` draws a box: ``fill`` (None: no fill), face lines ``face_px`` wide
+    pulled ``inset`` of the way toward the centre (so corners stay ``fill``), faces without a
+    known label colour in ``unlabelled``, and the box's id at the centre when ``label``."""
+
+    face_px: int
+    fill: tuple[int, int, int] | None = BOX
+    inset: float = 0.08
+    unlabelled: tuple[int, int, int] = WALL
+    label: bool = True
+
+
+def draw_box(c: Canvas, corners: np.ndarray, faces, style: BoxStyle, box_id: str = "") -> None:
+    """A box by its ``corners`` (scene.box_corners) with each face (+x, +y, -x, -y) in the label
+    colour ``faces`` names."""
+    centre = corners.mean(axis=0)
+    if style.fill is not None:
+        cv2.fillPoly(c.img, [c.px(corners)], style.fill, cv2.LINE_AA)
+    for f in range(4):
+        colour = LABEL_COLOURS_BGR.get(faces[f], style.unlabelled)
+        p, q = corners[f], corners[(f + 1) % 4]
+        p, q = p + style.inset * (centre - p), q + style.inset * (centre - q)
+        c.lines([p, q], colour, style.face_px)
+    if style.label:
+        u, v = c.px(centre)[0]
+        cv2.putText(c.img, box_id, (int(u) - 8, int(v) + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                    TEXT, 1, cv2.LINE_AA)
+
+
+def draw_obstacles(c: Canvas, scenario: Scenario, colour, line_type: int = cv2.LINE_AA) -> None:
+    """The scenario's static obstacles, filled."""
+    for ob in scenario.obstacles:
+        pts = c.px(ob.points)
+        if len(pts) >= 3:
+            cv2.fillPoly(c.img, [pts], colour, line_type)
+
+
 @dataclass(frozen=True)
 class Fan:
     """A scan to draw: the laser pose in map, the beam angles (laser frame) and ranges (m)."""
@@ -48,25 +122,7 @@ class Fan:
     range_max_m: float
 
 
-class _Canvas:
-    def __init__(self, scenario: Scenario, px_per_m: float, margin_px: int = 24) -> None:
-        a = scenario.arena
-        self.s, self.m = px_per_m, margin_px
-        self.x0, self.y0 = a.origin
-        self.y1 = self.y0 + a.depth_m
-        w = int(round(a.width_m * px_per_m)) + 2 * margin_px
-        h = int(round(a.depth_m * px_per_m)) + 2 * margin_px
-        self.img = np.full((h, w, 3), OUTSIDE, np.uint8)
-
-    def px(self, pts) -> np.ndarray:
-        """Map points (N, 2) -> integer pixel coordinates (N, 2)."""
-        p = np.asarray(pts, dtype=float).reshape(-1, 2)
-        u = self.m + (p[:, 0] - self.x0) * self.s
-        v = self.m + (self.y1 - p[:, 1]) * self.s
-        return np.round(np.stack([u, v], axis=1)).astype(np.int32)
-
-
-def _draw_arena(c: _Canvas, scenario: Scenario) -> None:
+def _draw_arena(c: Canvas, scenario: Scenario) -> None:
     a = scenario.arena
     x0, y0 = a.origin
     corners = c.px([(x0, y0), (x0 + a.width_m, y0 + a.depth_m)])
@@ -77,19 +133,16 @@ def _draw_arena(c: _Canvas, scenario: Scenario) -> None:
     for gy in range(math.ceil(y0), math.floor(y0 + a.depth_m) + 1):
         p = c.px([(x0, gy), (x0 + a.width_m, gy)])
         cv2.line(c.img, tuple(p[0]), tuple(p[1]), GRID, 1)
-    for ob in scenario.obstacles:
-        pts = c.px(ob.points)
-        if len(pts) >= 3:
-            cv2.fillPoly(c.img, [pts], OBSTACLE, cv2.LINE_AA)
+    draw_obstacles(c, scenario, OBSTACLE)
 
 
-def _draw_walls(c: _Canvas, scene: Scene) -> None:
+def _draw_walls(c: Canvas, scene: Scene) -> None:
     for w in scene.walls:
         p = c.px([w.start, w.end])
         cv2.line(c.img, tuple(p[0]), tuple(p[1]), WALL, 3, cv2.LINE_AA)
 
 
-def _draw_fan(c: _Canvas, fan: Fan) -> None:
+def _draw_fan(c: Canvas, fan: Fan) -> None:
     x, y, t = fan.laser_pose
     r = np.minimum(np.asarray(fan.ranges, dtype=float), fan.range_max_m)
     a = t + np.asarray(fan.angles, dtype=float)
@@ -103,24 +156,13 @@ def _draw_fan(c: _Canvas, fan: Fan) -> None:
         cv2.circle(c.img, (int(u), int(v)), 1, HIT, -1)
 
 
-def _draw_boxes(c: _Canvas, scene: Scene) -> None:
+def _draw_boxes(c: Canvas, scene: Scene) -> None:
+    style = BoxStyle(face_px=max(2, int(c.s * 0.06)))
     for b in scene.boxes:
-        corners = b.corners()
-        pts = c.px(corners)
-        cv2.fillPoly(c.img, [pts], BOX, cv2.LINE_AA)
-        for f in range(4):
-            colour = LABEL_COLOURS_BGR.get(b.faces[f], WALL)
-            p, q = corners[f], corners[(f + 1) % 4]
-            centre = corners.mean(axis=0)
-            p, q = p + 0.08 * (centre - p), q + 0.08 * (centre - q)  # inset, so corners stay grey
-            e = c.px([p, q])
-            cv2.line(c.img, tuple(e[0]), tuple(e[1]), colour, max(2, int(c.s * 0.06)), cv2.LINE_AA)
-        ctr = c.px(corners.mean(axis=0))[0]
-        cv2.putText(c.img, b.box_id, (int(ctr[0]) - 8, int(ctr[1]) + 4), cv2.FONT_HERSHEY_SIMPLEX,
-                    0.4, TEXT, 1, cv2.LINE_AA)
+        draw_box(c, b.corners(), b.faces, style, b.box_id)
 
 
-def _draw_robots(c: _Canvas, scene: Scene, scenario: Scenario) -> None:
+def _draw_robots(c: Canvas, scene: Scene, scenario: Scenario) -> None:
     for r in scene.robots:
         x, y, t = r.pose
         ctr = c.px([(x, y)])[0]
@@ -148,7 +190,7 @@ def _draw_robots(c: _Canvas, scene: Scene, scenario: Scenario) -> None:
 def draw_world(scene: Scene, scenario: Scenario, fans: list[Fan] | tuple[Fan, ...] = (),
                px_per_m: float = 80.0) -> np.ndarray:
     """The top-down picture of ``scene`` (BGR uint8); see the module docstring."""
-    c = _Canvas(scenario, px_per_m)
+    c = Canvas(scenario, px_per_m)
     _draw_arena(c, scenario)
     for fan in fans:
         _draw_fan(c, fan)

@@ -118,12 +118,18 @@ class Box:
 
     def corners(self) -> np.ndarray:
         """The 4 footprint corners in map, shape (4, 2), CCW from (+L/2, -W/2)."""
-        x, y, t = self.pose
-        hl, hw = self.length_m / 2, self.width_m / 2
-        local = np.array([[hl, -hw], [hl, hw], [-hl, hw], [-hl, -hw]])
-        c, s = math.cos(t), math.sin(t)
-        R = np.array([[c, -s], [s, c]])
-        return local @ R.T + np.array([x, y])
+        return box_corners(self.pose, self.length_m, self.width_m)
+
+
+def box_corners(pose, length_m: float, width_m: float) -> np.ndarray:
+    """The 4 footprint corners in map of a ``length_m`` x ``width_m`` box at ``pose``, shape
+    (4, 2), CCW from (+L/2, -W/2): face k (+x, +y, -x, -y) runs from corner k to corner k + 1."""
+    x, y, t = pose
+    hl, hw = length_m / 2, width_m / 2
+    local = np.array([[hl, -hw], [hl, hw], [-hl, hw], [-hl, -hw]])
+    c, s = math.cos(t), math.sin(t)
+    R = np.array([[c, -s], [s, c]])
+    return local @ R.T + np.array([x, y])
 
 
 @dataclass(frozen=True)
