@@ -22,9 +22,7 @@ import sys
 from pathlib import Path
 
 from protocol.errors import SetupError
-from robots.config import BoxType, Laser, RobotDescription, Wheels, dumps
-
-NO_LABEL = ("", "none")
+from robots.config import NO_LABEL, BoxType, Laser, RobotDescription, Wheels, dumps
 
 
 def catalogue(sc) -> tuple[BoxType, ...]:

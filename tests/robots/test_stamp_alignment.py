@@ -9,12 +9,12 @@ import math
 
 import numpy as np
 import pytest
-from scipy.stats import chi2
 
 from fleet.inprocess import nearest_truth
 from fleet.robot_config import describe
 from protocol import messages as m
 from protocol.frames import compose, mahalanobis2, pose_error, relative, wrap_angle
+from protocol.stats import quantile
 from robots import label_calibration
 from robots.config import RobotConfig, core_config
 from robots.core import RobotCore
@@ -273,7 +273,7 @@ def test_delayed_observations_use_the_true_pose_at_the_scan_stamp(runs):
 
 
 def test_same_box_same_answer_delayed_or_not(runs):
-    gate = chi2.ppf(0.999, 3)
+    gate = quantile(0.999, 3)
 
     def first_by_box(run):
         batches, world = run[0], run[3]
