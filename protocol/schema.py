@@ -67,12 +67,13 @@ class Spec:
 
 @dataclass(frozen=True)
 class Float(Spec):
-    """A finite float in ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``)."""
+    """A finite float in ``[lo, hi]`` (an end is excluded with ``lo_open`` / ``hi_open``)."""
 
     lo: float | None = None
     hi: float | None = None
     unit: str = ""
     lo_open: bool = False
+    hi_open: bool = False
     doc_type = "float"
 
     def coerce(self, v):
@@ -87,13 +88,30 @@ class Float(Spec):
             raise FieldError(path, f"must be finite, got {v}")
         if self.lo is not None and (v <= self.lo if self.lo_open else v < self.lo):
             raise FieldError(path, f"must be {'>' if self.lo_open else '>='} {self.lo}, got {v}")
-        if self.hi is not None and v > self.hi:
-            raise FieldError(path, f"must be <= {self.hi}, got {v}")
+        if self.hi is not None and (v >= self.hi if self.hi_open else v > self.hi):
+            raise FieldError(path, f"must be {'<' if self.hi_open else '<='} {self.hi}, got {v}")
 
     def from_wire(self, w, path):
         if isinstance(w, bool) or not isinstance(w, (int, float)):
             raise FieldError(path, f"expected a number, got {_type_name(w)}")
         return float(w)
+
+    def from_doc(self, d, path):
+        if isinstance(d, bool) or not isinstance(d, (int, float)):
+            raise FieldError(path, f"expected a number, got {d!r}; must be a finite number")
+        return float(d)
+
+
+@dataclass(frozen=True)
+class Degrees(Float):
+    """An angle a document gives in degrees; the value is in radians (bounds in radians too).
+
+    Used as the spec of a :attr:`Record.DOC_KEYS` alias: ``{"angle_min_deg": ("angle_min_rad",
+    Degrees())}``.
+    """
+
+    def from_doc(self, d, path):
+        return math.radians(super().from_doc(d, path))
 
 
 @dataclass(frozen=True)
@@ -111,16 +129,22 @@ class Vector(Spec):
             return tuple(float(c) for c in v)
         return v
 
-    def check(self, v, path):
+    def check(self, v, path, written: Any = None):
         what = "[x, y, theta]" if self.n == 3 else "[x, y]" if self.n == 2 else f"{self.n} numbers"
         if (not isinstance(v, tuple) or len(v) != self.n
                 or not all(isinstance(c, float) and math.isfinite(c) for c in v)):
-            raise FieldError(path, f"must be {self.n} finite numbers {what}, got {v!r}")
+            shown = v if written is None else written
+            raise FieldError(path, f"must be {self.n} finite numbers {what}, got {shown!r}")
 
     def from_wire(self, w, path):
         if not isinstance(w, list):
             self.check(w, path)
         return self.coerce(w)
+
+    def from_doc(self, d, path):
+        v = self.coerce(d)
+        self.check(v, path, written=d)
+        return v
 
 
 _ANGLE_TOL = 1e-9
@@ -424,13 +448,22 @@ def fld(spec: Spec, default: Any = MISSING, doc: str = "") -> Any:
     meta = {"spec": spec, "doc": doc}
     if default is MISSING:
         return dataclasses.field(metadata=meta)
-    if isinstance(default, (list, dict, np.ndarray)):
+    if isinstance(default, (list, dict, np.ndarray, Record)):
         return dataclasses.field(default_factory=lambda d=default: spec.coerce(d), metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
 
 
-def specs(cls: type) -> list[tuple[dataclasses.Field, Spec]]:
-    return [(f, f.metadata["spec"]) for f in dataclasses.fields(cls) if "spec" in f.metadata]
+_SPECS: dict[type, tuple[tuple[dataclasses.Field, Spec], ...]] = {}
+
+
+def specs(cls: type) -> tuple[tuple[dataclasses.Field, Spec], ...]:
+    """The (field, spec) pairs of a record class, in field order (computed once per class)."""
+    try:
+        return _SPECS[cls]
+    except KeyError:
+        out = _SPECS[cls] = tuple((f, f.metadata["spec"]) for f in dataclasses.fields(cls)
+                                  if "spec" in f.metadata)
+        return out
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -439,7 +472,16 @@ class Record:
 
     Subclasses may define ``_check(self)`` for invariants across fields (raise FieldError).
     Equality compares every field, arrays element-wise.
+
+    ``DOC_KEYS`` maps a document key to the field it fills, for documents laid out for people
+    rather than like the record: a rename (``"id": "robot_id"``), a key read from a sub-table
+    (``"laser.mount": "laser_mount"``), one written in the parent table for a nested record
+    (``"wheel_radius_m": "encoders.wheel_radius_m"``), or an alias read by its own spec
+    (``"angle_min_deg": ("angle_min_rad", Degrees())``). Errors name the key as the document
+    spelled it. The wire ignores it.
     """
+
+    DOC_KEYS = {}  # document key -> field name, or (field name, spec reading the key)
 
     def __post_init__(self) -> None:
         for f, spec in specs(type(self)):
@@ -489,23 +531,79 @@ def _build(cls: type, kwargs: dict, path: str) -> Any:
         raise (e.under(path) if path else e) from None
 
 
+def _sub(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _relocate(cls: type, d: dict, path: str) -> tuple[dict, dict[str, str]]:
+    """Apply ``cls.DOC_KEYS`` to a document table: the table laid out like the record, and a map
+    from each record location filled to the document key that filled it (for error paths)."""
+    names = {f.name for f, _ in specs(cls)}
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in d.items()}
+    filled: dict[str, str] = {}
+    groups = {k.partition(".")[0] for k in cls.DOC_KEYS if "." in k} - names  # e.g. [physics]
+    for head in groups:
+        if head in out and not isinstance(out[head], dict):
+            raise FieldError(_sub(path, head), f"must be a table, got {_type_name(out[head])}")
+    for key, target in cls.DOC_KEYS.items():
+        target, spec = (target, None) if isinstance(target, str) else target
+        head, _, rest = key.partition(".")
+        table = out.get(head) if rest else out
+        if not isinstance(table, dict) or (rest or key) not in table:
+            continue
+        v = table.pop(rest or key)
+        if spec is not None:
+            v = spec.from_doc(v, _sub(path, key))
+        t_head, _, t_rest = target.partition(".")
+        dest = out.setdefault(t_head, {}) if t_rest else out
+        if not isinstance(dest, dict):
+            raise FieldError(_sub(path, t_head), f"must be a table, got {_type_name(dest)}")
+        if (t_rest or target) in dest:
+            raise FieldError(_sub(path, key), f"given twice (also as {target})")
+        dest[t_rest or target] = v
+        filled[target] = key
+    for head in groups & out.keys():
+        extra = out.pop(head)
+        if extra:
+            raise FieldError(_sub(path, f"{head}.{next(iter(extra))}"),
+                             "unknown key (check the spelling)")
+    return out, filled
+
+
+def _as_written(e: FieldError, path: str, filled: dict[str, str]) -> FieldError:
+    """``e`` with its path spelled as the document wrote it (see :func:`_relocate`)."""
+    rel = e.path[len(path) + 1:] if path and e.path.startswith(path + ".") else e.path
+    for target, key in filled.items():
+        if rel == target or rel.startswith((target + ".", target + "[")):
+            return FieldError(_sub(path, key + rel[len(target):]), e.problem)
+    return e
+
+
 def record_from_doc(cls: type, d: Any, path: str = "") -> Any:
     """Build ``cls`` from a document's table (TOML, JSON): missing keys take their defaults,
-    unknown keys are errors, arrays are nested lists. Raises :class:`FieldError` with the path."""
+    unknown keys are errors, arrays are nested lists, ``cls.DOC_KEYS`` places keys laid out
+    differently. Raises :class:`FieldError` with the path as the document spells it."""
     if not isinstance(d, dict):
         raise FieldError(path, f"must be a table, got {_type_name(d)}")
-    known = {f.name: spec for f, spec in specs(cls)}
-    for k in d:
-        if k not in known:
-            raise FieldError(f"{path}.{k}" if path else str(k), "unknown key (check the spelling)")
-    kwargs = {}
-    for f, spec in specs(cls):
-        sub = f"{path}.{f.name}" if path else f.name
-        if f.name in d:
-            kwargs[f.name] = spec.from_doc(d[f.name], sub)
-        elif f.default is MISSING and f.default_factory is MISSING:
-            raise FieldError(sub, "is required")
-    return _build(cls, kwargs, path)
+    filled: dict[str, str] = {}
+    try:
+        if cls.DOC_KEYS:
+            d, filled = _relocate(cls, d, path)
+        known = {f.name for f, _ in specs(cls)}
+        for k in d:
+            if k not in known:
+                raise FieldError(_sub(path, str(k)), "unknown key (check the spelling)")
+        kwargs = {}
+        for f, spec in specs(cls):
+            sub = _sub(path, f.name)
+            if f.name in d:
+                kwargs[f.name] = spec.from_doc(d[f.name], sub)
+            elif f.default is MISSING and f.default_factory is MISSING:
+                renamed = [k for k, t in cls.DOC_KEYS.items() if t == f.name and "." not in k]
+                raise FieldError(_sub(path, renamed[0]) if renamed else sub, "is required")
+        return _build(cls, kwargs, path)
+    except FieldError as e:
+        raise _as_written(e, path, filled) if filled else e from None
 
 
 def record_to_doc(rec: Record) -> dict[str, Any]:
