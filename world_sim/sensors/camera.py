@@ -39,6 +39,8 @@ from statistics import NormalDist
 import cv2
 import numpy as np
 
+from protocol.schema import Float, Int, Record, fld
+
 from ..scene import LABEL_COLOURS_BGR, Geometry, Scene
 from .raycast import hit_distances, ray_directions
 
@@ -46,35 +48,24 @@ BACKDROP_BGR = (85, 85, 85)
 FLOOR_BGR = (120, 126, 130)
 
 
-@dataclass(frozen=True)
-class CameraSpec:
+MAX_CAMERA_HZ = 30.0
+_SIZE = Int(1, 8192)
+_NONNEG = Float(0.0)
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class CameraSpec(Record):
     """Image size, field of view, mount height, rendering depth and noise."""
 
-    width: int = 320
-    height: int = 240
-    hfov_deg: float = 60.0
-    mount_height_m: float = 0.35
-    range_max_m: float = 50.0
-    layers: int = 3
-    pixel_noise_sigma: float = 0.0
-    brightness_sigma: float = 0.0
-    rate_hz: float = 10.0
-
-    def __post_init__(self) -> None:
-        for name in ("width", "height", "layers"):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and 1 <= v <= 8192):
-                raise ValueError(f"camera {name}: must be an integer in 1..8192, got {v!r}")
-        if not 1.0 <= self.hfov_deg <= 170.0:
-            raise ValueError(f"camera hfov_deg: must be in [1, 170], got {self.hfov_deg}")
-        if not self.mount_height_m >= 0:
-            raise ValueError(f"camera mount_height_m: must be >= 0, got {self.mount_height_m}")
-        for name in ("range_max_m", "rate_hz"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"camera {name}: must be > 0, got {getattr(self, name)}")
-        for name in ("pixel_noise_sigma", "brightness_sigma"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"camera {name}: must be >= 0, got {getattr(self, name)}")
+    width: int = fld(_SIZE, 320, "image columns, px")
+    height: int = fld(_SIZE, 240, "image rows, px")
+    hfov_deg: float = fld(Float(1.0, 170.0), 60.0, "horizontal field of view")
+    mount_height_m: float = fld(_NONNEG, 0.35, "height of the optical axis above the floor")
+    range_max_m: float = fld(Float(0.0, lo_open=True), 50.0, "render depth")
+    layers: int = fld(_SIZE, 3, "nearest surfaces painted per column")
+    pixel_noise_sigma: float = fld(_NONNEG, 0.0, "per-pixel, per-channel noise, grey levels")
+    brightness_sigma: float = fld(_NONNEG, 0.0, "per-frame brightness factor noise, 1-sigma")
+    rate_hz: float = fld(Float(0.0, MAX_CAMERA_HZ, lo_open=True), 10.0, "frames per sim second")
 
 
 def intrinsics(spec: CameraSpec) -> tuple[float, float, float, float]:

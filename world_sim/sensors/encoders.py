@@ -31,35 +31,28 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from protocol.schema import Float, Int, Record, fld
 
-@dataclass(frozen=True)
-class EncoderSpec:
+_POS = Float(0.0, lo_open=True)
+_NONNEG = Float(0.0)
+_ERROR = Float(-0.5, 0.5, lo_open=True, hi_open=True)
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class EncoderSpec(Record):
     """Nominal wheel geometry, encoder resolution, slip noise and systematic (UMBmark) errors."""
 
-    ticks_per_rev: int = 1024
-    wheel_radius_m: float = 0.05
-    wheel_separation_m: float = 0.3
-    slip_var_m2_per_m: float = 1e-5
-    left_radius_error: float = 0.0
-    right_radius_error: float = 0.0
-    separation_error: float = 0.0
-    rate_hz: float = 50.0
+    ticks_per_rev: int = fld(Int(lo=1), 1024, "encoder ticks per wheel revolution")
+    wheel_radius_m: float = fld(_POS, 0.05, "nominal wheel radius")
+    wheel_separation_m: float = fld(_POS, 0.3, "nominal distance between the wheels")
+    slip_var_m2_per_m: float = fld(_NONNEG, 1e-5, "slip variance per metre rolled, per wheel")
+    left_radius_error: float = fld(_ERROR, 0.0, "actual left radius is r (1 + this)")
+    right_radius_error: float = fld(_ERROR, 0.0, "actual right radius is r (1 + this)")
+    separation_error: float = fld(_ERROR, 0.0, "actual separation is b (1 + this)")
+    rate_hz: float = fld(_POS, 50.0, "readings per sim second")
     # What the robot knows of its own calibration (1-sigma fractions); the world ignores them.
-    radius_sigma: float = 0.0
-    separation_sigma: float = 0.0
-
-    def __post_init__(self) -> None:
-        if not (isinstance(self.ticks_per_rev, int) and self.ticks_per_rev >= 1):
-            raise ValueError(f"encoder ticks_per_rev: must be an integer >= 1, got "
-                             f"{self.ticks_per_rev!r}")
-        for name in ("wheel_radius_m", "wheel_separation_m", "rate_hz"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"encoder {name}: must be > 0, got {getattr(self, name)}")
-        if not self.slip_var_m2_per_m >= 0:
-            raise ValueError(f"encoder slip_var_m2_per_m: must be >= 0, got {self.slip_var_m2_per_m}")
-        for name in ("left_radius_error", "right_radius_error", "separation_error"):
-            if not -0.5 < getattr(self, name) < 0.5:
-                raise ValueError(f"encoder {name}: must be in (-0.5, 0.5), got {getattr(self, name)}")
+    radius_sigma: float = fld(_NONNEG, 0.0, "1-sigma of the radius errors, as the robot knows it")
+    separation_sigma: float = fld(_NONNEG, 0.0, "1-sigma of the separation error")
 
     @property
     def rad_per_tick(self) -> float:

@@ -29,43 +29,48 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from protocol.schema import Degrees, FieldError, Float, Record, fld
+
 from ..scene import Scene
 from .raycast import nearest, ray_directions
 
 
-@dataclass(frozen=True)
-class LaserSpec:
-    """Scan geometry and noise. Defaults are the SICK LMS200: 180 deg, 0.5 deg, 361 beams, 8 m."""
+MAX_LASER_HZ = 32.0
+_POS = Float(0.0, lo_open=True)
+_NONNEG = Float(0.0)
+_PROB = Float(0.0, 1.0)
 
-    angle_min_rad: float = -math.pi / 2
-    angle_max_rad: float = math.pi / 2
-    angle_increment_rad: float = math.pi / 360
-    range_min_m: float = 0.0
-    range_max_m: float = 8.0
-    sigma_m: float = 0.01
-    bias_m: float = 0.0
-    bias_sigma_m: float = 0.0  # what the robot knows of its bias (1-sigma); the world ignores it
-    mixed_prob: float = 0.0
-    mixed_jump_m: float = 0.2
-    dropout_prob: float = 0.0
-    rate_hz: float = 10.0
 
-    def __post_init__(self) -> None:
-        if not self.angle_increment_rad > 0:
-            raise ValueError(f"laser angle_increment_rad: must be > 0, got {self.angle_increment_rad}")
+@dataclass(frozen=True, eq=False, kw_only=True)
+class LaserSpec(Record):
+    """Scan geometry and noise. Defaults are the SICK LMS200: 180 deg, 0.5 deg, 361 beams, 8 m.
+
+    In a scenario file the angles may be given in degrees (``angle_min_deg`` ...).
+    """
+
+    DOC_KEYS = {f"angle_{k}_deg": (f"angle_{k}_rad", Degrees())
+                for k in ("min", "max", "increment")}
+
+    angle_min_rad: float = fld(Float(), -math.pi / 2, "first beam, laser frame (CCW positive)")
+    angle_max_rad: float = fld(Float(), math.pi / 2, "last beam")
+    angle_increment_rad: float = fld(_POS, math.pi / 360, "angle between beams")
+    range_min_m: float = fld(_NONNEG, 0.0, "shortest range; noisy ranges are clipped to it")
+    range_max_m: float = fld(_POS, 8.0, "reach; a miss reads exactly this")
+    sigma_m: float = fld(_NONNEG, 0.01, "Gaussian range noise, 1-sigma")
+    bias_m: float = fld(Float(), 0.0, "constant range offset of this scanner")
+    bias_sigma_m: float = fld(_NONNEG, 0.0, "what the robot knows of its bias (1-sigma); "
+                                             "the world ignores it")
+    mixed_prob: float = fld(_PROB, 0.0, "probability of a mixed pixel at a depth edge")
+    mixed_jump_m: float = fld(_NONNEG, 0.2, "depth jump that makes an edge")
+    dropout_prob: float = fld(_PROB, 0.0, "probability per beam of reading max range")
+    rate_hz: float = fld(Float(0.0, MAX_LASER_HZ, lo_open=True), 10.0, "scans per sim second")
+
+    def _check(self) -> None:
         if self.angle_max_rad < self.angle_min_rad:
-            raise ValueError("laser angle_max_rad: is less than angle_min_rad")
-        if not self.range_max_m > self.range_min_m >= 0:
-            raise ValueError(f"laser range_max_m: must exceed range_min_m >= 0, got "
-                             f"{self.range_min_m}..{self.range_max_m}")
-        for name in ("sigma_m", "mixed_jump_m"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"laser {name}: must be >= 0, got {getattr(self, name)}")
-        for name in ("mixed_prob", "dropout_prob"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"laser {name}: must be in [0, 1], got {getattr(self, name)}")
-        if not self.rate_hz > 0:
-            raise ValueError(f"laser rate_hz: must be > 0, got {self.rate_hz}")
+            raise FieldError("angle_max_rad", "is less than the first beam's angle (angle_min)")
+        if not self.range_max_m > self.range_min_m:
+            raise FieldError("range_max_m", f"must exceed range_min_m, got "
+                                            f"{self.range_min_m}..{self.range_max_m}")
 
     @classmethod
     def sick_lms200(cls, **changes) -> "LaserSpec":
