@@ -299,7 +299,7 @@ class CoordinatorNode:
             return
         try:
             self.store.save(self.state())
-        except OSError as e:
+        except (OSError, StateError) as e:
             self.errors.add("save", e)
             self._save_dirty = True
 

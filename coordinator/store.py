@@ -11,14 +11,15 @@ A write goes to a temporary file in DIR, is fsynced, renamed over ``map.json`` (
 and the directory is fsynced: a SIGKILL at any moment leaves either the previous or the new
 complete file. Leftover temporary files are removed when the store opens. A file that cannot be
 read raises :class:`StateError` naming the file and the bad field; it is never silently dropped
-(box ids must not be reissued). Units: metres, radians, sim seconds; poses in map.
+(box ids must not be reissued). The file is read and written through the records
+:class:`SavedState` and :class:`SavedTrack` (``protocol.schema.record_from_doc``, the checks of
+the wire messages); a state that would not load back is not written. Units: metres, radians, sim seconds; poses in map.
 """
 
 from __future__ import annotations
 
 import fcntl
 import json
-import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +28,8 @@ import numpy as np
 
 from protocol.keys import KeyError_, check_name
 from protocol.messages import TRACK_STATES
+from protocol.schema import (Bool, Covariance, Dict, FieldError, Float, Int, List, Nested, Record,
+                             Str, Vector, fld, record_from_doc, record_to_doc)
 
 from .fusion import Estimate
 from .tracks import Track, id_serial
@@ -50,139 +53,86 @@ class State:
     robots_gone: tuple[str, ...] = ()
 
 
-# --- encoding ----------------------------------------------------------------------------------
+# --- the file's records ----------------------------------------------------------------------
+
+_NAME = Str(name=True, allow_empty=False, max_len=64)
 
 
-def _mat(a) -> list[list[float]]:
-    return [[float(v) for v in row] for row in np.asarray(a, float).reshape(3, 3)]
+@dataclass(frozen=True, eq=False, kw_only=True)
+class SavedTrack(Record):
+    """One track as the file holds it (a :class:`Track` with its split covariance)."""
+
+    track_id: str = fld(_NAME, doc="m<serial>")
+    state: str = fld(Str(choices=TRACK_STATES), doc="life-cycle state")
+    mean: tuple[float, float, float] = fld(Vector(3), doc="pose [x, y, theta] in map")
+    indep: np.ndarray = fld(Covariance(), doc="covariance independent of every robot")
+    shared: dict = fld(Dict(Covariance()), doc="robot id -> covariance due to its pose errors")
+    born_s: float = fld(Float(), doc="sim time of the first observation")
+    stamp_s: float = fld(Float(), doc="sim time of the last update")
+    robots: tuple[str, ...] = fld(List(_NAME), doc="robots that observed it")
+    n_obs: int = fld(Int(lo=1), doc="observations fused")
+    faces: tuple[str, ...] = fld(List(_NAME), doc="face colours seen")
+    heading_known: bool = fld(Bool(), doc="a face was seen, so theta is not ambiguous")
+    face_agree: int = fld(Int(lo=0), doc="observations whose face agreed")
+    face_conflict: int = fld(Int(lo=0), doc="observations whose face conflicted")
+
+    def _check(self) -> None:
+        for k in self.shared:
+            try:
+                check_name(k, "robot id")
+            except KeyError_ as e:
+                raise FieldError("shared", str(e)) from None
+        if id_serial(self.track_id) < 1:
+            raise FieldError("track_id", f"expected m<serial>, got {self.track_id!r}")
+        total = self.indep + sum(self.shared.values(), np.zeros((3, 3)))
+        if float(np.linalg.eigvalsh(total).min()) <= 0.0:
+            raise FieldError("indep", "the total covariance is not positive definite")
+
+    @classmethod
+    def of(cls, t: Track) -> "SavedTrack":
+        e = t.estimate
+        return cls(track_id=t.track_id, state=t.state, mean=tuple(e.mean), indep=e.indep,
+                   shared=dict(sorted(e.shared.items())), born_s=t.born_s, stamp_s=t.stamp_s,
+                   robots=t.robots, n_obs=t.n_obs, faces=t.faces, heading_known=t.heading_known,
+                   face_agree=t.face_agree, face_conflict=t.face_conflict)
+
+    def track(self) -> Track:
+        return Track(track_id=self.track_id, estimate=Estimate(self.mean, self.indep, self.shared),
+                     state=self.state, born_s=self.born_s, stamp_s=self.stamp_s,
+                     robots=self.robots, n_obs=self.n_obs, faces=self.faces,
+                     heading_known=self.heading_known, face_agree=self.face_agree,
+                     face_conflict=self.face_conflict)
 
 
-def track_to_json(t: Track) -> dict:
-    e = t.estimate
-    return {
-        "track_id": t.track_id, "state": t.state, "mean": [float(v) for v in e.mean],
-        "indep": _mat(e.indep), "shared": {k: _mat(v) for k, v in sorted(e.shared.items())},
-        "born_s": t.born_s, "stamp_s": t.stamp_s, "robots": list(t.robots), "n_obs": t.n_obs,
-        "faces": list(t.faces), "heading_known": t.heading_known, "face_agree": t.face_agree,
-        "face_conflict": t.face_conflict,
-    }
+@dataclass(frozen=True, eq=False, kw_only=True)
+class SavedState(Record):
+    """The whole file."""
+
+    schema: str = fld(Str(choices=(SCHEMA,)), doc="file type")
+    version: int = fld(Int(VERSION, VERSION), doc="file layout version")
+    tracks: tuple[SavedTrack, ...] = fld(List(Nested(SavedTrack)), doc="every track")
+    next_serial: int = fld(Int(lo=1), doc="serial of the next new track id")
+    now_s: float = fld(Float(0.0), doc="sim clock when saved")
+    robots_gone: tuple[str, ...] = fld(List(_NAME), doc="robots that left")
+
+    def _check(self) -> None:
+        ids = [t.track_id for t in self.tracks]
+        if len(set(ids)) != len(ids):
+            raise FieldError("tracks", "duplicate track ids")
 
 
 def state_to_json(s: State) -> dict:
-    return {
-        "schema": SCHEMA, "version": VERSION, "next_serial": s.next_serial, "now_s": s.now_s,
-        "robots_gone": list(s.robots_gone), "tracks": [track_to_json(t) for t in s.tracks],
-    }
-
-
-# --- checked decoding ----------------------------------------------------------------------
-
-
-class _Bad(Exception):
-    def __init__(self, path: str, problem: str):
-        super().__init__(f"{path}: {problem}")
-
-
-def _get(d: dict, key: str, path: str):
-    if not isinstance(d, dict):
-        raise _Bad(path, f"expected an object, got {type(d).__name__}")
-    if key not in d:
-        raise _Bad(f"{path}.{key}" if path else key, "missing")
-    return d[key]
-
-
-def _num(v, path: str, lo: float | None = None) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise _Bad(path, f"expected a finite number, got {v!r}")
-    if lo is not None and v < lo:
-        raise _Bad(path, f"must be >= {lo}, got {v}")
-    return float(v)
-
-
-def _int(v, path: str, lo: int = 0) -> int:
-    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-        raise _Bad(path, f"expected an integer >= {lo}, got {v!r}")
-    return v
-
-
-def _name(v, path: str) -> str:
-    try:
-        return check_name(v, "name")
-    except KeyError_ as e:
-        raise _Bad(path, str(e)) from None
-
-
-def _names(v, path: str) -> tuple[str, ...]:
-    if not isinstance(v, list):
-        raise _Bad(path, f"expected a list, got {type(v).__name__}")
-    return tuple(_name(x, f"{path}[{i}]") for i, x in enumerate(v))
-
-
-def _cov(v, path: str) -> np.ndarray:
-    try:
-        a = np.array(v, dtype=float)
-    except (TypeError, ValueError):
-        raise _Bad(path, "expected a 3x3 list of numbers") from None
-    if a.shape != (3, 3) or not np.isfinite(a).all():
-        raise _Bad(path, f"expected a finite 3x3 matrix, got shape {a.shape}")
-    if not np.allclose(a, a.T, atol=1e-9 * max(1.0, float(np.abs(a).max()))):
-        raise _Bad(path, "not symmetric")
-    if float(np.linalg.eigvalsh(0.5 * (a + a.T)).min()) < -1e-9 * max(1.0, float(np.abs(a).max())):
-        raise _Bad(path, "not positive semi-definite")
-    return a
-
-
-def track_from_json(d, path: str) -> Track:
-    mean = _get(d, "mean", path)
-    if not isinstance(mean, list) or len(mean) != 3:
-        raise _Bad(f"{path}.mean", "expected 3 numbers [x, y, theta]")
-    mean = [_num(v, f"{path}.mean[{i}]") for i, v in enumerate(mean)]
-    shared = _get(d, "shared", path)
-    if not isinstance(shared, dict):
-        raise _Bad(f"{path}.shared", "expected an object robot id -> 3x3 matrix")
-    parts = {_name(k, f"{path}.shared"): _cov(v, f"{path}.shared.{k}") for k, v in shared.items()}
-    est = Estimate(mean, _cov(_get(d, "indep", path), f"{path}.indep"), parts)
-    if float(np.linalg.eigvalsh(est.covariance).min()) <= 0.0:
-        raise _Bad(f"{path}.indep", "the total covariance is not positive definite")
-    tid = _name(_get(d, "track_id", path), f"{path}.track_id")
-    if id_serial(tid) < 1:
-        raise _Bad(f"{path}.track_id", f"expected m<serial>, got {tid!r}")
-    state = _get(d, "state", path)
-    if state not in TRACK_STATES:
-        raise _Bad(f"{path}.state", f"must be one of {TRACK_STATES}, got {state!r}")
-    hk = _get(d, "heading_known", path)
-    if not isinstance(hk, bool):
-        raise _Bad(f"{path}.heading_known", f"expected true or false, got {hk!r}")
-    return Track(
-        track_id=tid, estimate=est, state=state,
-        born_s=_num(_get(d, "born_s", path), f"{path}.born_s"),
-        stamp_s=_num(_get(d, "stamp_s", path), f"{path}.stamp_s"),
-        robots=_names(_get(d, "robots", path), f"{path}.robots"),
-        n_obs=_int(_get(d, "n_obs", path), f"{path}.n_obs", 1),
-        faces=_names(_get(d, "faces", path), f"{path}.faces"), heading_known=hk,
-        face_agree=_int(_get(d, "face_agree", path), f"{path}.face_agree"),
-        face_conflict=_int(_get(d, "face_conflict", path), f"{path}.face_conflict"),
-    )
+    return record_to_doc(SavedState(
+        schema=SCHEMA, version=VERSION, next_serial=s.next_serial, now_s=s.now_s,
+        robots_gone=s.robots_gone, tracks=tuple(SavedTrack.of(t) for t in s.tracks)))
 
 
 def state_from_json(d) -> State:
-    if not isinstance(d, dict):
-        raise _Bad("", f"expected an object, got {type(d).__name__}")
-    if d.get("schema") != SCHEMA:
-        raise _Bad("schema", f"expected {SCHEMA!r}, got {d.get('schema')!r}")
-    if d.get("version") != VERSION:
-        raise _Bad("version", f"expected {VERSION}, got {d.get('version')!r}")
-    tracks_j = _get(d, "tracks", "")
-    if not isinstance(tracks_j, list):
-        raise _Bad("tracks", "expected a list")
-    tracks = tuple(track_from_json(t, f"tracks[{i}]") for i, t in enumerate(tracks_j))
-    ids = [t.track_id for t in tracks]
-    if len(set(ids)) != len(ids):
-        raise _Bad("tracks", "duplicate track ids")
-    nxt = _int(_get(d, "next_serial", ""), "next_serial", 1)
+    """Raises FieldError naming the bad field."""
+    saved = record_from_doc(SavedState, d)
+    tracks = tuple(t.track() for t in saved.tracks)
     top = max((t.serial for t in tracks), default=0)
-    return State(tracks, max(nxt, top + 1), _num(_get(d, "now_s", ""), "now_s", 0.0),
-                 _names(_get(d, "robots_gone", ""), "robots_gone"))
+    return State(tracks, max(saved.next_serial, top + 1), saved.now_s, saved.robots_gone)
 
 
 # --- files -------------------------------------------------------------------------------------
@@ -252,10 +202,15 @@ class StateStore:
             raise StateError(f"{self.path}: not JSON: {e}") from None
         except UnicodeDecodeError:
             raise StateError(f"{self.path}: not UTF-8 text") from None
-        except _Bad as e:
+        except FieldError as e:
             raise StateError(f"{self.path}: {e}") from None
 
     def save(self, state: State) -> None:
-        data = json.dumps(state_to_json(state), allow_nan=False, separators=(",", ":")).encode()
+        """Write ``state``; StateError (and the old file kept) if it would not load back."""
+        try:
+            doc = state_to_json(state)
+        except FieldError as e:
+            raise StateError(f"{self.path}: not saved: {e}") from None
+        data = json.dumps(doc, allow_nan=False, separators=(",", ":")).encode()
         write_atomic(self.path, data)
         self.saves += 1

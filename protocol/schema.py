@@ -142,6 +142,10 @@ class Vector(Spec):
         return self.coerce(w)
 
     def from_doc(self, d, path):
+        if isinstance(d, list) and len(d) == self.n:
+            for i, c in enumerate(d):
+                if isinstance(c, bool) or not isinstance(c, (int, float)):
+                    raise FieldError(f"{path}[{i}]", f"expected a number, got {c!r}")
         v = self.coerce(d)
         self.check(v, path, written=d)
         return v
@@ -600,7 +604,8 @@ def record_from_doc(cls: type, d: Any, path: str = "") -> Any:
                 kwargs[f.name] = spec.from_doc(d[f.name], sub)
             elif f.default is MISSING and f.default_factory is MISSING:
                 renamed = [k for k, t in cls.DOC_KEYS.items() if t == f.name and "." not in k]
-                raise FieldError(_sub(path, renamed[0]) if renamed else sub, "is required")
+                raise FieldError(_sub(path, renamed[0]) if renamed else sub,
+                                 "missing (the key is required)")
         return _build(cls, kwargs, path)
     except FieldError as e:
         raise _as_written(e, path, filled) if filled else e from None
