@@ -338,7 +338,7 @@ class Covariance(Array):
     def check(self, v, path):
         super().check(v, path)
         scale = max(1.0, float(np.abs(v).max()))
-        if not np.allclose(v, v.T, rtol=0.0, atol=1e-9 * scale):
+        if float(np.abs(v - v.T).max()) > 1e-9 * scale:  # np.allclose(atol=), 5x cheaper
             raise FieldError(path, "covariance is not symmetric")
         if float(np.linalg.eigvalsh(0.5 * (v + v.T)).min()) < -PSD_TOL * scale:
             raise FieldError(path, "covariance is not positive semi-definite")
@@ -489,8 +489,10 @@ class Record:
 
     def __post_init__(self) -> None:
         for f, spec in specs(type(self)):
-            v = spec.coerce(getattr(self, f.name))
-            object.__setattr__(self, f.name, v)
+            given = getattr(self, f.name)
+            v = spec.coerce(given)
+            if v is not given:
+                object.__setattr__(self, f.name, v)
             spec.check(v, f.name)
         self._check()
 
