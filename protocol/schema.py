@@ -482,7 +482,7 @@ class Record:
     (``"laser.mount": "laser_mount"``), one written in the parent table for a nested record
     (``"wheel_radius_m": "encoders.wheel_radius_m"``), or an alias read by its own spec
     (``"angle_min_deg": ("angle_min_rad", Degrees())``). Errors name the key as the document
-    spelled it. The wire ignores it.
+    spelled it. The wire and :func:`record_to_doc` use the record's own layout.
     """
 
     DOC_KEYS = {}  # document key -> field name, or (field name, spec reading the key)
