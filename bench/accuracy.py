@@ -8,7 +8,7 @@ view; 30..60 deg: two faces). Each trial jitters the pose (2 cm, 1 deg) so that 
 differently on the box, simulates a scan, and fits it with
 
 * ``rect-ml`` (robots/laser_box.fit_box), given the face colour and bearing the camera gives;
-* ``paper`` (robots/laser_box.paper_two_point), the two-point baseline, on the same scan.
+* ``paper`` (robots/two_point.paper_two_point), the two-point baseline, on the same scan.
 
 Columns: ``crlb`` the Cramer-Rao bound of the position (sqrt of the mean trace of the position
 block, mm) and heading (deg) for the same scans (one face: the position along the face is not
@@ -30,12 +30,16 @@ import numpy as np
 from scipy.stats import chi2
 
 from protocol.frames import pose_error, relative
-from robots.laser_box import crlb, fit_box, nearest_face, paper_two_point
+from robots.box_model import BoxShape, crlb, nearest_face
+from robots.laser_box import fit_box
+from robots.scan_outline import ScanView
+from robots.two_point import paper_two_point
 from world_sim.scene import Box, Scene
 from world_sim.sensors.laser import LaserSpec, simulate_scan
 
 BEARING = 0.2
 COLOURS = ("red", "green", "blue", "yellow")
+SHAPE = BoxShape(length_m=1.0, width_m=0.5, faces=COLOURS)  # the world's default box
 
 
 def _floats(text: str) -> list[float]:
@@ -60,7 +64,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def camera_face(rel) -> tuple[str, float]:
     """The colour and bearing of the face the camera centres on, for a box at ``rel`` in the
     laser frame."""
-    return nearest_face(rel, faces=COLOURS)
+    return nearest_face(rel, SHAPE)
 
 
 def run_row(range_m: float, yaw_deg: float, sigma: float, trials: int, rng) -> dict:
@@ -77,9 +81,9 @@ def run_row(range_m: float, yaw_deg: float, sigma: float, trials: int, rng) -> d
         ranges = simulate_scan((0.0, 0.0, 0.0), Scene(boxes=(Box(pose=box),)), spec, rng)
         colour, face_bearing = camera_face(truth)
         window = (b - 0.35, b + 0.35)
-        fit = fit_box(ranges, ang, window, colour, face_bearing_rad=face_bearing, sigma_r=sigma,
-                      range_max_m=spec.range_max_m)
-        base = paper_two_point(ranges, ang, window, sigma_r=sigma, range_max_m=spec.range_max_m)
+        view = ScanView(ranges, ang, sigma_r=sigma, range_max_m=spec.range_max_m)
+        fit = fit_box(view, SHAPE, window, colour, face_bearing_rad=face_bearing)
+        base = paper_two_point(view, SHAPE, window)
         if fit is None or base is None:
             fails += 1
             continue
@@ -90,7 +94,7 @@ def run_row(range_m: float, yaw_deg: float, sigma: float, trials: int, rng) -> d
         faces.append(fit.n_faces)
         pe = base.pose - truth
         paper.append([pe[0], pe[1], math.remainder(pe[2], math.pi)])
-        bound = crlb(truth, ang, sigma, 1.0, 0.5, spec.range_max_m)
+        bound = crlb(truth, ang, sigma, SHAPE, spec.range_max_m)
         bounds.append(bound)
         k = fit.faces_seen[0]  # across that face: its normal
         normal = np.array([math.cos(truth[2] + k * math.pi / 2), math.sin(truth[2] + k * math.pi / 2)])

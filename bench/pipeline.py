@@ -10,7 +10,7 @@ the world's sensor models:
   paper's search as it stands, a full-frame SSD template match per colour
   (``cv2.matchTemplate``) on the same hue image, without our region of interest or blob step;
 * ``laser``: :func:`robots.laser_box.fit_box` on a 361-beam scan of the box at 3 m, two faces in
-  view, against the **baseline** of :func:`robots.laser_box.paper_two_point` on the same scan.
+  view, against the **baseline** of :func:`robots.two_point.paper_two_point` on the same scan.
 
 Targets (issue 4): blob detection <= 1.5 ms at 320x240, a laser fit <= 1 ms. The machine is
 shared: run it on an idle machine for the figures (``os.getloadavg`` is printed with them).
@@ -29,8 +29,11 @@ import numpy as np
 
 from protocol.messages import DEFAULT_FACE_COLOURS
 from robots.blob import BlobDetector
-from robots.laser_box import fit_box, paper_two_point
+from robots.box_model import BoxShape
+from robots.laser_box import fit_box
 from robots.odometry import OdometryParams, odometry_step, paper_midpoint_step
+from robots.scan_outline import ScanView
+from robots.two_point import paper_two_point
 from world_sim.scene import Box, Scene, arena_walls
 from world_sim.sensors.camera import CameraSpec, intrinsics, render_camera
 from world_sim.sensors.laser import LaserSpec, simulate_scan
@@ -113,11 +116,13 @@ def measure(repeat: int) -> dict:
     ranges = simulate_scan((0, 0, 0), Scene(boxes=(Box(pose=box),)), spec, np.random.default_rng(4))
     ang = spec.angles
     win = (-0.15, 0.55)
-    if fit_box(ranges, ang, win, "red", range_max_m=spec.range_max_m) is None:
+    view = ScanView(ranges, ang, sigma_r=spec.sigma_m, range_max_m=spec.range_max_m)
+    shape = BoxShape(length_m=1.0, width_m=0.5)
+    if fit_box(view, shape, win, "red") is None:
         raise RuntimeError("the benchmark scan gives no fit")
     row("laser", "361 beams",
-        timed(lambda: fit_box(ranges, ang, win, "red", range_max_m=spec.range_max_m), repeat),
-        timed(lambda: paper_two_point(ranges, ang, win, range_max_m=spec.range_max_m), repeat),
+        timed(lambda: fit_box(view, shape, win, "red"), repeat),
+        timed(lambda: paper_two_point(view, shape, win), repeat),
         "paper two-point")
     load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
     return {"repeat": repeat, "cpu_count": os.cpu_count(), "loadavg": list(load), "rows": rows}

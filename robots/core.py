@@ -33,11 +33,13 @@ from protocol import messages as m
 from .behaviour import STOP, Behaviour, BehaviourParams, Command, State
 from .calibration import CalibrationPrior, calibrated_step
 from .blob import BlobDetector
-from .laser_box import BoxFit, fit_box, ray_cast_box
+from .box_model import BoxShape, ray_cast_box
+from .laser_box import BoxFit, fit_box
 from .localisation import (box_in_base, box_in_map, combine_fits, range_bias_covariance,
                            refer_fit)
 from .odometry import OdometryParams, ticks_to_distances
 from .pose_history import PoseHistory
+from .scan_outline import ScanView
 
 
 @dataclass(frozen=True)
@@ -350,7 +352,8 @@ class RobotCore:
         if float(np.hypot(fit.pose[0], fit.pose[1])) > self.cfg.max_range_m:
             return "too far"
         # Free space: beams that the fitted box would stop but that read farther through it.
-        pred, _ = ray_cast_box(fit.pose, scan.angles, self.cfg.box_length_m, self.cfg.box_width_m)
+        pred, _ = ray_cast_box(fit.pose, scan.angles,
+                               BoxShape(self.cfg.box_length_m, self.cfg.box_width_m))
         margin = max(0.05, 5.0 * self.cfg.laser_sigma_m)
         through = np.isfinite(pred) & (scan.ranges > pred + margin)
         if int(through.sum()) > self.cfg.max_see_through:
@@ -404,10 +407,9 @@ class RobotCore:
             return []
         colour = self._target[0]
         window = self._window(scan)
-        fit = fit_box(scan.ranges, scan.angles, window, colour or None,
-                      length_m=self.cfg.box_length_m, width_m=self.cfg.box_width_m,
-                      sigma_r=self.cfg.laser_sigma_m, faces=self.cfg.faces,
-                      range_max_m=scan.range_max_m, range_min_m=scan.range_min_m)
+        fit = fit_box(ScanView.from_scan(scan, self.cfg.laser_sigma_m),
+                      BoxShape(self.cfg.box_length_m, self.cfg.box_width_m, self.cfg.faces),
+                      window, colour or None)
         self.counters["fits"] += 1
         why = "no fit" if fit is None else self._implausible(fit, scan)
         if why:

@@ -11,7 +11,7 @@ Two conventions are printed side by side:
   ``(-pi/2, pi/2]`` (two points cannot tell the box's front from its back); the laser sits at
   the robot's base origin, and the box in map is ``compose(robot, relative)``.
 
-The geometry is :func:`robots.laser_box.two_point_pose` in both: the centre is the circle
+The geometry is :func:`robots.two_point.two_point_pose` in both: the centre is the circle
 intersection at the half diagonal from A and B, the solution farther from the scanner.
 
     boxpush paper --alpha 82 --beta 99.5 --d1 2435 --d2 2968 --robot 1000,1500,-18 [--json]
@@ -27,7 +27,7 @@ import numpy as np
 
 from protocol.frames import compose, pose_to_matrix
 
-from .laser_box import two_point_pose
+from .two_point import two_point_pose
 
 
 def _finite(name: str):

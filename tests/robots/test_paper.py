@@ -11,7 +11,7 @@ from numpy.testing import assert_allclose
 
 from fleet.cli import main
 from protocol.frames import compose
-from robots.laser_box import two_point_pose
+from robots.two_point import two_point_pose
 from robots.paper import reproduce
 
 EXAMPLE = ["paper", "--alpha", "82", "--beta", "99.5", "--d1", "2435", "--d2", "2968",

@@ -15,10 +15,12 @@ from fleet.inprocess import nearest_truth
 from protocol import messages as m
 from protocol.frames import compose, mahalanobis2, pose_error, relative, wrap_angle
 from robots.blob import BlobDetector
+from robots.box_model import BoxShape
 from robots.core import RobotConfig, RobotCore, box_model, config_from_scenario, label_colours
 from robots.laser_box import fit_box
 from robots.localisation import box_in_map
 from robots.odometry import OdometryParams
+from robots.scan_outline import ScanView
 from world_sim.pacing import DEFAULT_LAG_S, CommandQueue
 from world_sim.sampler import Sampler
 from world_sim.scenario import DEFAULT_SCENARIO, load, loads
@@ -355,8 +357,8 @@ def box_errors(cases, box, mount):
         pose_at, P_at = at
         rel_true = relative(compose(true_pose, mount), box)
         bearing = math.atan2(rel_true[1], rel_true[0])
-        fit = fit_box(scan.ranges, scan.angles, (bearing - 0.35, bearing + 0.35), None,
-                      range_max_m=scan.range_max_m, range_min_m=scan.range_min_m)
+        fit = fit_box(ScanView.from_scan(scan, 0.01), BoxShape(1.0, 0.5),
+                      (bearing - 0.35, bearing + 0.35))
         assert fit is not None
         assert math.hypot(*pose_error(fit.pose, rel_true)[:2]) < 0.005  # a good fit
         g_at, _ = box_in_map(pose_at, P_at, mount, fit.pose, fit.covariance)
