@@ -13,7 +13,7 @@ from pathlib import Path
 from . import messages as m
 from .schema import Array, Covariance, Dict, Float, Int, List, Nested, Str, specs
 
-NESTED = (m.Pose2D, m.PoseCov, m.TruthRobot, m.TruthBox, m.BoxObservation)
+NESTED = (m.Pose2D, m.PoseCov, m.TruthRobot, m.TruthBox, m.BoxObservation, m.BoxSize)
 
 
 def type_of(spec) -> str:

@@ -105,6 +105,15 @@ class TruthBox(Record):
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
+class BoxSize(Record):
+    """A box's size as a robot's catalogue names it (0 x 0: not reported)."""
+
+    box_type: str = fld(Str(name=True), default="", doc="catalogue entry ('' if none)")
+    length_m: float = fld(Float(0.0, unit="m"), default=0.0, doc="size along the box x axis")
+    width_m: float = fld(Float(0.0, unit="m"), default=0.0, doc="size along the box y axis")
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
 class BoxObservation(Record):
     """One box measured by one robot from one scan."""
 
@@ -116,6 +125,8 @@ class BoxObservation(Record):
     n_points: int = fld(Int(0, 100_000), default=0, doc="laser points used in the fit")
     residual_m: float = fld(Float(0.0, unit="m"), default=0.0, doc="RMS point-to-model residual")
     method: str = fld(Str(max_len=32), default="", doc="fit method, e.g. 'rect-ml' or 'paper'")
+    size: BoxSize = fld(Nested(BoxSize), default=BoxSize(),
+                        doc="the kind of box the fit found (none reported: 0 x 0)")
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -280,6 +291,8 @@ class RobotStatus(Message):
     faults: tuple[str, ...] = fld(List(Str(max_len=256), 100), default=(), doc="active faults")
     lag_s: float = fld(Float(0.0, unit="s"), default=0.0,
                        doc="sim time from the newest Clock heard to the newest processed")
+    laser_sigma_m: float = fld(Float(0.0, unit="m"), default=0.0,
+                               doc="the laser's range noise as the robot now estimates it")
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -314,6 +327,8 @@ class FusedBox(Message):
     faces: tuple[str, ...] = fld(List(NAME, 16), default=(), doc="label colours seen")
     heading_known: bool = fld(Bool(), default=False,
                               doc="face colours fixed the heading (else it is ambiguous by pi)")
+    size: BoxSize = fld(Nested(BoxSize), default=BoxSize(),
+                        doc="the kind of box, as the robots reported it (none: 0 x 0)")
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
