@@ -36,11 +36,13 @@ the file and the field (``boxes[1].width_m: must be > 0, got 0``), unknown keys 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from .behaviour import BehaviourParams
+from .box_model import BoxShape
 from .calibration import CalibrationPrior
 from .odometry import OdometryParams
 
@@ -111,6 +113,11 @@ class BoxType(Record):
     @property
     def label_colours(self) -> tuple[str, ...]:
         return tuple(c for c in self.faces if c not in NO_LABEL)
+
+    @functools.cached_property
+    def shape(self) -> BoxShape:
+        """What the laser fit looks for."""
+        return BoxShape(self.length_m, self.width_m, tuple(self.faces))
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)

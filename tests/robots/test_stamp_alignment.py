@@ -92,8 +92,8 @@ def test_turning_on_the_spot_is_what_the_odometry_sees(detector):
     quantum = 2 * per_tick / D  # heading of one tick on each wheel
     assert abs(wrap_angle(pose[2] - (0.5 + OMEGA * (t - DT)))) < quantum
     # and the twist the history carries for extrapolation
-    assert c._v[0] == pytest.approx(0.0, abs=1e-12)
-    assert c._v[1] == pytest.approx(OMEGA, abs=quantum / DT)
+    assert c.odometer.twist[0] == pytest.approx(0.0, abs=1e-12)
+    assert c.odometer.twist[1] == pytest.approx(OMEGA, abs=quantum / DT)
 
 
 def test_pose_at_a_sample_stamp_is_the_pose_right_after_it(detector):

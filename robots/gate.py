@@ -1,0 +1,69 @@
+"""Which sensor samples a robot takes, by their stamps and sequence numbers alone.
+
+A sample is taken when it is addressed to this robot and both its sequence number and its stamp
+advance on those of the last sample of its topic (so duplicates and samples overtaken by newer
+ones are dropped, counted). A stamp more than ``restart_jump_s`` behind the newest one seen means
+the world restarted: the gate forgets the old timeline and says so, and the robot resets. ``now``
+is the newest stamp seen (sim time, s). A topic silent for more than ``sensor_timeout_s`` of sim
+time is a fault. Nothing here imports zenoh.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections import Counter
+
+from protocol import messages as m
+
+TOPICS = ("encoders", "scan", "camera")
+
+
+class Admit(enum.Enum):
+    TAKE = "take"
+    DROP = "drop"
+    RESTART = "restart"  # take it, after resetting: the world restarted
+
+
+class SampleGate:
+    def __init__(self, robot_id: str, restart_jump_s: float, sensor_timeout_s: float,
+                 counters: Counter | None = None) -> None:
+        self.robot_id = robot_id
+        self.restart_jump_s = restart_jump_s
+        self.sensor_timeout_s = sensor_timeout_s
+        self.counters = Counter() if counters is None else counters
+        self.now = 0.0
+        self._last: dict[str, tuple[int, float]] = {}
+        self.last_seen: dict[str, float | None] = dict.fromkeys(TOPICS)
+
+    def admit(self, topic: str, msg: m.Message) -> Admit:
+        if msg.robot_id != self.robot_id:
+            self.counters["wrong_robot"] += 1
+            return Admit.DROP
+        verdict = Admit.TAKE
+        if msg.stamp < self.now - self.restart_jump_s:
+            self.counters["world_restarts"] += 1
+            self._last.clear()
+            self.last_seen = dict.fromkeys(TOPICS)  # the old timeline's stamps mean nothing
+            self.now = msg.stamp
+            verdict = Admit.RESTART
+        last = self._last.get(topic)
+        if last is not None and (msg.seq <= last[0] or msg.stamp < last[1]):
+            self.counters["dropped_stale"] += 1
+            return Admit.DROP
+        self._last[topic] = (msg.seq, msg.stamp)
+        if msg.stamp > self.now + 5.0 and self.now > 0.0:
+            self.counters["time_jumps"] += 1
+        self.now = max(self.now, msg.stamp)
+        self.last_seen[topic] = msg.stamp
+        return verdict
+
+    def silent(self, topic: str, now: float | None = None) -> bool:
+        """True when ``topic`` was never seen or not for more than ``sensor_timeout_s``."""
+        now = self.now if now is None else now
+        seen = self.last_seen[topic]
+        return seen is None or now - seen > self.sensor_timeout_s
+
+    def faults(self, now: float | None = None) -> list[str]:
+        """One line per silent sensor."""
+        return [f"no {t} for more than {self.sensor_timeout_s:g} s"
+                for t in ("scan", "camera", "encoders") if self.silent(t, now)]

@@ -1,0 +1,213 @@
+"""One box measurement, from the scans taken while the robot stands facing a label: the box kind
+from the catalogue, the laser fit of each scan, the checks that it is the box the camera centred
+on, and the observation in the map frame.
+
+:meth:`BoxMeasurer.begin` starts a measurement of the label ``Target`` the camera centred (its
+colour, its apparent size); :meth:`BoxMeasurer.add` takes each scan with the robot's pose at the
+scan's stamp and returns :class:`Pending` (more scans wanted), :class:`Refused` (why: this face
+does not give a good fit from here) or :class:`Measured` (the observation).
+
+**The catalogue.** On the first scan every catalogue entry whose layout carries the target's
+colour is fitted (its size, its face colours). An entry's shape fits when the residual is small
+and no beam reads through the fitted box (a box too big for what the laser saw is refuted by
+the free space behind it). Among those the one with the most inlier beams wins (then the
+smaller residual); two entries that fit equally well but put the box in different places are
+refused as *ambiguous* (one face seen end-on cannot tell a 1.0 m box from a 0.8 m one): the robot
+measures another face. Only then the chosen fit must be measurable from here (enough points,
+not too far, the laser range agreeing with the label's apparent size): a kind refused for its
+range does not let a smaller one that fits the same beams take its place. The rest of the
+measurement fits only the chosen entry, and the observation names it with its size.
+
+**Range noise.** Every fit uses the robot's current estimate of its range sigma
+(robots/range_noise.py), which accepted fits refine. Frames: fits are in the laser frame, the
+observation in map and base (docs/pipeline.md). Nothing here imports zenoh.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from protocol import frames as F
+from protocol import messages as m
+
+from .config import BoxType
+from .box_model import ray_cast_box
+from .laser_box import BoxFit, fit_box
+from .localisation import (box_in_base, box_in_map, combine_fits, range_bias_covariance,
+                           refer_fit)
+from .range_noise import RangeNoise
+from .scan_outline import ScanView
+
+
+@dataclass(frozen=True)
+class MeasureParams:
+    """The checks a fit must pass, and how many scans a measurement combines."""
+
+    measure_scans: int = 3
+    min_points: int = 8
+    max_residual_m: float = 0.03
+    max_see_through: int = 2  # beams that pass through a fitted box before the fit is refused
+    blob_range_ratio: float = 2.0  # laser range vs the range the label's size implies
+    max_range_m: float = 6.5  # farther fits are refused
+    laser_bias_sigma_m: float = 0.0  # uncertainty of a constant range offset of this scanner
+    ambiguity_m: float = 0.05  # two kinds whose fits' centres differ more are told apart
+
+
+@dataclass(frozen=True)
+class Target:
+    """The label the camera centred on: its colour ('' if none), its size in pixels (0 if not
+    in view) and the camera's focal length in pixels."""
+
+    colour: str
+    size_px: float = 0.0
+    fx: float = 0.0
+
+
+@dataclass(frozen=True)
+class Pending:
+    pass
+
+
+@dataclass(frozen=True)
+class Refused:
+    reason: str  # 'no fit', 'too few points', 'residual', 'too far', 'see-through', ...
+
+
+@dataclass(frozen=True)
+class Measured:
+    observation: m.BoxObservation
+    box_xy: tuple[float, float]  # the box centre in map
+
+
+PENDING = Pending()
+
+
+class BoxMeasurer:
+    def __init__(self, catalogue: tuple[BoxType, ...], params: MeasureParams,
+                 noise: RangeNoise) -> None:
+        if not catalogue:
+            raise ValueError("the box catalogue is empty")
+        self.catalogue = tuple(catalogue)
+        self.params = params
+        self.noise = noise
+        self.target: Target | None = None
+        self.kind: BoxType | None = None
+        self._fits: list[tuple[BoxFit, np.ndarray]] = []
+
+    def begin(self, target: Target) -> None:
+        self.target, self.kind, self._fits = target, None, []
+
+    def reset(self) -> None:
+        self.target, self.kind, self._fits = None, None, []
+
+    def window(self, scan: m.Scan) -> tuple[float, float]:
+        """Bearing window (laser frame) around the centred label, sized by the range there and
+        the largest box of the catalogue."""
+        b = F.wrap_angle(-scan.mount.theta)  # the label is centred: straight ahead of the base
+        r0 = float(np.median(scan.ranges[_beam_window(scan, b, 2)]))
+        size = max(math.hypot(k.length_m, k.width_m) for k in self.catalogue)
+        half = math.atan2(0.5 * size + 0.1, max(r0, 0.3))
+        return (b - half, b + half)
+
+    def add(self, scan: m.Scan, at: tuple[np.ndarray, np.ndarray]) -> Pending | Refused | Measured:
+        """One scan taken with the robot at ``at`` (pose, covariance at the scan's stamp)."""
+        if self.target is None:
+            raise RuntimeError("add() before begin()")
+        window = self.window(scan)
+        kinds = (self.kind,) if self.kind is not None else self._candidates()
+        if not kinds:
+            return Refused("no kind has this colour")
+        tried = [(k, *self._fit(scan, window, k)) for k in kinds]
+        shaped = [(k, f) for k, f, why in tried if not why]
+        if not shaped:
+            return Refused(tried[0][2])
+        kind, fit = max(shaped, key=lambda kf: (kf[1].n_points, -kf[1].residual_m))
+        rivals = [f for k, f in shaped if k is not kind and f.n_points >= fit.n_points - 2
+                  and np.hypot(*(f.pose[:2] - fit.pose[:2])) > self.params.ambiguity_m]
+        if rivals:
+            return Refused("ambiguous size")
+        why = self._implausible(fit, kind)
+        if why:
+            return Refused(why)
+        self.kind = kind
+        self.noise.add(fit.n_points, fit.residual_m)
+        self._fits.append((fit, at[0]))
+        if len(self._fits) < self.params.measure_scans:
+            return PENDING
+        return self._observation(scan, at)
+
+    def _candidates(self) -> tuple[BoxType, ...]:
+        colour = self.target.colour
+        return tuple(k for k in self.catalogue if not colour or colour in k.faces)
+
+    def _fit(self, scan: m.Scan, window, kind: BoxType) -> tuple[BoxFit | None, str]:
+        """The fit of one kind, and why its shape is not what the laser saw ('' if it is)."""
+        fit = fit_box(ScanView.from_scan(scan, self.noise.sigma_m), kind.shape, window,
+                      self.target.colour or None)
+        if fit is None:
+            return None, "no fit"
+        if fit.residual_m > max(self.params.max_residual_m, 3.0 * self.noise.sigma_m):
+            return fit, "residual"
+        # Free space: beams that the fitted box would stop but that read farther through it.
+        pred, _ = ray_cast_box(fit.pose, scan.angles, kind.shape)
+        margin = max(0.05, 5.0 * self.noise.sigma_m)
+        through = np.isfinite(pred) & (scan.ranges > pred + margin)
+        if int(through.sum()) > self.params.max_see_through:
+            return fit, "see-through"
+        return fit, ""
+
+    def _implausible(self, fit: BoxFit, kind: BoxType) -> str:
+        """Why the chosen kind's fit cannot be measured from here ('' if it can be)."""
+        p = self.params
+        if fit.n_points < p.min_points:
+            return "too few points"
+        r_fit = float(np.hypot(fit.pose[0], fit.pose[1]))
+        if r_fit > p.max_range_m:
+            return "too far"
+        # The label's apparent size says roughly how far the face is.
+        t = self.target
+        if t.size_px > 0.0 and t.fx:
+            r_cam = t.fx * kind.label_diameter_m / t.size_px
+            if not r_cam / p.blob_range_ratio <= r_fit <= r_cam * p.blob_range_ratio:
+                return "blob range"
+        return ""
+
+    def _observation(self, scan: m.Scan, at) -> Measured:
+        """Every fit in the laser frame of this scan's pose, combined, composed into map."""
+        pose, P = at
+        mount = scan.mount.as_array()
+        fits = [refer_fit(f, p, pose, mount) for f, p in self._fits]
+        rel_laser, P_laser, face = combine_fits(fits)
+        P_laser = P_laser + range_bias_covariance(rel_laser, self.params.laser_bias_sigma_m)
+        fit0, kind = fits[-1], self.kind
+        rel, P_rel = box_in_base(mount, rel_laser, P_laser)
+        glob, P_glob = box_in_map(pose, P, mount, rel_laser, P_laser)
+        obs = m.BoxObservation(
+            pose=m.PoseCov.from_arrays(glob, P_glob), relative=m.PoseCov.from_arrays(rel, P_rel),
+            robot_pose=m.PoseCov.from_arrays(pose, P), face=face, n_faces=fit0.n_faces,
+            n_points=int(fit0.n_points), residual_m=float(fit0.residual_m), method=fit0.method,
+            size=m.BoxSize(box_type=kind.name, length_m=kind.length_m, width_m=kind.width_m))
+        self.reset()
+        return Measured(obs, (float(glob[0]), float(glob[1])))
+
+    def guess_xy(self, scan: m.Scan, pose) -> tuple[float, float] | None:
+        """Where the centred label roughly is in map (the range straight ahead), for a face that
+        gave no fit; None if that beam read nothing."""
+        window = self.window(scan)
+        b = 0.5 * (window[0] + window[1])
+        r = float(scan.ranges[_beam_window(scan, b, 0)][0])
+        if r >= scan.range_max_m:
+            return None
+        p = F.transform_points(F.compose(pose, scan.mount.as_array()),
+                               [[r * math.cos(b), r * math.sin(b)]])[0]
+        return (float(p[0]), float(p[1]))
+
+
+def _beam_window(scan: m.Scan, bearing: float, half: int) -> slice:
+    """The beams within ``half`` of the one nearest ``bearing`` (laser frame)."""
+    i = int(np.clip(round((bearing - scan.angle_min_rad) / scan.angle_increment_rad), 0,
+                    len(scan.ranges) - 1))
+    return slice(max(0, i - half), i + half + 1)
