@@ -91,6 +91,9 @@ class GatedAssociator:
             return cost, flip
         known = np.array([m.heading_known for m in ms])
         for j, t in enumerate(tracks):
+            fits = np.array([t.size.matches(m.size) for m in ms])
+            if not fits.any():  # boxes of another size are other boxes
+                continue
             v, Sinv = _innovations(t, ms)
             d2 = np.einsum("nbi,nij,nbj->nb", v, Sinv, v)
             penalty = np.zeros_like(d2)
@@ -99,7 +102,7 @@ class GatedAssociator:
             total = d2 + penalty
             b = np.argmin(total, axis=1)
             best = total[np.arange(n), b]
-            cost[:, j] = np.where(best <= c.gate_chi2, best, np.inf)
+            cost[:, j] = np.where((best <= c.gate_chi2) & fits, best, np.inf)
             flip[:, j] = b == 1
         return cost, flip
 

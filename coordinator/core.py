@@ -22,7 +22,8 @@ from protocol import messages as msgs
 
 from .association import AssociationConfig, GatedAssociator
 from .fusion import FusionConfig, SplitCIFuser, observation_estimate
-from .tracks import IdAllocator, Measurement, Track, TrackConfig, TrackManager
+from .tracks import (UNKNOWN_SIZE, BoxSize, IdAllocator, Measurement, Track, TrackConfig,
+                     TrackManager)
 
 
 @dataclass
@@ -51,7 +52,9 @@ def measurements_from(batch: msgs.BoxObservations, min_var=(1e-8, 1e-8, 1e-10)) 
             batch.robot_id, o.pose.as_array(), o.pose.covariance, o.robot_pose.as_array(),
             o.robot_pose.covariance, o.relative.as_array(), o.relative.covariance, min_var=min_var,
         )
-        out.append(Measurement(batch.robot_id, batch.stamp, est, o.face))
+        size = BoxSize(o.size.box_type, o.size.length_m, o.size.width_m)
+        out.append(Measurement(batch.robot_id, batch.stamp, est, o.face,
+                               size if size.known else UNKNOWN_SIZE))
     return out
 
 
@@ -194,6 +197,8 @@ def fused_box(t: Track, source: str, seq: int) -> msgs.FusedBox:
         stamp=max(0.0, t.stamp_s), seq=seq, source=source, box_id=t.track_id,
         pose=msgs.PoseCov.from_arrays(t.mean, t.covariance), state=t.state, robots=t.robots,
         n_observations=t.n_obs, faces=t.faces[:16], heading_known=t.heading_known,
+        size=msgs.BoxSize(box_type=t.size.box_type, length_m=t.size.length_m,
+                          width_m=t.size.width_m),
     )
 
 

@@ -32,7 +32,7 @@ from protocol.schema import (Bool, Covariance, Dict, FieldError, Float, Int, Lis
                              Str, Vector, fld, record_from_doc, record_to_doc)
 
 from .fusion import Estimate
-from .tracks import Track, id_serial
+from .tracks import BoxSize, Track, id_serial
 
 SCHEMA = "boxpush.coordinator.state"
 VERSION = 1
@@ -75,6 +75,9 @@ class SavedTrack(Record):
     heading_known: bool = fld(Bool(), doc="a face was seen, so theta is not ambiguous")
     face_agree: int = fld(Int(lo=0), doc="observations whose face agreed")
     face_conflict: int = fld(Int(lo=0), doc="observations whose face conflicted")
+    box_type: str = fld(Str(max_len=64), "", doc="catalogue name of its size ('' if none)")
+    length_m: float = fld(Float(lo=0.0), 0.0, doc="box size along x (0: not reported)")
+    width_m: float = fld(Float(lo=0.0), 0.0, doc="box size along y (0: not reported)")
 
     def _check(self) -> None:
         for k in self.shared:
@@ -94,14 +97,16 @@ class SavedTrack(Record):
         return cls(track_id=t.track_id, state=t.state, mean=tuple(e.mean), indep=e.indep,
                    shared=dict(sorted(e.shared.items())), born_s=t.born_s, stamp_s=t.stamp_s,
                    robots=t.robots, n_obs=t.n_obs, faces=t.faces, heading_known=t.heading_known,
-                   face_agree=t.face_agree, face_conflict=t.face_conflict)
+                   face_agree=t.face_agree, face_conflict=t.face_conflict,
+                   box_type=t.size.box_type, length_m=t.size.length_m, width_m=t.size.width_m)
 
     def track(self) -> Track:
         return Track(track_id=self.track_id, estimate=Estimate(self.mean, self.indep, self.shared),
                      state=self.state, born_s=self.born_s, stamp_s=self.stamp_s,
                      robots=self.robots, n_obs=self.n_obs, faces=self.faces,
                      heading_known=self.heading_known, face_agree=self.face_agree,
-                     face_conflict=self.face_conflict)
+                     face_conflict=self.face_conflict,
+                     size=BoxSize(self.box_type, self.length_m, self.width_m))
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)

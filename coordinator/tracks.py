@@ -36,6 +36,35 @@ from .fusion import Estimate
 ID_PREFIX = "m"  # map ids m1, m2, ...: never confused with the scenario's box ids
 
 
+SIZE_TOLERANCE_M = 0.05  # two reported sizes this close are one kind of box
+
+
+@dataclass(frozen=True)
+class BoxSize:
+    """A box's size as the robots' catalogues name it (m); 0 x 0 when not reported, which
+    matches any size. Boxes of different sizes are different boxes: never fused."""
+
+    box_type: str = ""
+    length_m: float = 0.0
+    width_m: float = 0.0
+
+    @property
+    def known(self) -> bool:
+        return self.length_m > 0.0 and self.width_m > 0.0
+
+    def matches(self, other: "BoxSize") -> bool:
+        return not (self.known and other.known) or (
+            abs(self.length_m - other.length_m) <= SIZE_TOLERANCE_M
+            and abs(self.width_m - other.width_m) <= SIZE_TOLERANCE_M)
+
+    def combine(self, other: "BoxSize") -> "BoxSize":
+        """This size if known, else ``other``."""
+        return self if self.known else other
+
+
+UNKNOWN_SIZE = BoxSize()
+
+
 @dataclass(frozen=True, eq=False)
 class Measurement:
     """One box observation ready for association: its estimate (see fusion.Estimate), the robot
@@ -46,6 +75,7 @@ class Measurement:
     stamp_s: float
     estimate: Estimate
     face: str = ""
+    size: BoxSize = UNKNOWN_SIZE
 
     @property
     def heading_known(self) -> bool:
@@ -61,7 +91,7 @@ class Track:
     ``robots``: contributing robot ids (sorted); ``n_obs``: observations fused; ``faces``: face
     colours reported; ``heading_known``: a face colour fixed the heading branch;
     ``face_agree`` / ``face_conflict``: observations whose face colour agreed or disagreed (by pi)
-    with the track's branch.
+    with the track's branch; ``size``: the box's size, as the first robot that reported one said.
     """
 
     track_id: str
@@ -75,6 +105,7 @@ class Track:
     heading_known: bool = False
     face_agree: int = 0
     face_conflict: int = 0
+    size: BoxSize = UNKNOWN_SIZE
 
     @property
     def mean(self) -> np.ndarray:
@@ -173,7 +204,7 @@ class TrackManager:
             born_s=m.stamp_s, stamp_s=m.stamp_s, robots=(m.robot_id,), n_obs=1,
             faces=sorted_faces({m.face} - {""}),
             heading_known=int(m.heading_known) >= self.config.heading_votes,
-            face_agree=int(m.heading_known),
+            face_agree=int(m.heading_known), size=m.size,
         )
 
     def predict(self, t: Track, stamp_s: float) -> Track:
@@ -203,7 +234,7 @@ class TrackManager:
         return replace(
             t, estimate=fused, stamp_s=max(t.stamp_s, m.stamp_s), robots=robots, n_obs=n,
             faces=sorted_faces(set(t.faces) | ({m.face} - {""})), heading_known=known,
-            face_agree=agree, face_conflict=conflict,
+            face_agree=agree, face_conflict=conflict, size=t.size.combine(m.size),
             state=self._state_for(n, len(robots), t.state),
         )
 
@@ -249,7 +280,7 @@ class TrackManager:
             keep, estimate=est, born_s=min(keep.born_s, drop.born_s),
             stamp_s=max(keep.stamp_s, drop.stamp_s), robots=robots, n_obs=n,
             faces=sorted_faces(set(keep.faces) | set(drop.faces)), heading_known=known,
-            face_agree=agree, face_conflict=conflict,
+            face_agree=agree, face_conflict=conflict, size=keep.size.combine(drop.size),
             state=self._state_for(n, len(robots), keep.state),
         )
 
@@ -275,7 +306,7 @@ class TrackManager:
             if a is None or i in used:
                 continue
             for j, b in sorted(tracks.items(), key=lambda kv: id_serial(kv[0])):
-                if j == i or j in used:
+                if j == i or j in used or not a.size.matches(b.size):
                     continue
                 if np.hypot(*(a.mean[:2] - b.mean[:2])) > c.merge_distance_m:
                     continue
@@ -297,6 +328,7 @@ class TrackManager:
         cands = [
             t for t in tracks.values()
             if t.track_id != new.track_id and t.state in ("confirmed", "stale")
+            and t.size.matches(new.size)
             and t.serial < new.serial and t.stamp_s < new.born_s
             and np.hypot(*(t.mean[:2] - new.mean[:2])) <= c.relocate_radius_m
         ]
@@ -322,6 +354,7 @@ class TrackManager:
             new, track_id=old.track_id, estimate=est, born_s=old.born_s, robots=robots,
             n_obs=old.n_obs + new.n_obs, faces=sorted_faces(set(old.faces) | set(new.faces)),
             state="confirmed", heading_known=known, face_agree=agree, face_conflict=conflict,
+            size=new.size.combine(old.size),
         )
 
 

@@ -47,7 +47,7 @@ def render_map_png(path: str, scenario, obs) -> None:
         est_paths = {k: list(v) for k, v in obs.poses.items()}
         true_paths = {k: list(v) for k, v in obs.true_paths.items()}
     size = ((scenario.boxes[0].length_m, scenario.boxes[0].width_m) if scenario.boxes
-            else (1.0, 0.5))
+            else (1.0, 0.5))  # for map boxes whose size no robot reported
     if truth is not None:
         for b in truth.boxes:
             corners = box_corners((b.pose.x, b.pose.y, b.pose.theta), b.length_m, b.width_m)
@@ -64,7 +64,7 @@ def render_map_png(path: str, scenario, obs) -> None:
             cv.text(rid, cv.pt(x + 0.25, y - 0.25), colour)
     if bmap is not None:
         for b in bmap.boxes:
-            draw_estimate(cv, b, *size)
+            draw_estimate(cv, b, *((b.size.length_m, b.size.width_m) if b.size.length_m > 0 else size))
     cv.text("truth: face colours; map: black outline + 3-sigma ellipse; paths: estimated "
             "(colour), true (grey)", (MARGIN_PX, 18), (0, 0, 0), 0.4)
     write_png(path, cv.img)

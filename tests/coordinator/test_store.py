@@ -14,7 +14,7 @@ import pytest
 
 from coordinator.fusion import Estimate
 from coordinator.store import FILE_NAME, State, StateError, StateStore, write_atomic
-from coordinator.tracks import Track
+from coordinator.tracks import BoxSize, Track
 from support import REPO
 
 
@@ -23,7 +23,8 @@ def _track(serial: int, rng) -> Track:
     est = Estimate(rng.uniform(-5, 5, 3), A @ A.T + np.eye(3) * 1e-6,
                    {"r1": np.diag(rng.uniform(1e-4, 1e-2, 3)), "r2": np.eye(3) * 1e-5})
     return Track(f"m{serial}", est, "confirmed", 1.5, 2.25 + serial, ("r1", "r2"), 4 + serial,
-                 ("red", "blue"), True, 3, 1)
+                 ("red", "blue"), True, 3, 1,
+                 BoxSize("0_8x0_6", 0.8, 0.6) if serial % 2 else BoxSize())
 
 
 def test_round_trip_is_exact(tmp_path):
@@ -37,8 +38,8 @@ def test_round_trip_is_exact(tmp_path):
     for a, b in zip(state.tracks, got.tracks):
         assert a.track_id == b.track_id and a.state == b.state and a.robots == b.robots
         assert a.n_obs == b.n_obs and a.faces == b.faces and a.stamp_s == b.stamp_s
-        assert (a.heading_known, a.face_agree, a.face_conflict) == (
-            b.heading_known, b.face_agree, b.face_conflict)
+        assert (a.heading_known, a.face_agree, a.face_conflict, a.size) == (
+            b.heading_known, b.face_agree, b.face_conflict, b.size)
         np.testing.assert_array_equal(a.mean, b.mean)
         np.testing.assert_array_equal(a.estimate.indep, b.estimate.indep)
         assert set(a.estimate.shared) == set(b.estimate.shared)
@@ -106,7 +107,7 @@ import sys, numpy as np
 sys.path.insert(0, sys.argv[2])
 from coordinator.fusion import Estimate
 from coordinator.store import State, StateStore
-from coordinator.tracks import Track
+from coordinator.tracks import BoxSize, Track
 store = StateStore(sys.argv[1]).lock()
 rng = np.random.default_rng(0)
 tracks = []
