@@ -58,7 +58,52 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sigmas", type=_floats, default=[0.01, 0.02],
                         help="range noise, m (default 0.01,0.02)")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--belief-duration", type=float, default=120.0, metavar="SIM_S",
+                        help="sim seconds of each mismatched-belief run (0: skip them)")
     parser.add_argument("--json", action="store_true", help="print a JSON document")
+
+
+# The mismatched-belief rows: the default world's sensors worse than the robots are told (laser
+# sigma 1.5x, a 5 mm range offset, 1 % mixed pixels, 1 % dropouts, a wheel 0.3 % off), the whole
+# robot pipeline and the coordinator in one process (fleet/belief.py). "told" is what the robots'
+# files add to the nominal scenario's belief: a datasheet's range offset uncertainty and wheel
+# radius tolerance; the range noise the robots estimate from their own fits.
+BELIEF_ROWS = (
+    ("belief = reality", "NONE", {}),
+    ("mismatched, told nothing more", "MISMATCH", {}),
+    ("mismatched, told offset 5 mm, wheels 0.4 %", "MISMATCH",
+     {"laser_bias_sigma_m": 0.005, "radius_sigma": 0.004}),
+)
+
+
+def belief_rows(duration_s: float) -> list[dict]:
+    from fleet import belief
+    from world_sim.scenario import DEFAULT_SCENARIO, load
+
+    sc = load(DEFAULT_SCENARIO)
+    out = []
+    for name, which, told in BELIEF_ROWS:
+        mis = belief.NONE if which == "NONE" else belief.Mismatch()
+        mis = belief.Mismatch(**{**mis.__dict__, "told": told})
+        out.append({"row": name, "told": told, **belief.consistency(sc, mis, duration_s)})
+    return out
+
+
+def belief_table(rows: list[dict]) -> str:
+    lines = ["", "mismatched belief (default world, 3 robots, in one process; pooled observation "
+                 "NEES, chi-square(3) 99 % band):",
+             f"{'':44} {'obs':>4} {'NEES':>6} {'band':>13} {'ok':>3} {'sigma est mm':>13} "
+             f"{'mapped':>6} {'phantom':>7} {'rmse mm':>7}"]
+    for r in rows:
+        est = r["laser_sigma_estimate_m"].values()
+        lines.append(
+            f"{r['row']:44} {r['observations']:4d} {r['mean_nees']:6.2f} "
+            f"[{r['nees_band'][0]:.2f}, {r['nees_band'][1]:.2f}] "
+            f"{'yes' if r['nees_ok'] else 'NO':>3} {1000 * min(est):6.1f}-{1000 * max(est):<6.1f}"
+            f"{r['mapped']:3d}/{r['boxes']:<2d} {len(r['phantom']):7d} {1000 * r['map_rmse_m']:7.1f}")
+    lines.append(f"true range sigma {1000 * rows[-1]['laser_sigma_true_m']:.1f} mm in the "
+                 "mismatched world; every robot is told 10 mm")
+    return "\n".join(lines)
 
 
 def camera_face(rel) -> tuple[str, float]:
@@ -207,5 +252,8 @@ def run(args: argparse.Namespace) -> int:
     if args.trials < 10:
         raise SystemExit("--trials: needs at least 10 scans per row")
     res = measure(args.ranges, args.yaws, args.sigmas, args.trials, args.seed)
-    print(json.dumps(res, indent=2) if args.json else table(res))
+    if args.belief_duration > 0:
+        res["belief"] = belief_rows(args.belief_duration)
+    text = table(res) + (belief_table(res["belief"]) if "belief" in res else "")
+    print(json.dumps(res, indent=2) if args.json else text)
     return 0

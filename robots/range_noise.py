@@ -3,7 +3,7 @@
 The robot is told a range sigma (a datasheet's ``laser.sigma_m``); its fits then show what the
 noise really is: each accepted fit's inlier residuals, ``n`` beams of RMS ``r``, carry
 ``n r^2`` of squared range error on ``n - 3`` degrees of freedom (three pose parameters fitted).
-The estimate pools them with the told value, weighted as if it came from ``prior_dof`` beams
+The estimate pools them with the told value, weighted as if it came from ``prior_dof`` beams (default 50, about one fit)
 (a scaled inverse chi-square posterior, its mean taken)::
 
     sigma^2 = (prior_dof s0^2 + sum n_i r_i^2) / (prior_dof + sum (n_i - 3))
@@ -20,7 +20,7 @@ import math
 
 
 class RangeNoise:
-    def __init__(self, told_sigma_m: float, prior_dof: float = 200.0) -> None:
+    def __init__(self, told_sigma_m: float, prior_dof: float = 50.0) -> None:
         if not (math.isfinite(told_sigma_m) and told_sigma_m > 0 and prior_dof > 0):
             raise ValueError(f"told_sigma_m and prior_dof must be > 0, got {told_sigma_m}, "
                              f"{prior_dof}")
