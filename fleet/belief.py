@@ -18,7 +18,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from protocol import messages as m
 from protocol.stats import nees_band
 
 from . import inprocess
@@ -63,10 +62,7 @@ def consistency(sc, mismatch: Mismatch, duration_s: float, p: float = 0.99) -> d
                         beliefs=mismatch.beliefs(sc))
     nees = np.array([c.nees for c in run.checks])
     lo, hi = nees_band(len(nees), 3, p) if len(nees) else (0.0, 0.0)
-    truth = m.Truth(stamp=run.world.time, seq=0, source="world", robots=(), boxes=[
-        m.TruthBox(box_id=b.box_id, pose=m.Pose2D.from_array(run.world.box_pose(b.box_id)),
-                   length_m=b.length_m, width_m=b.width_m) for b in world.boxes])
-    score = score_map(run.map.boxes, truth, states=("confirmed", "stale"))
+    score = score_map(run.map.boxes, run.truth(), states=("confirmed", "stale"))
     mean = float(nees.mean()) if len(nees) else float("nan")
     return {
         "observations": int(len(nees)), "mean_nees": mean, "nees_band": [lo, hi],

@@ -56,6 +56,13 @@ class InProcessRun:
     min_clearance_m: dict[str, float] = field(default_factory=dict)
     map: m.BoxMap | None = None
 
+    def truth(self) -> m.Truth:
+        """Where every box of the world is now (for scoring the map)."""
+        w = self.world
+        return m.Truth(stamp=w.time, seq=0, source="world", robots=(), boxes=[
+            m.TruthBox(box_id=b.box_id, pose=m.Pose2D.from_array(w.box_pose(b.box_id)),
+                       length_m=b.length_m, width_m=b.width_m) for b in w.scenario.boxes])
+
 
 def _rect_distance(px: float, py: float, pose, length: float, width: float) -> float:
     """Distance from a point to a rectangle (0 inside)."""

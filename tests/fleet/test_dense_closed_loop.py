@@ -9,7 +9,6 @@ import pytest
 
 from fleet import inprocess
 from fleet.evaluate import score_map
-from protocol import messages as m
 from protocol.stats import nees_band, quantile
 from world_sim.scenario import DENSE_SCENARIO, load
 
@@ -18,10 +17,7 @@ from world_sim.scenario import DENSE_SCENARIO, load
 def dense():
     sc = load(DENSE_SCENARIO)
     run = inprocess.run(sc, duration_s=120.0, coordinator=True)
-    truth = m.Truth(stamp=run.world.time, seq=0, source="world", robots=(), boxes=[
-        m.TruthBox(box_id=b.box_id, pose=m.Pose2D.from_array(run.world.box_pose(b.box_id)),
-                   length_m=b.length_m, width_m=b.width_m) for b in sc.boxes])
-    return run, score_map(run.map.boxes, truth, states=("confirmed",))
+    return run, score_map(run.map.boxes, run.truth(), states=("confirmed",))
 
 
 def test_most_boxes_confirmed_and_no_false_ones(dense):

@@ -7,7 +7,6 @@ import pytest
 
 from fleet import inprocess
 from fleet.evaluate import score_map
-from protocol import messages as m
 from protocol.stats import quantile
 from world_sim.scenario import SCENARIO_DIR, load
 
@@ -16,10 +15,7 @@ from world_sim.scenario import SCENARIO_DIR, load
 def mixed():
     sc = load(SCENARIO_DIR / "mixed.toml")
     run = inprocess.run(sc, duration_s=240.0, coordinator=True)
-    truth = m.Truth(stamp=run.world.time, seq=0, source="world", robots=(), boxes=[
-        m.TruthBox(box_id=b.box_id, pose=m.Pose2D.from_array(run.world.box_pose(b.box_id)),
-                   length_m=b.length_m, width_m=b.width_m) for b in sc.boxes])
-    return sc, run, score_map(run.map.boxes, truth, states=("confirmed", "stale"))
+    return sc, run, score_map(run.map.boxes, run.truth(), states=("confirmed", "stale"))
 
 
 def test_every_box_is_mapped_with_its_size(mixed):
