@@ -100,7 +100,8 @@ def belief_table(rows: list[dict]) -> str:
             f"{r['row']:44} {r['observations']:4d} {r['mean_nees']:6.2f} "
             f"[{r['nees_band'][0]:.2f}, {r['nees_band'][1]:.2f}] "
             f"{'yes' if r['nees_ok'] else 'NO':>3} {1000 * min(est):6.1f}-{1000 * max(est):<6.1f}"
-            f"{r['mapped']:3d}/{r['boxes']:<2d} {len(r['phantom']):7d} {1000 * r['map_rmse_m']:7.1f}")
+            f"{r['mapped']:3d}/{r['boxes']:<2d} {len(r['phantom']):7d} "
+            f"{1000 * r['map_rmse_m']:7.1f}")
     lines.append(f"true range sigma {1000 * rows[-1]['laser_sigma_true_m']:.1f} mm in the "
                  "mismatched world; every robot is told 10 mm")
     return "\n".join(lines)

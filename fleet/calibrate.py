@@ -100,6 +100,6 @@ def run(args: argparse.Namespace) -> int:
     else:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)
         Path(args.output).write_text(text, encoding="utf-8")
-        print(f"calibrate: {', '.join(f'{c.name} {c.hue_mean:.1f}+-{c.hue_sigma:.1f}' for c in cal.colours)}"
-              f" from {len(frames)} frames -> {args.output}", file=sys.stderr)
+        learnt = ", ".join(f"{c.name} {c.hue_mean:.1f}+-{c.hue_sigma:.1f}" for c in cal.colours)
+        print(f"calibrate: {learnt} from {len(frames)} frames -> {args.output}", file=sys.stderr)
     return 0

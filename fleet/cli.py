@@ -19,8 +19,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "world": ("world_sim.node", "run the pymunk world: sensors, ground truth and clock over Zenoh"),
     "robot": ("robots.cli", "run one robot: odometry, blob tracking, laser box fit, behaviour"),
     "coordinator": ("coordinator.node", "fuse every robot's box observations into the shared map"),
-    "robot-config": ("fleet.robot_config", "write a simulated robot's own configuration file from a "
-                                           "scenario"),
+    "robot-config": ("fleet.robot_config",
+                     "write a simulated robot's own configuration file from a scenario"),
     "calibrate": ("fleet.calibrate", "learn the label colours from a running world's camera "
                                      "frames; write the robots' calibration file"),
     "paper": ("robots.paper", "reproduce the 2008 paper's worked example (two laser points -> box)"),

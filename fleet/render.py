@@ -64,7 +64,8 @@ def render_map_png(path: str, scenario, obs) -> None:
             cv.text(rid, cv.pt(x + 0.25, y - 0.25), colour)
     if bmap is not None:
         for b in bmap.boxes:
-            draw_estimate(cv, b, *((b.size.length_m, b.size.width_m) if b.size.length_m > 0 else size))
+            known = (b.size.length_m, b.size.width_m) if b.size.length_m > 0 else size
+            draw_estimate(cv, b, *known)
     cv.text("truth: face colours; map: black outline + 3-sigma ellipse; paths: estimated "
             "(colour), true (grey)", (MARGIN_PX, 18), (0, 0, 0), 0.4)
     write_png(path, cv.img)

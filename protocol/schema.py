@@ -631,6 +631,16 @@ def record_to_doc(rec: Record) -> dict[str, Any]:
     return {f.name: plain(getattr(rec, f.name)) for f, _ in specs(type(rec))}
 
 
+class DocumentError(ValueError):
+    """A file that cannot be used: ``{source}: {field}: {problem}`` (the file, the field's path,
+    what is wrong)."""
+
+    def __init__(self, field: str, problem: str, source: str = "") -> None:
+        self.field, self.problem, self.source = field, problem, source
+        where = f"{source}: " if source else ""
+        super().__init__(f"{where}{field}: {problem}" if field else f"{where}{problem}")
+
+
 def read_toml(path: str | Path) -> dict[str, Any]:
     """A TOML file's top table. Raises :class:`FieldError` with path ``file`` (cannot read) or
     ``toml`` (cannot parse)."""

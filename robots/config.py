@@ -47,21 +47,16 @@ from .calibration import CalibrationPrior
 from .odometry import OdometryParams
 
 from protocol.messages import DEFAULT_FACE_COLOURS
-from protocol.schema import (FieldError, Float, Int, List, Nested, Record, Str, Vector, fld,
-                             read_toml, record_from_doc, toml_text)
+from protocol.schema import (DocumentError, FieldError, Float, Int, List, Nested, Record, Str,
+                             Vector, fld, read_toml, record_from_doc, toml_text)
 
 NO_LABEL = ("", "none")
 POSITIVE = Float(lo=0.0, lo_open=True)
 FRACTION = Float(lo=0.0, hi=0.49)
 
 
-class ConfigError(ValueError):
+class ConfigError(DocumentError):
     """A robot configuration that cannot be used: ``{source}: {field}: {problem}``."""
-
-    def __init__(self, field: str, problem: str, source: str = "") -> None:
-        self.field, self.problem, self.source = field, problem, source
-        where = f"{source}: " if source else ""
-        super().__init__(f"{where}{field}: {problem}" if field else f"{where}{problem}")
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)

@@ -3,13 +3,13 @@
 The robot is told a range sigma (a datasheet's ``laser.sigma_m``); its fits then show what the
 noise really is: each accepted fit's inlier residuals, ``n`` beams of RMS ``r``, carry
 ``n r^2`` of squared range error on ``n - 3`` degrees of freedom (three pose parameters fitted).
-The estimate pools them with the told value, weighted as if it came from ``prior_dof`` beams (default 50, about one fit)
-(a scaled inverse chi-square posterior, its mean taken)::
+The estimate pools them with the told value, weighted as if it came from ``prior_dof`` beams
+(default 50, about one fit; a scaled inverse chi-square posterior, its mean taken)::
 
     sigma^2 = (prior_dof s0^2 + sum n_i r_i^2) / (prior_dof + sum (n_i - 3))
 
-so a few hundred beams already move it most of the way to what the scanner does, and one odd
-fit cannot. The fit's inlier gate is a few sigma wide, so an underestimate truncates what it
+so a few fits already move it most of the way to what the scanner does, and one odd fit
+cannot carry it far. The fit's inlier gate is a few sigma wide, so an underestimate truncates what it
 sees; each new estimate widens the gate for the next fits, and it settles close to the truth
 (robots/measurer.py uses it for every fit). Metres. Nothing here imports zenoh.
 """

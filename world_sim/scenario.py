@@ -34,8 +34,8 @@ from pathlib import Path
 from typing import Any
 
 from protocol.messages import DEFAULT_FACE_COLOURS
-from protocol.schema import (FieldError, Float, Int, List, Nested, Record, Spec, Str, Vector, fld,
-                             read_toml, record_from_doc)
+from protocol.schema import (DocumentError, FieldError, Float, Int, List, Nested, Record, Spec,
+                             Str, Vector, fld, read_toml, record_from_doc)
 
 from .scene import LABEL_COLOURS_BGR, NO_LABEL, Box, Robot, Wall, arena_walls, polygon_walls
 from .sensors.camera import CameraSpec
@@ -63,13 +63,8 @@ DENSE_SCENARIO = SCENARIO_DIR / "dense.toml"
 GRAVITY_M_S2 = 9.81
 
 
-class ScenarioError(ValueError):
+class ScenarioError(DocumentError):
     """A scenario value that is missing, of the wrong type or out of range."""
-
-    def __init__(self, field: str, problem: str, source: str = "") -> None:
-        self.field, self.problem, self.source = field, problem, source
-        where = f"{source}: " if source else ""
-        super().__init__(f"{where}{field}: {problem}")
 
 
 _POS = Float(0.0, lo_open=True)

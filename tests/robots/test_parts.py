@@ -93,7 +93,8 @@ def test_measurer_picks_the_kind_the_laser_saw(kind, yaw):
     assert isinstance(out[0], Pending) and isinstance(out[1], Pending)
     assert isinstance(out[2], Measured), out
     obs = out[2].observation
-    assert (obs.size.box_type, obs.size.length_m, obs.size.width_m) == (kind.name, kind.length_m, kind.width_m)
+    size = obs.size
+    assert (size.box_type, size.length_m, size.width_m) == (kind.name, kind.length_m, kind.width_m)
     err = np.hypot(obs.pose.x - box.pose[0], obs.pose.y - box.pose[1])
     assert err < 0.02 and obs.face == colour
     assert meas.target is None  # ready for the next one
