@@ -38,6 +38,7 @@ COMPOSE_FILE = REPO / "compose.yaml"
 FLEET = "default"
 ROBOTS = ("r1", "r2", "r3")
 SERVICES = {"router", "world", "coordinator", "robot-r1", "robot-r2", "robot-r3", "fleet"}
+ONE_SHOT = {"robot-configs"}  # writes the robots' configuration files, then exits 0
 UP_TIMEOUT_S = 600.0  # a cold build downloads the dependencies once
 CONVERGE_TIMEOUT_S = 240.0
 POS_TOL_M = 0.15
@@ -268,7 +269,7 @@ def test_compose_file_is_offline_and_local():
     assert out.returncode == 0, out.stderr
     conf = json.loads(out.stdout)
     services = conf["services"]
-    assert set(services) == SERVICES
+    assert set(services) == SERVICES | ONE_SHOT
     for name, s in services.items():
         assert "image" not in s, name
         assert s.get("build", {}).get("dockerfile") == "Dockerfile", name
@@ -282,6 +283,12 @@ def test_compose_file_is_offline_and_local():
     assert services["fleet"]["depends_on"]["coordinator"]["condition"] == "service_healthy"
     for name in SERVICES - {"router"}:
         assert services[name]["environment"]["BOXPUSH_CONNECT"] == "tcp/router:7447", name
+    for rid in ROBOTS:  # a robot runs from its own file, which the one-shot service wrote
+        robot = services[f"robot-{rid}"]
+        assert robot["command"] == ["robot", f"/etc/boxpush/robots/{rid}.toml"]
+        assert robot["depends_on"]["robot-configs"]["condition"] == \
+            "service_completed_successfully"
+        assert "scenario" not in " ".join(robot["command"])
 
 
 @pytest.mark.timeout(UP_TIMEOUT_S + CONVERGE_TIMEOUT_S + 300)
@@ -291,7 +298,8 @@ def test_compose_fleet_map_converges_to_truth(compose):
                      timeout=UP_TIMEOUT_S)
     assert up.returncode == 0, f"docker compose up failed:\n{up.stderr[-4000:]}\n{compose.logs()}"
     states = {c["Service"]: c["State"] for c in compose.containers()}
-    assert states == {s: "running" for s in SERVICES}, f"{states}\n{compose.logs()}"
+    assert states == {**{s: "running" for s in SERVICES}, **{s: "exited" for s in ONE_SHOT}}, \
+        f"{states}\n{compose.logs()}"
 
     verdict, view, took = watch_until_converged(compose.router_port, CONVERGE_TIMEOUT_S)
     assert verdict.ok, (f"the map did not converge within {CONVERGE_TIMEOUT_S:.0f} s: "
@@ -306,5 +314,5 @@ def test_compose_fleet_map_converges_to_truth(compose):
     assert stop.returncode == 0, stop.stderr
     exits = {c["Service"]: c["ExitCode"] for c in compose.containers()}
     # 0, not 137: SIGTERM reached every boxpush process and it shut down by itself.
-    assert exits == {s: 0 for s in SERVICES}, f"unclean exits {exits}\n{compose.logs()}"
+    assert exits == {s: 0 for s in SERVICES | ONE_SHOT}, f"unclean exits {exits}\n{compose.logs()}"
     print(f"docker compose stop took {stop_s:.1f} s")
