@@ -36,13 +36,15 @@ from .fusion import Estimate
 ID_PREFIX = "m"  # map ids m1, m2, ...: never confused with the scenario's box ids
 
 
-SIZE_TOLERANCE_M = 0.05  # two reported sizes this close are one kind of box
+SIZE_TOLERANCE_M = 0.05  # two catalogue sizes this close are one kind of box
+ESTIMATED_TOLERANCE_M = 0.15  # a size a robot estimated (no catalogue name) is this rough
 
 
 @dataclass(frozen=True)
 class BoxSize:
-    """A box's size as the robots' catalogues name it (m); 0 x 0 when not reported, which
-    matches any size. Boxes of different sizes are different boxes: never fused."""
+    """A box's size as the robots' catalogues name it (m), or as a robot estimated it
+    (``box_type`` ''); 0 x 0 when not reported, which matches any size. Boxes of different
+    sizes are different boxes: never fused."""
 
     box_type: str = ""
     length_m: float = 0.0
@@ -53,13 +55,17 @@ class BoxSize:
         return self.length_m > 0.0 and self.width_m > 0.0
 
     def matches(self, other: "BoxSize") -> bool:
-        return not (self.known and other.known) or (
-            abs(self.length_m - other.length_m) <= SIZE_TOLERANCE_M
-            and abs(self.width_m - other.width_m) <= SIZE_TOLERANCE_M)
+        if not (self.known and other.known):
+            return True
+        tol = SIZE_TOLERANCE_M if self.box_type and other.box_type else ESTIMATED_TOLERANCE_M
+        return (abs(self.length_m - other.length_m) <= tol
+                and abs(self.width_m - other.width_m) <= tol)
 
     def combine(self, other: "BoxSize") -> "BoxSize":
-        """This size if known, else ``other``."""
-        return self if self.known else other
+        """This size if known, else ``other``; a catalogue size over an estimated one."""
+        if not self.known or (not self.box_type and other.box_type and other.known):
+            return other
+        return self
 
 
 UNKNOWN_SIZE = BoxSize()

@@ -47,8 +47,8 @@ from .calibration import CalibrationPrior
 from .odometry import OdometryParams
 
 from protocol.messages import DEFAULT_FACE_COLOURS
-from protocol.schema import (DocumentError, FieldError, Float, Int, List, Nested, Record, Str,
-                             Vector, fld, read_toml, record_from_doc, toml_text)
+from protocol.schema import (Bool, DocumentError, FieldError, Float, Int, List, Nested, Record,
+                             Str, Vector, fld, read_toml, record_from_doc, toml_text)
 
 NO_LABEL = ("", "none")
 POSITIVE = Float(lo=0.0, lo_open=True)
@@ -129,6 +129,9 @@ class RobotDescription(Record):
                                   doc="label colour calibration file (`boxpush calibrate`), "
                                       "relative to this file; '' for the packaged default")
     seed: int = fld(Int(lo=0), 0, doc="seed of the robot's own random choices (its search)")
+    estimate_unknown_sizes: bool = fld(Bool(), False,
+                                       doc="measure a box of no catalogue kind, its size "
+                                           "estimated from two faces (docs/robot.md)")
     wheels: Wheels = fld(Nested(Wheels), Wheels(), doc="wheels")
     laser: Laser = fld(Nested(Laser), Laser(), doc="laser noise belief")
     boxes: tuple = fld(List(Nested(BoxType), max_len=64), (BoxType(name="standard"),),
@@ -205,6 +208,7 @@ class RobotConfig:
     max_see_through: int = 2  # beams that pass through a fitted box before the fit is refused
     blob_range_ratio: float = 2.0  # laser range vs the range the label's size implies
     max_range_m: float = 6.5  # farther labels are not worth centring on; farther fits refused
+    estimate_sizes: bool = False  # measure boxes of no catalogue kind (size estimated)
     behaviour: BehaviourParams = field(default_factory=BehaviourParams)
     seed: int = 0
 
@@ -242,5 +246,6 @@ def core_config(desc: RobotDescription, seed: int | None = None) -> RobotConfig:
         start_sigma=tuple(desc.start_sigma), max_wheel_speed_m_s=desc.max_wheel_speed_m_s,
         wheel_radius_m=w.radius_m, boxes=tuple(desc.boxes),
         laser_sigma_m=desc.laser.sigma_m, laser_bias_sigma_m=desc.laser.bias_sigma_m,
+        estimate_sizes=desc.estimate_unknown_sizes,
         behaviour=BehaviourParams(robot_radius_m=desc.radius_m),
         seed=desc.seed if seed is None else seed)

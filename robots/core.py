@@ -67,7 +67,8 @@ class RobotCore:
             measure_scans=c.measure_scans, min_points=c.min_points,
             max_residual_m=c.max_residual_m, max_see_through=c.max_see_through,
             blob_range_ratio=c.blob_range_ratio, max_range_m=c.max_range_m,
-            laser_bias_sigma_m=c.laser_bias_sigma_m), RangeNoise(c.laser_sigma_m))
+            laser_bias_sigma_m=c.laser_bias_sigma_m, estimate_sizes=c.estimate_sizes),
+            RangeNoise(c.laser_sigma_m))
         self.behaviour = behaviour or Behaviour(c.behaviour, np.random.default_rng(c.seed))
         self._label_m = max(k.label_diameter_m for k in c.boxes)
         self._seq: Counter[str] = Counter()

@@ -8,15 +8,22 @@ scan's stamp and returns :class:`Pending` (more scans wanted), :class:`Refused` 
 does not give a good fit from here) or :class:`Measured` (the observation).
 
 **The catalogue.** On the first scan every catalogue entry whose layout carries the target's
-colour is fitted (its size, its face colours). An entry's shape fits when the residual is small
-and no beam reads through the fitted box (a box too big for what the laser saw is refuted by
-the free space behind it). Among those the one with the most inlier beams wins (then the
+colour is fitted (its size, its face colours). An entry's shape fits when the residual is small,
+no beam reads through the fitted box (a kind too big for what the laser saw is refuted by the
+free space behind it) and the fit explains the outline's beams (a kind too small leaves some). Among those the one with the most inlier beams wins (then the
 smaller residual); two entries that fit equally well but put the box in different places are
 refused as *ambiguous* (one face seen end-on cannot tell a 1.0 m box from a 0.8 m one): the robot
 measures another face. Only then the chosen fit must be measurable from here (enough points,
 not too far, the laser range agreeing with the label's apparent size): a kind refused for its
 range does not let a smaller one that fits the same beams take its place. The rest of the
 measurement fits only the chosen entry, and the observation names it with its size.
+
+**A box of no kind.** When no entry's shape agrees and the scan shows two faces of one outline
+standing clear of everything around it (a depth jump at both ends), the box's size is estimated
+from the two faces' extents (each seen face plus one beam gap at either end; the longer is the
+length), the fit made with that size and no face colours (the heading is then known modulo pi),
+and the observation says so: ``size.box_type`` is '' and the position covariance grows by the
+size's uncertainty (:data:`SIZE_SIGMA_M` per side). One face alone gives no size: refused.
 
 **Range noise.** Every fit uses the robot's current estimate of its range sigma
 (robots/range_noise.py), which accepted fits refine. Frames: fits are in the laser frame, the
@@ -34,12 +41,12 @@ from protocol import frames as F
 from protocol import messages as m
 
 from .config import BoxType
-from .box_model import ray_cast_box
-from .laser_box import BoxFit, fit_box
+from .box_model import BoxShape, ray_cast_box
+from .laser_box import DEFAULT_CONFIG, BoxFit, fit_box
 from .localisation import (box_in_base, box_in_map, combine_fits, range_bias_covariance,
                            refer_fit)
 from .range_noise import RangeNoise
-from .scan_outline import ScanView
+from .scan_outline import ScanView, find_outline
 
 
 @dataclass(frozen=True)
@@ -54,6 +61,13 @@ class MeasureParams:
     max_range_m: float = 6.5  # farther fits are refused
     laser_bias_sigma_m: float = 0.0  # uncertainty of a constant range offset of this scanner
     ambiguity_m: float = 0.05  # two kinds whose fits' centres differ more are told apart
+    estimate_sizes: bool = False  # measure a box of no catalogue kind with its size estimated
+    max_side_m: float = 2.0  # an estimated side longer than this is no box
+    min_side_m: float = 0.2  # nor one shorter than this
+
+
+SIZE_SIGMA_M = 0.02  # 1-sigma error of an estimated side
+ESTIMATED = ""  # the box_type of a size the robot estimated
 
 
 @dataclass(frozen=True)
@@ -96,6 +110,7 @@ class BoxMeasurer:
         self.target: Target | None = None
         self.kind: BoxType | None = None
         self._fits: list[tuple[BoxFit, np.ndarray]] = []
+        self._outline_for: tuple = (None, None)
 
     def begin(self, target: Target) -> None:
         self.target, self.kind, self._fits = target, None, []
@@ -118,12 +133,15 @@ class BoxMeasurer:
             raise RuntimeError("add() before begin()")
         window = self.window(scan)
         kinds = (self.kind,) if self.kind is not None else self._candidates()
-        if not kinds:
-            return Refused("no kind has this colour")
         tried = [(k, *self._fit(scan, window, k)) for k in kinds]
         shaped = [(k, f) for k, f, why in tried if not why]
+        if not shaped and self.kind is None and self.params.estimate_sizes:
+            kind = self._estimate_kind(scan, window)
+            if kind is not None:
+                fit, why = self._fit(scan, window, kind)
+                shaped = [] if why else [(kind, fit)]
         if not shaped:
-            return Refused(tried[0][2])
+            return Refused(tried[0][2] if tried else "no kind has this colour")
         kind, fit = max(shaped, key=lambda kf: (kf[1].n_points, -kf[1].residual_m))
         rivals = [f for k, f in shaped if k is not kind and f.n_points >= fit.n_points - 2
                   and np.hypot(*(f.pose[:2] - fit.pose[:2])) > self.params.ambiguity_m]
@@ -139,14 +157,57 @@ class BoxMeasurer:
             return PENDING
         return self._observation(scan, at)
 
+    def _estimate_kind(self, scan: m.Scan, window) -> BoxType | None:
+        """A box type sized from a two-face outline that stands clear at both ends, else None."""
+        p = self.params
+        outline = self._outline(scan, window)
+        if outline is None or len(outline.lines) != 2:
+            return None
+        r = outline.smooth.ranges
+        a, b = outline.beams
+        edge = max(0.1, 10.0 * self.noise.sigma_m)  # what stands clear reads this much farther
+        if a == 0 or b >= len(r) or not (r[a - 1] > r[a] + edge and r[b] > r[b - 1] + edge):
+            return None
+        px, py = outline.points()
+        gap = float(np.median(r[a:b])) * scan.angle_increment_rad
+        sides = sorted((float(np.hypot(px[j - 1] - px[i], py[j - 1] - py[i])) + gap
+                        for i, j in outline.lines), reverse=True)
+        if not (p.min_side_m <= sides[1] and sides[0] <= p.max_side_m):
+            return None
+        label = min(k.label_diameter_m for k in self.catalogue)
+
+        def kind(length, width):
+            return BoxType(name="estimated", length_m=round(max(length, width), 2),
+                           width_m=round(min(length, width), 2),
+                           label_diameter_m=min(label, width), faces=("none",) * 4)
+
+        # A face seen at a grazing angle looks shorter than it is: grow each side while the fit
+        # explains more beams and no beam reads through the box.
+        best = kind(*sides)
+        fit, _ = self._fit(scan, window, best)
+        best_n = fit.n_points if fit is not None else 0
+        for side in (0, 1):
+            for grow in np.arange(0.02, 0.31 if side == 0 else 0.17, 0.02):
+                sizes = [best.length_m, best.width_m]
+                sizes[side] = sides[side] + grow
+                if max(sizes) > p.max_side_m:
+                    break
+                cand = kind(*sizes)
+                fit, why = self._fit(scan, window, cand)
+                if why:
+                    break
+                if fit.n_points > best_n:
+                    best, best_n = cand, fit.n_points
+        return best
+
     def _candidates(self) -> tuple[BoxType, ...]:
         colour = self.target.colour
         return tuple(k for k in self.catalogue if not colour or colour in k.faces)
 
     def _fit(self, scan: m.Scan, window, kind: BoxType) -> tuple[BoxFit | None, str]:
         """The fit of one kind, and why its shape is not what the laser saw ('' if it is)."""
-        fit = fit_box(ScanView.from_scan(scan, self.noise.sigma_m), kind.shape, window,
-                      self.target.colour or None)
+        colour = self.target.colour if self.target.colour in kind.faces else None
+        fit = fit_box(ScanView.from_scan(scan, self.noise.sigma_m), kind.shape, window, colour)
         if fit is None:
             return None, "no fit"
         if fit.residual_m > max(self.params.max_residual_m, 3.0 * self.noise.sigma_m):
@@ -157,7 +218,23 @@ class BoxMeasurer:
         through = np.isfinite(pred) & (scan.ranges > pred + margin)
         if int(through.sum()) > self.params.max_see_through:
             return fit, "see-through"
+        # Beams of the same outline the box does not explain: a kind smaller than the box.
+        outline = self._outline(scan, window)
+        if outline is not None:
+            a, b = outline.beams
+            if (b - a) - fit.n_points > max(3, 0.08 * (b - a)):
+                return fit, "smaller than the box"
         return fit, ""
+
+    def _outline(self, scan: m.Scan, window):
+        """The outline in the window, as big as a box may be (once per scan)."""
+        key = (scan.robot_id, scan.seq, scan.stamp, window)
+        if self._outline_for[0] != key:
+            p = self.params
+            view = ScanView.from_scan(scan, self.noise.sigma_m)
+            self._outline_for = (key, find_outline(view, BoxShape(p.max_side_m, p.max_side_m),
+                                                   window, DEFAULT_CONFIG))
+        return self._outline_for[1]
 
     def _implausible(self, fit: BoxFit, kind: BoxType) -> str:
         """Why the chosen kind's fit cannot be measured from here ('' if it can be)."""
@@ -183,13 +260,20 @@ class BoxMeasurer:
         rel_laser, P_laser, face = combine_fits(fits)
         P_laser = P_laser + range_bias_covariance(rel_laser, self.params.laser_bias_sigma_m)
         fit0, kind = fits[-1], self.kind
+        estimated = kind.name == "estimated" and kind not in self.catalogue
+        if estimated:  # the centre moves by half a side's error along that side
+            c, s_ = math.cos(rel_laser[2]), math.sin(rel_laser[2])
+            R = np.array([[c, -s_], [s_, c]])
+            P_laser = P_laser.copy()
+            P_laser[:2, :2] += R @ np.diag([0.5 * SIZE_SIGMA_M] * 2) ** 2 @ R.T
         rel, P_rel = box_in_base(mount, rel_laser, P_laser)
         glob, P_glob = box_in_map(pose, P, mount, rel_laser, P_laser)
         obs = m.BoxObservation(
             pose=m.PoseCov.from_arrays(glob, P_glob), relative=m.PoseCov.from_arrays(rel, P_rel),
             robot_pose=m.PoseCov.from_arrays(pose, P), face=face, n_faces=fit0.n_faces,
             n_points=int(fit0.n_points), residual_m=float(fit0.residual_m), method=fit0.method,
-            size=m.BoxSize(box_type=kind.name, length_m=kind.length_m, width_m=kind.width_m))
+            size=m.BoxSize(box_type=ESTIMATED if estimated else kind.name,
+                           length_m=kind.length_m, width_m=kind.width_m))
         self.reset()
         return Measured(obs, (float(glob[0]), float(glob[1])))
 

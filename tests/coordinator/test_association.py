@@ -129,3 +129,14 @@ def test_boxes_of_another_size_are_other_boxes():
     assert born.size == mid
     assert mgr.find_duplicates({"m1": t, born.track_id: born}, ["m1", born.track_id]) == []
     assert mgr.update(replace(t, size=BoxSize()), same, False).size.length_m == 1.02
+
+
+def test_an_estimated_size_is_matched_loosely_and_gives_way_to_a_catalogue_one():
+    from coordinator.tracks import BoxSize
+
+    named, rough = BoxSize("mid", 0.8, 0.6), BoxSize("", 0.72, 0.63)
+    assert rough.matches(named) and named.matches(rough)
+    assert not BoxSize("", 1.0, 0.63).matches(named)
+    assert not BoxSize("other", 0.72, 0.6).matches(named)  # two catalogue names: 5 cm
+    assert rough.combine(named) == named and named.combine(rough) == named
+    assert BoxSize().combine(rough) == rough

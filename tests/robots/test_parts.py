@@ -76,8 +76,9 @@ def scan_of(box: Box, seed: int = 0) -> m.Scan:
                   range_max_m=SPEC.range_max_m, ranges=r.astype(np.float32))
 
 
-def measure(catalogue, box: Box, colour: str, scans: int = 3):
-    meas = BoxMeasurer(catalogue, MeasureParams(measure_scans=scans), RangeNoise(0.01))
+def measure(catalogue, box: Box, colour: str, scans: int = 3, estimate: bool = True):
+    meas = BoxMeasurer(catalogue, MeasureParams(measure_scans=scans, estimate_sizes=estimate),
+                       RangeNoise(0.01))
     meas.begin(Target(colour))
     out = [meas.add(scan_of(box, seed=k), AT) for k in range(scans)]
     return meas, out
@@ -124,3 +125,26 @@ def test_free_space_refutes_a_kind_bigger_than_the_box():
               faces=tuple(SMALL.faces))
     meas, out = measure((BIG, SMALL), box, "", scans=3)
     assert isinstance(out[-1], Measured) and out[-1].observation.size.box_type == "small"
+
+
+def test_a_box_of_no_kind_is_measured_with_its_size_estimated():
+    """A 0.7 x 0.45 box, two faces in view, standing clear: not in the catalogue, so its size
+    comes from its outline, and the observation says the size was estimated."""
+    box = Box(pose=(2.5, 0.2, math.pi + 0.6), length_m=0.7, width_m=0.45)
+    _, out = measure((BIG, MID), box, "red")
+    assert isinstance(out[-1], Measured), out
+    obs = out[-1].observation
+    assert obs.size.box_type == "" and abs(obs.size.length_m - 0.7) < 0.05
+    assert abs(obs.size.width_m - 0.45) < 0.05
+    assert np.hypot(obs.pose.x - box.pose[0], obs.pose.y - box.pose[1]) < 0.03
+    assert obs.face == ""  # no layout known: the heading is known modulo pi only
+    sd = np.sqrt(np.diag(obs.pose.covariance))[:2]
+    assert (sd >= 0.01).all()  # the size's uncertainty is in the position's
+    _, off = measure((BIG, MID), box, "red", estimate=False)  # the robot's default
+    assert isinstance(off[0], Refused)
+
+
+def test_one_face_gives_no_size():
+    box = Box(pose=(2.5, 0.0, math.pi), length_m=0.7, width_m=0.45)  # square on: one face
+    _, out = measure((BIG, MID), box, "red", scans=1)
+    assert isinstance(out[0], Refused)
