@@ -20,9 +20,9 @@ def dense():
     return run, score_map(run.map.boxes, run.truth(), states=("confirmed",))
 
 
-def test_most_boxes_confirmed_and_no_false_ones(dense):
+def test_every_box_confirmed_and_no_false_ones(dense):
     _, score = dense
-    assert len(score.matched) >= 8, score.missed_truth
+    assert len(score.matched) == 10, score.missed_truth
     assert score.unmatched_boxes == ()
 
 
