@@ -31,11 +31,9 @@ import time
 
 import numpy as np
 
-from coordinator.association import GatedAssociator
-from coordinator.core import Coordinator
+from coordinator.core import assemble
 from coordinator.fusion import CovarianceIntersectionFuser, IndependentFuser, SplitCIFuser
 from bench.synthetic import Score, SyntheticConfig, generate, score
-from coordinator.tracks import TrackManager
 from protocol.stats import nees_band, quantile
 
 FUSERS = (SplitCIFuser, CovarianceIntersectionFuser, IndependentFuser)
@@ -56,7 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _run(scn, fuser, only: str | None = None) -> tuple[Score, list[float]]:
-    core = Coordinator(GatedAssociator(), TrackManager(fuser))
+    core = assemble(fuser=fuser)
     times = []
     for b in scn.batches:
         if only is not None and b.robot_id != only:

@@ -182,12 +182,12 @@ class Coordinator:
 
 def assemble(association: AssociationConfig = AssociationConfig(),
              fusion: FusionConfig = FusionConfig(), tracking: TrackConfig = TrackConfig(), *,
-             tracks: Iterable[Track] = (), next_serial: int = 1,
-             now_s: float = 0.0) -> Coordinator:
+             tracks: Iterable[Track] = (), next_serial: int = 1, now_s: float = 0.0,
+             fuser=None) -> Coordinator:
     """The coordinator's core from its parts (gated associator, split-CI fuser, track manager),
-    resumed from ``tracks`` and ``next_serial`` if given: what the node and the in-process loop
-    both run."""
-    manager = TrackManager(SplitCIFuser(fusion), tracking, IdAllocator(next_serial))
+    resumed from ``tracks`` and ``next_serial`` if given: what the node, the in-process loop and
+    the fusion benchmark run (the benchmark passes other ``fuser``s to compare them)."""
+    manager = TrackManager(fuser or SplitCIFuser(fusion), tracking, IdAllocator(next_serial))
     return Coordinator(GatedAssociator(association), manager, tracks=tracks, now_s=now_s)
 
 

@@ -36,7 +36,7 @@ from .fusion import Estimate
 ID_PREFIX = "m"  # map ids m1, m2, ...: never confused with the scenario's box ids
 
 
-SIZE_TOLERANCE_M = 0.05  # two catalogue sizes this close are one kind of box
+SIZE_TOLERANCE_M = 0.01  # two catalogue sizes this close are one kind (rounding, not error)
 ESTIMATED_TOLERANCE_M = 0.15  # a size a robot estimated (no catalogue name) is this rough
 
 
@@ -97,7 +97,8 @@ class Track:
     ``robots``: contributing robot ids (sorted); ``n_obs``: observations fused; ``faces``: face
     colours reported; ``heading_known``: a face colour fixed the heading branch;
     ``face_agree`` / ``face_conflict``: observations whose face colour agreed or disagreed (by pi)
-    with the track's branch; ``size``: the box's size, as the first robot that reported one said.
+    with the track's branch; ``size``: the box's size, the first a robot reported (a catalogue one
+    replaces one a robot estimated).
     """
 
     track_id: str

@@ -5,8 +5,9 @@ label_calibration.py explains the method).
 It subscribes to ``world/robots/<id>/camera`` (every robot's camera when no ``--robot`` is
 given; the world renders a camera only while someone subscribes), keeps ``--frames`` frames
 (at least ``--every`` sim seconds apart per camera, so a still camera's frames differ in noise
-only), learns each colour's statistics and writes them. ``--expect red,green`` makes a colour
-that was not seen an error (exit 2). Typical use, with the calibration world::
+only), learns each colour's statistics and writes them. Fewer frames than that within
+``--timeout`` is an error, as is (with ``--expect red,green``) a colour that was not seen
+(exit 2). Typical use, with the calibration world::
 
     boxpush world --scenario scenarios/calibration.toml &
     boxpush calibrate -o labels.toml
@@ -88,6 +89,9 @@ def run(args: argparse.Namespace) -> int:
     if not frames:
         raise SetupError(f"no camera frame on {', '.join(key_list)} within {args.timeout:g} s: "
                          "is a world running (and --fleet, --connect right)?")
+    if len(frames) < args.frames:
+        raise SetupError(f"only {len(frames)} of {args.frames} frames on {', '.join(key_list)} "
+                         f"within {args.timeout:g} s: give more --timeout, or fewer --frames")
     try:
         cal = learn(frames, expect, source=", ".join(key_list))
     except CalibrationError as e:

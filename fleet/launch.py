@@ -66,13 +66,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def robot_configs(scenario, robot_ids, folder: Path) -> dict[str, Path]:
-    """Each robot's configuration file in ``folder``: kept if there, else written from the
-    scenario."""
+    """Each robot's configuration file in ``folder``: kept if there (it must load and name that
+    robot), else written from the scenario. Raises SetupError naming the file."""
+    from robots.config import ConfigError, load
+
     from .robot_config import write_configs
 
     have = {rid: folder / f"{rid}.toml" for rid in robot_ids if (folder / f"{rid}.toml").is_file()}
+    for rid, path in have.items():
+        try:
+            got = load(path).id
+        except ConfigError as e:
+            raise SetupError(str(e)) from None
+        if got != rid:
+            raise SetupError(f"{path}: id: is {got!r}, but the file is robot {rid!r}'s")
     missing = [rid for rid in robot_ids if rid not in have]
-    return {**have, **write_configs(scenario, missing, folder)} if missing else have
+    try:
+        return {**have, **write_configs(scenario, missing, folder)} if missing else have
+    except OSError as e:
+        raise SetupError(f"cannot write the robots' configuration files into {folder}: "
+                         f"{e.strerror or e}") from None
 
 
 def die_with_parent() -> None:
@@ -196,10 +209,10 @@ def run(args: argparse.Namespace) -> int:
         log_dir.mkdir(parents=True, exist_ok=True)
         state_dir = args.state_dir or str(tmp / "state")
         common = ["--connect", endpoint, "--fleet", args.fleet]
+        configs = robot_configs(scenario, robot_ids, Path(args.robot_configs or tmp / "robots"))
         children = Children(log_dir)
         children.start("router", "router", "--listen", endpoint, "--fleet", args.fleet)
         children.start("coordinator", "coordinator", "--state-dir", state_dir, *common)
-        configs = robot_configs(scenario, robot_ids, Path(args.robot_configs or tmp / "robots"))
         k = args.robots_per_process
         for group in (robot_ids[i:i + k] for i in range(0, len(robot_ids), k)):
             files = [str(configs[rid]) for rid in group]

@@ -34,16 +34,13 @@ def catalogue(sc) -> tuple[BoxType, ...]:
         key = (b.length_m, b.width_m, b.label_diameter_m, faces)
         if key in out:
             continue
-        length, width, faces_l = b.length_m, b.width_m, faces
-        if length < width:  # the catalogue's x axis is the long one: turn the faces with it
-            length, width = width, length
-            faces_l = faces[1:] + faces[:1]
+        length, width = b.length_m, b.width_m  # the long side is x (the scenario checks it)
         base = f"{length:g}x{width:g}".replace(".", "_")
         name, k = base, 2
         while any(t.name == name for t in out.values()):
             name, k = f"{base}-{k}", k + 1
         out[key] = BoxType(name=name, length_m=length, width_m=width,
-                           label_diameter_m=b.label_diameter_m, faces=faces_l)
+                           label_diameter_m=b.label_diameter_m, faces=faces)
     return tuple(out.values()) or (BoxType(name="standard"),)
 
 

@@ -183,6 +183,27 @@ def calibration_path(desc: RobotDescription, source: str | Path) -> Path | None:
 
 
 @dataclass(frozen=True)
+class MeasureParams:
+    """The checks a fit must pass, and how many scans a measurement combines."""
+
+    measure_scans: int = 3
+    min_points: int = 8
+    max_residual_m: float = 0.03
+    max_see_through: int = 2  # beams that pass through a fitted box before the fit is refused
+    blob_range_ratio: float = 2.0  # laser range vs the range the label's size implies
+    max_range_m: float = 6.5  # farther labels are not centred on; farther fits refused
+    laser_bias_sigma_m: float = 0.0  # uncertainty of a constant range offset of this scanner
+    ambiguity_m: float = 0.05  # two kinds whose fits' centres differ more are told apart
+    estimate_sizes: bool = False  # measure a box of no catalogue kind with its size estimated
+    max_side_m: float = 2.0  # an estimated side longer than this is no box
+    min_side_m: float = 0.2  # nor one shorter than this
+
+    def __post_init__(self) -> None:
+        if self.measure_scans < 1 or self.min_points < 3:
+            raise ValueError("measure_scans must be >= 1 and min_points >= 3")
+
+
+@dataclass(frozen=True)
 class RobotConfig:
     """What the robot's core runs with: its description (the file) turned into the parameters of
     its parts, and the tuning of its pipeline (not in the file: the same for every robot)."""
@@ -196,19 +217,12 @@ class RobotConfig:
     wheel_radius_m: float | None = None  # None: the radius the encoder messages state
     boxes: tuple[BoxType, ...] = (BoxType(name="standard"),)
     laser_sigma_m: float = 0.01
-    laser_bias_sigma_m: float = 0.0  # uncertainty of a constant range offset of this scanner
     sensor_timeout_s: float = 1.0
     restart_jump_s: float = 1.0
     pose_period_s: float = 0.1
     cmd_period_s: float = 0.04
     status_period_s: float = 1.0
-    measure_scans: int = 3
-    min_points: int = 8
-    max_residual_m: float = 0.03
-    max_see_through: int = 2  # beams that pass through a fitted box before the fit is refused
-    blob_range_ratio: float = 2.0  # laser range vs the range the label's size implies
-    max_range_m: float = 6.5  # farther labels are not worth centring on; farther fits refused
-    estimate_sizes: bool = False  # measure boxes of no catalogue kind (size estimated)
+    measure: MeasureParams = field(default_factory=MeasureParams)  # the measurer's checks
     behaviour: BehaviourParams = field(default_factory=BehaviourParams)
     seed: int = 0
 
@@ -220,19 +234,9 @@ class RobotConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be > 0, got {v!r}")
-        if self.measure_scans < 1 or self.min_points < 3:
-            raise ValueError("measure_scans must be >= 1 and min_points >= 3")
         if not self.boxes:
             raise ValueError("boxes: the catalogue needs at least one box type")
 
-    @property
-    def faces(self) -> tuple[str, ...]:
-        """Face colours of the catalogue's first entry."""
-        return tuple(self.boxes[0].faces)
-
-    @property
-    def label_colours(self) -> tuple[str, ...]:
-        return tuple(dict.fromkeys(c for b in self.boxes for c in b.label_colours))
 
 
 def core_config(desc: RobotDescription, seed: int | None = None) -> RobotConfig:
@@ -245,7 +249,8 @@ def core_config(desc: RobotDescription, seed: int | None = None) -> RobotConfig:
         calibration=CalibrationPrior(w.radius_sigma, w.separation_sigma),
         start_sigma=tuple(desc.start_sigma), max_wheel_speed_m_s=desc.max_wheel_speed_m_s,
         wheel_radius_m=w.radius_m, boxes=tuple(desc.boxes),
-        laser_sigma_m=desc.laser.sigma_m, laser_bias_sigma_m=desc.laser.bias_sigma_m,
-        estimate_sizes=desc.estimate_unknown_sizes,
+        laser_sigma_m=desc.laser.sigma_m,
+        measure=MeasureParams(laser_bias_sigma_m=desc.laser.bias_sigma_m,
+                              estimate_sizes=desc.estimate_unknown_sizes),
         behaviour=BehaviourParams(robot_radius_m=desc.radius_m),
         seed=desc.seed if seed is None else seed)

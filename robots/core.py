@@ -36,18 +36,20 @@ from .blob import Blob, BlobDetector
 from .config import RobotConfig
 from .gate import Admit, SampleGate
 from .kinematics import wheel_speeds
-from .measurer import BoxMeasurer, Measured, MeasureParams, Refused, Target
+from .measurer import BoxMeasurer, Measured, Refused, Target
 from .odometer import Odometer
 from .range_noise import RangeNoise
 
 
-def near_labels(blobs: list[Blob], frame: m.CameraFrame, label_diameter_m: float,
+def near_labels(blobs: list[Blob], frame: m.CameraFrame, label_diameter_m: dict[str, float],
                 max_range_m: float) -> list[Blob]:
-    """The blobs whose apparent size puts them within ``max_range_m`` (a 20 % margin) of a
-    label ``label_diameter_m`` across, their bearings turned into the base frame."""
+    """The blobs whose apparent size puts them within ``max_range_m`` (a 20 % margin) of the
+    camera, for a label of their colour ``label_diameter_m[colour]`` across (the largest the
+    catalogue prints it), their bearings turned into the base frame."""
     return [dataclasses.replace(b, bearing_rad=F.wrap_angle(b.bearing_rad + frame.mount.theta))
             for b in blobs
-            if b.size_px > 0 and frame.fx * label_diameter_m / b.size_px <= max_range_m * 1.2]
+            if b.size_px > 0 and frame.fx * label_diameter_m.get(b.colour, 0.0) / b.size_px
+            <= max_range_m * 1.2]
 
 
 class RobotCore:
@@ -63,14 +65,12 @@ class RobotCore:
         self.odometer = odometer or Odometer(c.start_pose, c.start_sigma, c.odometry,
                                              c.calibration, c.max_wheel_speed_m_s,
                                              c.wheel_radius_m, self.counters)
-        self.measurer = measurer or BoxMeasurer(c.boxes, MeasureParams(
-            measure_scans=c.measure_scans, min_points=c.min_points,
-            max_residual_m=c.max_residual_m, max_see_through=c.max_see_through,
-            blob_range_ratio=c.blob_range_ratio, max_range_m=c.max_range_m,
-            laser_bias_sigma_m=c.laser_bias_sigma_m, estimate_sizes=c.estimate_sizes),
-            RangeNoise(c.laser_sigma_m))
+        self.measurer = measurer or BoxMeasurer(c.boxes, c.measure, RangeNoise(c.laser_sigma_m))
         self.behaviour = behaviour or Behaviour(c.behaviour, np.random.default_rng(c.seed))
-        self._label_m = max(k.label_diameter_m for k in c.boxes)
+        self._label_m: dict[str, float] = {}  # per colour, the largest label it is printed on
+        for k in c.boxes:
+            for colour in k.label_colours:
+                self._label_m[colour] = max(self._label_m.get(colour, 0.0), k.label_diameter_m)
         self._seq: Counter[str] = Counter()
         self._latency: deque[float] = deque(maxlen=200)
         self._points_base = np.zeros((0, 2))
@@ -161,7 +161,7 @@ class RobotCore:
         t0 = time.perf_counter()
         blobs = self.detector.detect(msg.image, fx=msg.fx, cx=msg.cx)
         # Labels whose apparent size puts them beyond max_range_m are left for later.
-        self._blobs = near_labels(blobs, msg, self._label_m, self.cfg.max_range_m)
+        self._blobs = near_labels(blobs, msg, self._label_m, self.cfg.measure.max_range_m)
         self._blob_theta = float(at[0][2])  # the heading when the frame was taken
         self._fx = msg.fx
         self.counters["blobs"] += len(blobs)

@@ -23,7 +23,8 @@ standing clear of everything around it (a depth jump at both ends), the box's si
 from the two faces' extents (each seen face plus one beam gap at either end; the longer is the
 length), the fit made with that size and no face colours (the heading is then known modulo pi),
 and the observation says so: ``size.box_type`` is '' and the position covariance grows by the
-size's uncertainty (:data:`SIZE_SIGMA_M` per side). One face alone gives no size: refused.
+size's uncertainty (half of :data:`SIZE_SIGMA_M` per side, as the centre moves by half a
+side's error). One face alone gives no size: refused.
 
 **Range noise.** Every fit uses the robot's current estimate of its range sigma
 (robots/range_noise.py), which accepted fits refine. Frames: fits are in the laser frame, the
@@ -40,30 +41,13 @@ import numpy as np
 from protocol import frames as F
 from protocol import messages as m
 
-from .config import BoxType
+from .config import BoxType, MeasureParams
 from .box_model import BoxShape, ray_cast_box
 from .laser_box import DEFAULT_CONFIG, BoxFit, fit_box
 from .localisation import (box_in_base, box_in_map, combine_fits, range_bias_covariance,
                            refer_fit)
 from .range_noise import RangeNoise
 from .scan_outline import ScanView, find_outline
-
-
-@dataclass(frozen=True)
-class MeasureParams:
-    """The checks a fit must pass, and how many scans a measurement combines."""
-
-    measure_scans: int = 3
-    min_points: int = 8
-    max_residual_m: float = 0.03
-    max_see_through: int = 2  # beams that pass through a fitted box before the fit is refused
-    blob_range_ratio: float = 2.0  # laser range vs the range the label's size implies
-    max_range_m: float = 6.5  # farther fits are refused
-    laser_bias_sigma_m: float = 0.0  # uncertainty of a constant range offset of this scanner
-    ambiguity_m: float = 0.05  # two kinds whose fits' centres differ more are told apart
-    estimate_sizes: bool = False  # measure a box of no catalogue kind with its size estimated
-    max_side_m: float = 2.0  # an estimated side longer than this is no box
-    min_side_m: float = 0.2  # nor one shorter than this
 
 
 SIZE_SIGMA_M = 0.02  # 1-sigma error of an estimated side

@@ -12,9 +12,10 @@ must not silently fall back to a default). The config types are protocol Records
 default, bounds and meaning are written once, in its ``fld``, and the file is read by
 ``protocol.schema.record_from_doc``, the mechanism that also validates every wire message.
 
-Robot processes may read their own :class:`RobotConfig` for the start pose and *nominal*
-parameters (wheel radius and separation, ticks per revolution, mounts and sensor geometry). The
-``*_error`` fields and noise levels describe the simulated reality and are for the world only.
+A scenario is the world's, never a robot's: robot processes read only their own configuration
+file, which ``boxpush robot-config`` writes from a scenario's start poses, nominal wheels and
+stated beliefs (fleet/robot_config.py). The ``*_error`` fields and noise levels describe the
+simulated reality.
 
 Example::
 
@@ -132,6 +133,10 @@ class BoxConfig(Record):
     label_diameter_m: float = fld(_POS, 0.2, "diameter of the circular labels")
 
     def _check(self) -> None:
+        if self.length_m < self.width_m:
+            raise FieldError("length_m", f"the box x axis is its long side (REP-103 frames, "
+                             f"docs/world.md): length {self.length_m} m < width {self.width_m} m; "
+                             "swap them and turn the pose and faces by 90 deg")
         if self.label_diameter_m > min(self.height_m, self.width_m):
             raise FieldError("label_diameter_m", f"{self.label_diameter_m} m does not fit on a "
                              f"face {self.width_m} m wide and {self.height_m} m tall")

@@ -118,17 +118,19 @@ def test_boxes_of_another_size_are_other_boxes():
 
     big, mid = BoxSize("big", 1.0, 0.5), BoxSize("mid", 0.8, 0.6)
     t = replace(track("m1", 2.0, 1.0, 0.0), size=big)
-    same = replace(meas(2.01, 1.0, 0.0), size=BoxSize("other-name", 1.02, 0.48))
+    same = replace(meas(2.01, 1.0, 0.0), size=BoxSize("1x0_5", 1.0, 0.5))  # another catalogue
+    close = replace(meas(2.01, 1.0, 0.0), size=BoxSize("big-ish", 1.03, 0.5))
     other = replace(meas(2.01, 1.0, 0.0), size=mid)
     unknown = meas(2.01, 1.0, 0.0)  # an observation without a size matches any
     assert [p.track_id for p in GatedAssociator().associate([t], [same]).pairs] == ["m1"]
     assert GatedAssociator().associate([t], [other]).unassigned == (0,)
+    assert GatedAssociator().associate([t], [close]).unassigned == (0,)  # 3 cm: another kind
     assert [p.track_id for p in GatedAssociator().associate([t], [unknown]).pairs] == ["m1"]
     mgr = TrackManager(SplitCIFuser())
     born = mgr.birth(other)
     assert born.size == mid
     assert mgr.find_duplicates({"m1": t, born.track_id: born}, ["m1", born.track_id]) == []
-    assert mgr.update(replace(t, size=BoxSize()), same, False).size.length_m == 1.02
+    assert mgr.update(replace(t, size=BoxSize()), same, False).size == BoxSize("1x0_5", 1.0, 0.5)
 
 
 def test_an_estimated_size_is_matched_loosely_and_gives_way_to_a_catalogue_one():

@@ -37,9 +37,8 @@ def test_catalogue_has_one_entry_per_kind_of_box():
         (1.0, 0.5, ("red", "green", "blue", "yellow")), (1.0, 0.5, ("red", "none", "blue", "none"))]
     assert len({k.name for k in kinds}) == 2
     sc = load(DEFAULT_SCENARIO)
-    turned = dataclasses.replace(sc.boxes[0], length_m=0.4, width_m=0.6)  # y is the long side
-    (k,) = catalogue(dataclasses.replace(sc, boxes=(turned,)))
-    assert (k.length_m, k.width_m, tuple(k.faces)) == (0.6, 0.4, ("green", "blue", "yellow", "red"))
+    (k,) = catalogue(dataclasses.replace(sc, boxes=sc.boxes[:1]))
+    assert (k.name, k.length_m, k.width_m) == ("1x0_5", 1.0, 0.5)
 
 
 def test_command_writes_files_the_robot_loads(tmp_path):
@@ -53,3 +52,23 @@ def test_command_writes_files_the_robot_loads(tmp_path):
     assert bad.returncode == 2 and "no robot 'r9'" in bad.stderr
     worse = boxpush("robot-config", str(DEFAULT_SCENARIO), "--id", "r1", "--laser-sigma", "-1")
     assert worse.returncode == 2 and "sigma_m" in worse.stderr
+
+
+def test_the_fleet_keeps_a_robot_folder_only_if_its_files_are_right(tmp_path):
+    import pytest
+
+    from fleet.launch import robot_configs
+    from protocol.errors import SetupError
+
+    sc = load(DEFAULT_SCENARIO)
+    paths = robot_configs(sc, ["r1", "r2"], tmp_path)  # written
+    assert rc.load(paths["r2"]).id == "r2"
+    (tmp_path / "r1.toml").write_text((tmp_path / "r1.toml").read_text().replace(
+        "max_wheel_speed_m_s = 0.5", "max_wheel_speed_m_s = 0.3"))
+    assert rc.load(robot_configs(sc, ["r1"], tmp_path)["r1"]).max_wheel_speed_m_s == 0.3  # kept
+    (tmp_path / "r1.toml").write_text(paths["r2"].read_text())
+    with pytest.raises(SetupError, match="r1.toml: id: is 'r2'"):
+        robot_configs(sc, ["r1"], tmp_path)
+    (tmp_path / "r1.toml").write_text("id = ")
+    with pytest.raises(SetupError, match="r1.toml: toml"):
+        robot_configs(sc, ["r1"], tmp_path)

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from protocol import messages as m
-from robots.config import BoxType
+from robots.config import BoxType, MeasureParams
 from robots.gate import Admit, SampleGate
 from robots.kinematics import wheel_speeds
-from robots.measurer import BoxMeasurer, Measured, MeasureParams, Pending, Refused, Target
+from robots.measurer import BoxMeasurer, Measured, Pending, Refused, Target
 from robots.range_noise import RangeNoise
 from world_sim.scene import Box, Scene, arena_walls
 from world_sim.sensors.laser import LaserSpec, simulate_scan
@@ -116,8 +116,10 @@ def test_one_face_end_on_cannot_tell_two_kinds_apart():
 
 def test_a_kind_too_far_to_measure_does_not_let_a_smaller_one_take_its_place():
     box = Box(pose=(6.9, 0.3, math.pi + 0.6), length_m=1.0, width_m=0.5)
-    _, out = measure((BIG, MID), box, "red", scans=1)
-    assert out[0] in (Refused("too far"), Refused("ambiguous size"))
+    _, alone = measure((BIG,), box, "red", scans=1)
+    assert alone == [Refused("too far")]
+    _, out = measure((BIG, MID), box, "red", scans=1)  # MID fits its beams too: still refused
+    assert isinstance(out[0], Refused) and out[0].reason in ("too far", "ambiguous size")
 
 
 def test_free_space_refutes_a_kind_bigger_than_the_box():

@@ -77,6 +77,8 @@ def test_relative_names_resolve_under_the_scenarios_folder(tmp_path, monkeypatch
     (MINIMAL + "[[boxes]]\nid = 'b1'\npose = [2, 2, 0]\nlabel_diameter_m = 0.9\n",
      "boxes[0].label_diameter_m", "does not fit"),
     (MINIMAL + "[[boxes]]\nid = 'b1'\npose = [2, 2, 0]\nmass_kg = -5\n", "boxes[0].mass_kg", "> 0"),
+    (MINIMAL + "[[boxes]]\nid = 'b1'\npose = [2, 2, 0]\nlength_m = 0.4\nwidth_m = 0.6\n",
+     "boxes[0].length_m", "long side"),
     (MINIMAL + "[[obstacles]]\npoints = [[1, 1], [2]]\n", "obstacles[0].points[1]", "[x, y]"),
     ("seed = 1\n", "robots", "at least one"),
     ("seed = 'x'\n" + MINIMAL, "seed", "integer"),
