@@ -20,6 +20,7 @@ from protocol.stats import nees_band
 
 from .evaluate import MapScore, score_map
 from .mapquery import query_map
+from .pose_accuracy import PoseAccuracy
 
 log = logging.getLogger("boxpush.observer")
 MAX_TRACK_POINTS = 5000
@@ -36,6 +37,7 @@ class Observer:
         self.map: m.BoxMap | None = None
         self.poses: dict[str, list[tuple[float, float, float]]] = defaultdict(list)
         self.true_paths: dict[str, list[tuple[float, float]]] = defaultdict(list)
+        self.pose_accuracy = PoseAccuracy()
         self.observations: dict[str, int] = defaultdict(int)
         self.status: dict[str, m.RobotStatus] = {}
         self.max_lag_s: dict[str, float] = defaultdict(float)
@@ -68,6 +70,7 @@ class Observer:
             self.truth = msg
             self.sim_time = max(self.sim_time, msg.stamp)
             for r in msg.robots:
+                self.pose_accuracy.add_truth(msg.stamp, r.robot_id, r.pose.as_array())
                 path = self.true_paths[r.robot_id]
                 if len(path) < MAX_TRACK_POINTS:
                     path.append((r.pose.x, r.pose.y))
@@ -79,6 +82,8 @@ class Observer:
 
     def _on_pose(self, msg: m.RobotPose, _key: str) -> None:
         with self.lock:
+            self.pose_accuracy.add_estimate(msg.stamp, msg.robot_id, msg.pose.as_array(),
+                                            msg.pose.covariance)
             path = self.poses[msg.robot_id]
             if len(path) < MAX_TRACK_POINTS:
                 path.append((msg.pose.x, msg.pose.y, msg.pose.theta))
@@ -130,10 +135,14 @@ class Observer:
             lag = max(((s.lag_s, r) for r, s in self.status.items()), default=None)
             stalled = self.clock.stalled if self.clock else ()
             factor = self.clock.measured_factor if self.clock else 0.0
+            worst = max(((s.max_pos, r) for r, s in self.pose_accuracy.stats.items() if s.n),
+                        default=None)
         err = "-" if sc is None or not sc.matched else f"{sc.rmse_m:.3f} m"
         behind = "-" if lag is None else f"{lag[0]:.2f} s ({lag[1]})"
+        pose = "-" if worst is None else f"{worst[0]:.3f} m ({worst[1]})"
         line = (f"t={t:7.1f} s  x{factor:.1f}  robots alive {alive}  boxes {n_boxes} "
-                f"({conf} confirmed)  map error {err}  lag {behind}  [{states}]")
+                f"({conf} confirmed)  map error {err}  pose error max {pose}  lag {behind}  "
+                f"[{states}]")
         if stalled:
             line += f"  STALLED: {','.join(stalled)}"
         return line
@@ -151,6 +160,8 @@ class Observer:
                         "lag_s": round(self.status[rid].lag_s, 3) if rid in self.status else None,
                         "max_lag_s": round(self.max_lag_s.get(rid, 0.0), 3),
                         "counters": dict(self.status[rid].counters) if rid in self.status else {},
+                        "localisation": "dead reckoning",
+                        **self.pose_accuracy.report(rid),
                     }
                     for rid in sorted(set(robot_ids) | set(self.observations))
                 },
@@ -192,6 +203,10 @@ class Observer:
         lines.append("observations per robot: " + ", ".join(
             f"{r}={v['observations']}{'' if v['alive'] else ' (gone)'}"
             for r, v in rep["robots"].items()))
+        lines.append("pose error per robot (RMSE / max m, heading RMSE deg, mean NEES): " + ", ".join(
+            f"{r}={v['pose_rmse_m']:.3f}/{v['pose_max_m']:.3f}/{v['heading_rmse_deg']:.2f}/"
+            f"{v['pose_mean_nees']:.1f}" for r, v in rep["robots"].items()
+            if v.get("pose_samples")))
         lines.append("most sim time a robot was behind the clock: " + ", ".join(
             f"{r}={v.get('max_lag_s', 0.0):.2f} s" for r, v in rep["robots"].items()))
         if rep.get("stalled"):

@@ -65,6 +65,11 @@ def test_duration_run_reports_json_and_draws_the_map(tmp_path):
     assert all(b["state"] == "confirmed" and b["error_m"] < 0.02 for b in rep["boxes"]), rep
     assert rep["rmse_m"] < 0.01
     assert sum(r["observations"] for r in rep["robots"].values()) >= 8
+    for rid, r in rep["robots"].items():  # how well each robot knows where it is (from the truth)
+        assert r["pose_samples"] >= 300, rid  # 10 Hz poses over 45 s, scored as they came
+        assert 0 < r["pose_rmse_m"] <= r["pose_max_m"] < 0.1, (rid, r)
+        assert r["heading_rmse_deg"] < 5 and r["pose_mean_nees"] > 0, (rid, r)
+    assert "pose error max" in err
     assert png.stat().st_size > 10_000
     assert "t=" in err  # progress went to stderr
     assert children_of(port) == []
