@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 
 from protocol.errors import SetupError
-from robots.config import NO_LABEL, BoxType, Laser, RobotDescription, Wheels, dumps
+from robots.config import NO_LABEL, BoxType, Laser, Outline, RobotDescription, Wheels, dumps
 
 
 def catalogue(sc) -> tuple[BoxType, ...]:
@@ -44,6 +44,16 @@ def catalogue(sc) -> tuple[BoxType, ...]:
     return tuple(out.values()) or (BoxType(name="standard"),)
 
 
+def floor_plan(sc) -> tuple[Outline, ...]:
+    """The scenario's arena walls and static obstacles as a robot's floor plan (a surveyed map
+    of the building; the boxes are not in it)."""
+    a = sc.arena
+    x0, y0 = a.origin
+    arena = Outline(points=((x0, y0), (x0 + a.width_m, y0), (x0 + a.width_m, y0 + a.depth_m),
+                            (x0, y0 + a.depth_m)))
+    return (arena,) + tuple(Outline(points=tuple(ob.points)) for ob in sc.obstacles)
+
+
 def describe(sc, robot_id: str, **belief: float) -> RobotDescription:
     """Robot ``robot_id`` of scenario ``sc`` as its own configuration (see the module doc).
     ``belief`` may override ``laser_sigma_m``, ``laser_bias_sigma_m``, ``radius_sigma``,
@@ -60,7 +70,7 @@ def describe(sc, robot_id: str, **belief: float) -> RobotDescription:
                       separation_sigma=belief.get("separation_sigma", e.separation_sigma)),
         laser=Laser(sigma_m=belief.get("laser_sigma_m", max(r.laser.sigma_m, 1e-3)),
                     bias_sigma_m=belief.get("laser_bias_sigma_m", r.laser.bias_sigma_m)),
-        boxes=catalogue(sc))
+        boxes=catalogue(sc), floor_plan=floor_plan(sc))
     return desc
 
 

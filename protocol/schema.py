@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 from dataclasses import MISSING, dataclass
 from pathlib import Path
@@ -658,7 +659,16 @@ def read_toml(path: str | Path) -> dict[str, Any]:
 def toml_text(rec: Record, header: str = "") -> str:
     """A record as a TOML document; ``header`` becomes its leading comment lines."""
     lines = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines())
-    return lines + tomli_w.dumps(record_to_doc(rec))
+    return lines + _NUMBERS.sub(_one_line, tomli_w.dumps(record_to_doc(rec)))
+
+
+# An array of plain numbers that tomli_w spread over lines (a point inside a list of points).
+_NUMBERS = re.compile(r"\[\n(?:\s*[-+0-9.eEinfa]+,\n)+\s*\]")
+
+
+def _one_line(match: re.Match) -> str:
+    return "[" + ", ".join(v.strip().rstrip(",") for v in match.group(0)[1:-1].split("\n")
+                           if v.strip()) + "]"
 
 
 def record_from_wire(cls: type, w: Any, path: str = "") -> Any:

@@ -21,6 +21,11 @@ One TOML file per robot (docs/robot.md shows one whole)::
     sigma_m = 0.01
     bias_sigma_m = 0.005
 
+    [[floor_plan]]                        # the fixed structure it localises against (map m):
+    points = [[0.0, 0.0], [10.0, 0.0], [10.0, 8.0], [0.0, 8.0]]   # the arena's wall faces
+    [[floor_plan]]                        # a pillar; each outline is closed unless closed = false
+    points = [[6.6, 4.6], [7.4, 4.6], [7.4, 5.4], [6.6, 5.4]]
+
     [[boxes]]                             # the box catalogue: every kind of box it may meet
     name = "standard"
     length_m = 1.0
@@ -82,6 +87,30 @@ class Laser(Record):
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
+class Outline(Record):
+    """A fixed wall or obstacle of the floor plan: its outline's corners in order (map m). The
+    boxes are never in it: they move."""
+
+    points: tuple = fld(List(Vector(2), max_len=10_000), doc="corners, map [x, y]")
+    closed: bool = fld(Bool(), True, doc="the last corner joins the first")
+
+    def _check(self) -> None:
+        if len(self.points) < 2:
+            raise FieldError("points", f"an outline needs at least 2 corners, got "
+                                       f"{len(self.points)}")
+        for i in range(len(self.points) - 1):
+            if self.points[i] == self.points[i + 1]:
+                raise FieldError(f"points[{i + 1}]", f"repeats the corner before it "
+                                                     f"{self.points[i]}")
+
+    def segments(self) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+        """The outline's sides as ``(start, end)`` pairs."""
+        pts = list(self.points)
+        ends = pts[1:] + (pts[:1] if self.closed and len(pts) > 2 else [])
+        return [(a, b) for a, b in zip(pts, ends) if a != b]
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
 class BoxType(Record):
     """One entry of the box catalogue: a size and a label layout."""
 
@@ -136,6 +165,9 @@ class RobotDescription(Record):
     laser: Laser = fld(Nested(Laser), Laser(), doc="laser noise belief")
     boxes: tuple = fld(List(Nested(BoxType), max_len=64), (BoxType(name="standard"),),
                        doc="the box catalogue")
+    floor_plan: tuple = fld(List(Nested(Outline), max_len=1000), (),
+                            doc="walls and fixed obstacles to localise against; none: dead "
+                                "reckoning only")
 
     def _check(self) -> None:
         if not self.boxes:
