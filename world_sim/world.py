@@ -152,12 +152,15 @@ class World:
         dt = self.step_s
         if self.time - rb.last_command_t > self.scenario.command_timeout_s:
             rb.target_left = rb.target_right = 0.0
-        dv = rb.cfg.max_wheel_accel_m_s2 * dt
-        rb.left_m_s += min(max(rb.target_left - rb.left_m_s, -dv), dv)
-        rb.right_m_s += min(max(rb.target_right - rb.right_m_s, -dv), dv)
+        # The wheels turn by the speeds the body moved with over the step that just ended (the
+        # control body's twist, set last step), so the encoders count the motion the truth shows:
+        # turning them by the new speeds would put the body one step behind its own wheels.
         r = rb.cfg.encoders.wheel_radius_m
         rb.left_rad += rb.left_m_s / r * dt
         rb.right_rad += rb.right_m_s / r * dt
+        dv = rb.cfg.max_wheel_accel_m_s2 * dt
+        rb.left_m_s += min(max(rb.target_left - rb.left_m_s, -dv), dv)
+        rb.right_m_s += min(max(rb.target_right - rb.right_m_s, -dv), dv)
         v, w = body_twist(rb.left_m_s, rb.right_m_s, rb.cfg.encoders)
         a = rb.body.angle
         rb.control.velocity = (v * math.cos(a), v * math.sin(a))
