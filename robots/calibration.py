@@ -8,9 +8,10 @@ UMBmark errors the world simulates). Covariance that leaves them out becomes ove
 
 So the robot keeps an augmented state ``[x, y, theta, e_l, e_r, e_s]``: the pose, and the unknown
 fractional errors of the left and right wheel radii and of the separation (true radius
-``r (1 + e)``, true separation ``b (1 + e_s)``, as in world_sim/sensors/encoders.py). Their mean
-stays 0 (nothing here observes them); their prior variances come from :class:`CalibrationPrior`,
-and the 6x6 covariance carries their correlation with the pose::
+``r (1 + e)``, true separation ``b (1 + e_s)``, as in world_sim/sensors/encoders.py). Odometry
+alone cannot observe them: their mean stays where the localisation against the floor plan puts
+it (robots/localiser.py; 0 without one), their prior variances come from
+:class:`CalibrationPrior`, and the covariance carries their correlation with the pose::
 
     A = [[F_p, J_e], [0, I]],   P' = A P A^T + blockdiag(F_u Q F_u^T, 0)
 
@@ -21,6 +22,7 @@ Conventions as in robots/odometry.py (m, rad, REP-103). Nothing here imports zen
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -62,20 +64,36 @@ def calibration_jacobian(pose, ds_l: float, ds_r: float, params: OdometryParams)
     return np.column_stack([F_u[:, 1] * ds_l, F_u[:, 0] * ds_r, -dtheta * df_ddtheta])
 
 
-def calibrated_step(pose, P6, ds_l: float, ds_r: float,
-                    params: OdometryParams) -> tuple[np.ndarray, np.ndarray]:
-    """One update of the pose and the 6x6 augmented covariance (see the module doc)."""
-    P6 = np.asarray(P6, float).reshape(6, 6)
-    new, P_pose = odometry_step(pose, P6[:3, :3], ds_l, ds_r, params)
-    F_p, _ = odometry_jacobians(pose, ds_l, ds_r, params)
+def calibrated_step(pose, P, ds_l: float, ds_r: float, params: OdometryParams,
+                    errors=(0.0, 0.0, 0.0),
+                    reading_var_m2: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """One update of the pose and the augmented covariance (see the module doc).
+
+    ``P`` is ``n x n`` with ``n >= 6``: the pose, the three calibration errors, then any other
+    constant parameters of the robot's state (a laser offset), which the step leaves alone but
+    whose correlation with the pose it carries. ``errors`` is the current estimate of
+    ``(e_l, e_r, e_s)``: the wheel distances and separation are corrected by it (0 when nothing
+    has estimated them). ``reading_var_m2`` is a variance added to each wheel that moved, for
+    what a reading's tick quantisation leaves (the encoder counts whole ticks)."""
+    P = np.asarray(P, float)
+    n = P.shape[0]
+    if P.shape != (n, n) or n < 6:
+        raise ValueError(f"calibrated_step: P must be n x n with n >= 6, got {P.shape}")
+    e_l, e_r, e_s = (float(v) for v in errors)
+    ds_l, ds_r = ds_l * (1.0 + e_l), ds_r * (1.0 + e_r)
+    if e_s:
+        params = dataclasses.replace(params,
+                                     wheel_separation_m=params.wheel_separation_m * (1.0 + e_s))
+    new, P_pose = odometry_step(pose, P[:3, :3], ds_l, ds_r, params)
+    F_p, F_u = odometry_jacobians(pose, ds_l, ds_r, params)
     J_e = calibration_jacobian(pose, ds_l, ds_r, params)
-    # Pose block: the slip part from odometry_step, plus what the calibration errors add.
-    P_pe = P6[:3, 3:]
-    P_ee = P6[3:, 3:]
-    X = F_p @ P_pe @ J_e.T
-    out = np.empty((6, 6))
-    out[:3, :3] = P_pose + X + X.T + J_e @ P_ee @ J_e.T
-    out[:3, 3:] = F_p @ P_pe + J_e @ P_ee
-    out[3:, :3] = out[:3, 3:].T
-    out[3:, 3:] = P_ee
+    if reading_var_m2 > 0.0:  # F_u's columns are (ds_r, ds_l)
+        P_pose = P_pose + F_u @ np.diag([reading_var_m2 * (ds_r != 0.0),
+                                         reading_var_m2 * (ds_l != 0.0)]) @ F_u.T
+    # A = [[F_p, J_e, 0], [0, I, 0], [0, 0, I]]; P' = A P A^T + the slip noise on the pose.
+    A = np.eye(n)
+    A[:3, :3] = F_p
+    A[:3, 3:6] = J_e
+    out = A @ P @ A.T
+    out[:3, :3] += P_pose - F_p @ P[:3, :3] @ F_p.T  # the slip part odometry_step added
     return new, symmetrize(out)

@@ -256,6 +256,7 @@ class RobotConfig:
     status_period_s: float = 1.0
     measure: MeasureParams = field(default_factory=MeasureParams)  # the measurer's checks
     behaviour: BehaviourParams = field(default_factory=BehaviourParams)
+    floor_plan: tuple[Outline, ...] = ()  # none: dead reckoning
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -285,4 +286,5 @@ def core_config(desc: RobotDescription, seed: int | None = None) -> RobotConfig:
         measure=MeasureParams(laser_bias_sigma_m=desc.laser.bias_sigma_m,
                               estimate_sizes=desc.estimate_unknown_sizes),
         behaviour=BehaviourParams(robot_radius_m=desc.radius_m),
+        floor_plan=tuple(desc.floor_plan),
         seed=desc.seed if seed is None else seed)

@@ -8,6 +8,8 @@ status). It wires parts that each do one thing, passed in (or built from the con
   newest stamp ``now``, a world restart (time going back), sensors gone silent;
 - an :class:`~robots.odometer.Odometer`: dead reckoning with the calibration errors in the
   covariance, and the pose history every sensor stamp is looked up in;
+- a :class:`~robots.localiser.Localiser`: each scan matched against the floor plan corrects
+  the odometer at the scan's stamp; lost, it stops the robot and searches the plan;
 - the blob detector (robots/blob.py), with the labels farther than the robot measures dropped;
 - the :class:`~robots.behaviour.Behaviour`: search, centre, measure, move on;
 - a :class:`~robots.measurer.BoxMeasurer`: the catalogue entry, the laser fits, their checks,
@@ -16,13 +18,16 @@ status). It wires parts that each do one thing, passed in (or built from the con
 
 Time is the simulation time carried by the messages: a wheel command is stamped with ``now``
 (the world applies it at that stamp plus its pace lag). Every measurement uses the pose at its
-sensor's stamp, however late it is processed. A camera or laser silent for
+sensor's stamp, however late it is processed; a scan newer than the newest encoder sample
+waits for the encoders to reach its stamp, so it is localised and measured at the same pose
+whichever of the two came first. A camera or laser silent for
 ``sensor_timeout_s`` stops the robot and shows in its status.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections import Counter, deque
 
@@ -35,10 +40,13 @@ from .behaviour import STOP, Behaviour, Command, State
 from .blob import Blob, BlobDetector
 from .config import RobotConfig
 from .gate import Admit, SampleGate
+from .floor_plan import FloorPlan
 from .kinematics import wheel_speeds
+from .localiser import Localiser, LocalisationState
 from .measurer import BoxMeasurer, Measured, Refused, Target
 from .odometer import Odometer
 from .range_noise import RangeNoise
+from .scan_match import ScanPoints
 
 
 def near_labels(blobs: list[Blob], frame: m.CameraFrame, label_diameter_m: dict[str, float],
@@ -56,7 +64,8 @@ class RobotCore:
     def __init__(self, config: RobotConfig, detector: BlobDetector, *,
                  gate: SampleGate | None = None, odometer: Odometer | None = None,
                  measurer: BoxMeasurer | None = None,
-                 behaviour: Behaviour | None = None) -> None:
+                 behaviour: Behaviour | None = None,
+                 localiser: Localiser | None = None) -> None:
         c = self.cfg = config
         self.detector = detector
         self.counters: Counter[str] = Counter()
@@ -64,8 +73,13 @@ class RobotCore:
                                        self.counters)
         self.odometer = odometer or Odometer(c.start_pose, c.start_sigma, c.odometry,
                                              c.calibration, c.max_wheel_speed_m_s,
-                                             c.wheel_radius_m, self.counters)
+                                             c.wheel_radius_m, self.counters,
+                                             offset_sigma_m=c.measure.laser_bias_sigma_m)
         self.measurer = measurer or BoxMeasurer(c.boxes, c.measure, RangeNoise(c.laser_sigma_m))
+        plan = FloorPlan.from_outlines(c.floor_plan) if c.floor_plan else None
+        self.localiser = localiser or Localiser(plan, c.behaviour.robot_radius_m,
+                                                counters=self.counters,
+                                                noise=self.measurer.noise)
         self.behaviour = behaviour or Behaviour(c.behaviour, np.random.default_rng(c.seed))
         self._label_m: dict[str, float] = {}  # per colour, the largest label it is printed on
         for k in c.boxes:
@@ -73,6 +87,8 @@ class RobotCore:
                 self._label_m[colour] = max(self._label_m.get(colour, 0.0), k.label_diameter_m)
         self._seq: Counter[str] = Counter()
         self._latency: deque[float] = deque(maxlen=200)
+        self.localise_times_s: deque[float] = deque(maxlen=20_000)  # wall s per scan localised
+        self._pending_scan: m.Scan | None = None
         self._points_base = np.zeros((0, 2))
         self._blobs: list[Blob] = []
         self._fx = 0.0
@@ -117,7 +133,9 @@ class RobotCore:
         verdict = self.gate.admit(topic, msg)
         if verdict is Admit.RESTART:  # the world restarted: start again from the start pose
             self.odometer.reset()
+            self.localiser.reset()
             self.measurer.reset()
+            self._pending_scan = None
             self._next = {"pose": 0.0, "cmd": 0.0, "status": 0.0}
             self.behaviour = Behaviour(self.cfg.behaviour, self.behaviour.rng)
             self.behaviour.since = msg.stamp
@@ -131,7 +149,12 @@ class RobotCore:
         self.counters["encoders"] += 1
         t0 = time.perf_counter()
         self.odometer.update(msg)
-        out = self._control()
+        out = []
+        pending = self._pending_scan
+        if pending is not None and self._scan_due(pending):
+            self._pending_scan = None
+            out += self._handle_scan(pending)
+        out += self._control()
         self._latency.append(time.perf_counter() - t0)
         return out
 
@@ -139,14 +162,45 @@ class RobotCore:
         if not self._take("scan", msg):
             return []
         self.counters["scans"] += 1
+        if not self._scan_due(msg):  # the encoders have not reached its stamp yet
+            if self._pending_scan is not None:
+                self.counters["scans_overtaken"] += 1
+            self._pending_scan = msg
+            return self._control_without_encoders()
         t0 = time.perf_counter()
+        out = self._handle_scan(msg) + self._control_without_encoders()
+        self._latency.append(time.perf_counter() - t0)
+        return out
+
+    def _scan_due(self, msg: m.Scan) -> bool:
+        newest = self.odometer.stamp
+        return newest is not None and msg.stamp <= newest + 1e-9
+
+    def _offset_corrected(self, msg: m.Scan) -> m.Scan:
+        """The scan with the range offset the localisation estimated taken off its returns; the
+        measurer is told how well the offset is known now."""
+        b = float(self.odometer.x[6])
+        self.measurer.offset_sigma_m = math.sqrt(max(self.odometer.P_full[6, 6], 0.0))
+        if b == 0.0:
+            return msg
+        r = msg.ranges.astype(float)
+        hit = r < msg.range_max_m - 1e-6
+        r[hit] = np.clip(r[hit] - b, msg.range_min_m, msg.range_max_m)
+        return dataclasses.replace(msg, ranges=r.astype(msg.ranges.dtype))
+
+    def _handle_scan(self, msg: m.Scan) -> list[m.Message]:
+        t0 = time.perf_counter()
+        if self.localiser.plan is not None:
+            pts = ScanPoints.from_scan(msg.ranges, msg.angles, msg.mount.as_array(),
+                                       msg.range_max_m)
+            self.localiser.update(self.odometer, pts, msg.stamp, self.measurer.noise.sigma_m)
+            self.localise_times_s.append(time.perf_counter() - t0)
+            msg = self._offset_corrected(msg)
         r = np.minimum(msg.ranges.astype(float), msg.range_max_m)
         a = msg.angles
         pts = np.column_stack([r * np.cos(a), r * np.sin(a)])
         self._points_base = F.transform_points(msg.mount.as_array(), pts)
-        out = self._measure(msg) + self._control_without_encoders()
-        self._latency.append(time.perf_counter() - t0)
-        return out
+        return self._measure(msg)
 
     def on_camera(self, msg: m.CameraFrame) -> list[m.Message]:
         if not self._take("camera", msg):
@@ -184,7 +238,7 @@ class RobotCore:
         if faults and not self.faults:
             self.counters["sensor_losses"] += 1
         self.faults = faults
-        if faults:
+        if faults or self.localiser.holding:  # blind, or lost: stand still
             self.behaviour.sensors_lost(now)
         else:
             self.behaviour.sensors_back(now)
@@ -224,6 +278,9 @@ class RobotCore:
         if beh.state is not State.MEASURE:
             meas.reset()
             return []
+        if not self.localiser.confident:  # no observation from a pose being confirmed
+            self.counters["scans_unsure_pose"] += 1
+            return []
         if beh.measure_timed_out(self.now):
             self.counters["measure_timeouts"] += 1
             beh.measured(self.now, None, ok=False)
@@ -255,6 +312,10 @@ class RobotCore:
                                   observations=[outcome.observation])]
 
     # --- outputs ------------------------------------------------------------------------
+
+    @property
+    def localisation(self) -> LocalisationState:
+        return self.localiser.state
 
     def pose_message(self) -> m.RobotPose:
         v, w = self.odometer.twist

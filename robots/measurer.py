@@ -90,6 +90,8 @@ class BoxMeasurer:
             raise ValueError("the box catalogue is empty")
         self.catalogue = tuple(catalogue)
         self.params = params
+        # What is still unknown of the scanner's range offset (the localisation narrows it).
+        self.offset_sigma_m = params.laser_bias_sigma_m
         self.noise = noise
         self.target: Target | None = None
         self.kind: BoxType | None = None
@@ -242,7 +244,7 @@ class BoxMeasurer:
         mount = scan.mount.as_array()
         fits = [refer_fit(f, p, pose, mount) for f, p in self._fits]
         rel_laser, P_laser, face = combine_fits(fits)
-        P_laser = P_laser + range_bias_covariance(rel_laser, self.params.laser_bias_sigma_m)
+        P_laser = P_laser + range_bias_covariance(rel_laser, self.offset_sigma_m)
         fit0, kind = fits[-1], self.kind
         estimated = kind.name == "estimated" and kind not in self.catalogue
         if estimated:  # the centre moves by half a side's error along that side

@@ -105,6 +105,12 @@ class PoseHistory:
             self._samples.popleft()
             self._stamps.popleft()
 
+    def truncate_after(self, stamp: float) -> None:
+        """Drop the entries stamped after ``stamp`` (a correction rewrites them)."""
+        while self._stamps and self._stamps[-1] > stamp:
+            self._samples.pop()
+            self._stamps.pop()
+
     def at(self, stamp: float) -> tuple[np.ndarray, np.ndarray] | None:
         """``(pose, P)`` at ``stamp``, or ``None`` if the history does not cover it."""
         if not self._samples:

@@ -1,4 +1,4 @@
-"""The laser's range noise as the robot learns it from its own box fits.
+"""The laser's range noise as the robot learns it from its own box fits and scan matches.
 
 The robot is told a range sigma (a datasheet's ``laser.sigma_m``); its fits then show what the
 noise really is: each accepted fit's inlier residuals, ``n`` beams of RMS ``r``, carry
@@ -9,7 +9,8 @@ The estimate pools them with the told value, weighted as if it came from ``prior
     sigma^2 = (prior_dof s0^2 + sum n_i r_i^2) / (prior_dof + sum (n_i - 3))
 
 so a few fits already move it most of the way to what the scanner does, and one odd fit
-cannot carry it far. The fit's inlier gate is a few sigma wide, so an underestimate truncates what it
+cannot carry it far. The localisation adds each fused scan's beams that met a wall squarely
+(robots/localiser.py), so a robot with a floor plan knows its noise within seconds. The fit's inlier gate is a few sigma wide, so an underestimate truncates what it
 sees; each new estimate widens the gate for the next fits, and it settles close to the truth
 (robots/measurer.py uses it for every fit). Metres. Nothing here imports zenoh.
 """

@@ -1,0 +1,281 @@
+"""Drift-bounded localisation: each scan matched against the floor plan corrects the odometry.
+
+The state is the odometer's (robots/odometer.py): pose, wheel calibration errors and laser range
+offset, ``x = [x, y, theta, e_l, e_r, e_s, b]`` with covariance ``P``. A scan stamped ``t`` is
+fused at the odometer's step at ``t`` (the steps after it run again), so the result does not
+depend on when the scan is handled. An extended Kalman filter, chosen over a particle filter
+because the floor plan's walls make the likelihood of a scan nearly Gaussian near the truth and
+because a 7-dimensional state (which estimates the wheel errors and the laser offset from the
+walls) would need thousands of particles: the scan matcher (robots/scan_match.py) finds the
+pose the scan fits best and its information ``Lambda = J^T W J`` over ``(x, y, theta, b)``; the
+scan's likelihood is the Gaussian with that information around ``m = z - Lambda^+ g`` (its
+linearisation at the matcher's pose ``z``), fused as the whitened measurement ``L s = L m``
+(``Lambda = L^T L``, unit noise, the rank of ``Lambda`` its dimension: a view of one wall says
+nothing along it). Beams are taken as independent, which the simulated scanner's noise is.
+
+States (``LocalisationState``):
+
+* ``tracking``: scans fuse. A scan whose fit is consistent with the prediction (innovation
+  squared Mahalanobis distance under ``chi2(rank, gate_p)``) is fused; an inconsistent one is
+  not (a match that slid along a weakly seen direction would pull the pose away). A scan with
+  too few beams on walls (the view blocked by boxes or robots) is not fused either: the pose
+  coasts on odometry and its covariance grows honestly.
+* ``lost``: ``lost_after`` scans in a row inconsistent, or with beams through walls, where the
+  robot thinks it is (a collision that moved it, a kidnap, a wrong start pose). The robot stops (robots/core.py) and searches the whole plan
+  (robots/relocalise.py), a slice per scan.
+* ``relocalising``: the search found one pose that fits clearly best; it is tracked with a
+  wide covariance until ``confirm_scans`` consistent scans, then ``tracking``.
+* ``ambiguous``: several distinct poses fit equally well (a symmetric room). The one the
+  odometry prior (the last pose before the robot was lost, its covariance widened by
+  ``prior_widen``) favours is taken if only one is consistent with it; otherwise the robot
+  publishes the best with a covariance spanning them all, stays stopped and searches again
+  every ``research_s``.
+* ``dead_reckoning``: no floor plan: odometry only.
+
+Nothing here imports zenoh.
+"""
+
+from __future__ import annotations
+
+import enum
+import functools
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from protocol.frames import symmetrize, wrap_angle
+from protocol.stats import quantile
+
+from .floor_plan import FloorPlan
+from .odometer import Odometer
+from .range_noise import RangeNoise
+from .relocalise import Candidate, GlobalSearch, SearchParams, ties
+from .scan_match import MatchParams, ScanMatch, ScanPoints, match
+
+MEASURED = [0, 1, 2, 6]  # the state entries a scan informs: x, y, theta, b
+
+
+class LocalisationState(str, enum.Enum):
+    DEAD_RECKONING = "dead_reckoning"
+    TRACKING = "tracking"
+    LOST = "lost"
+    RELOCALISING = "relocalising"
+    AMBIGUOUS = "ambiguous"
+
+
+@dataclass(frozen=True)
+class LocaliserParams:
+    match: MatchParams = field(default_factory=MatchParams)
+    search: SearchParams = field(default_factory=SearchParams)
+    gate_p: float = 0.999
+    # The scan's information counts this share of its beams as independent: the simulated
+    # beams are, but mixed returns that pass the gates, tick quantisation and the map's own
+    # errors are shared by neighbouring beams and by consecutive scans (measured: with 1.0 the
+    # pose NEES runs at about twice its dof).
+    info_scale: float = 0.7
+    min_inlier_fraction: float = 0.15  # of the beams with a return, on walls, for a fix
+    max_through_fraction: float = 0.04  # of the beams that should meet a wall
+    lost_after: int = 3
+    confirm_scans: int = 3
+    relocalised_sigma: tuple[float, float, float] = (0.05, 0.05, 0.03)
+    prior_widen: float = 3.0
+    research_s: float = 2.0
+
+
+@dataclass(frozen=True)
+class Fused:
+    """What one fused scan changed: the squared Mahalanobis distance of its innovation and its
+    rank."""
+
+    d2: float
+    rank: int
+
+
+@functools.lru_cache(maxsize=64)
+def _gate(dof: int, p: float) -> float:
+    return quantile(p, dof)
+
+
+def scan_measurement(mt: ScanMatch, x: np.ndarray, scale: float = 1.0, tol: float = 1e-9):
+    """``(L, nu)``: the whitened measurement rows ``L`` (k x 4) and innovation ``nu`` (k) of a
+    match against the state ``x`` (the scan's information, times ``scale``, kept where it has
+    any)."""
+    lam, V = np.linalg.eigh(symmetrize(mt.info))
+    keep = lam > tol * max(lam.max(), 1.0)
+    lam, V = lam[keep], V[:, keep]
+    z = np.array([mt.pose[0], mt.pose[1], mt.pose[2], x[6]])
+    dev = z - x[MEASURED]
+    dev[2] = wrap_angle(dev[2])
+    L = np.sqrt(lam)[:, None] * V.T
+    nu = L @ dev - (V.T @ mt.grad) / np.sqrt(lam)
+    return math.sqrt(scale) * L, math.sqrt(scale) * nu
+
+
+def fuse(x: np.ndarray, P: np.ndarray, L: np.ndarray, nu: np.ndarray):
+    """The Kalman update of ``(x, P)`` by the unit-noise measurement ``L s`` with innovation
+    ``nu``: ``(x', P', d2)`` (Joseph form)."""
+    n = len(x)
+    H = np.zeros((len(L), n))
+    H[:, MEASURED] = L
+    S = H @ P @ H.T + np.eye(len(L))
+    K = np.linalg.solve(S, H @ P).T
+    d2 = float(nu @ np.linalg.solve(S, nu))
+    xn = x + K @ nu
+    xn[2] = wrap_angle(xn[2])
+    A = np.eye(n) - K @ H
+    return xn, symmetrize(A @ P @ A.T + K @ K.T), d2
+
+
+class Localiser:
+    def __init__(self, plan: FloorPlan | None, clearance_m: float,
+                 params: LocaliserParams = LocaliserParams(),
+                 counters: Counter | None = None, noise: RangeNoise | None = None) -> None:
+        self.plan = plan
+        self.params = params
+        self.noise = noise  # learns the range sigma from the fused scans' residuals too
+        self.counters = Counter() if counters is None else counters
+        self.search = GlobalSearch(plan, clearance_m, params.search) if plan else None
+        self.reset()
+
+    def reset(self) -> None:
+        self.state = (LocalisationState.TRACKING if self.plan is not None
+                      else LocalisationState.DEAD_RECKONING)
+        self._bad = 0
+        self._good = 0
+        self._prior: tuple[np.ndarray, np.ndarray] | None = None
+        self._search_at = -math.inf
+        if self.search is not None:
+            self.search.cancel()
+
+    @property
+    def holding(self) -> bool:
+        """The robot must not drive or measure: it does not know where it is."""
+        return self.state in (LocalisationState.LOST, LocalisationState.AMBIGUOUS)
+
+    @property
+    def confident(self) -> bool:
+        """Its pose is the filter's, not a guess being confirmed."""
+        return self.state in (LocalisationState.TRACKING, LocalisationState.DEAD_RECKONING)
+
+    def update(self, odometer: Odometer, pts: ScanPoints, stamp: float, sigma_r: float) -> None:
+        """Fuse one scan (its usable beams ``pts``) stamped ``stamp``."""
+        if self.plan is None:
+            return
+        at = odometer.state_at(stamp)
+        if at is None:
+            self.counters["scans_not_localised"] += 1
+            return
+        ts, x, P = at
+        if self.state in (LocalisationState.LOST, LocalisationState.AMBIGUOUS):
+            self._searching(odometer, pts, ts, x, P, stamp, sigma_r)
+            return
+        self._track(odometer, pts, ts, x, P, sigma_r)
+
+    # --- tracking -----------------------------------------------------------------------
+
+    def _fits(self, mt: ScanMatch) -> bool:
+        p = self.params
+        return (mt.n_inliers >= p.match.min_inliers
+                and mt.inlier_fraction >= p.min_inlier_fraction)
+
+    def _through(self, mt: ScanMatch) -> bool:
+        return mt.see_through > self.params.max_through_fraction * max(mt.expected_walls, 1)
+
+    def _track(self, odometer: Odometer, pts: ScanPoints, ts: float, x, P, sigma_r) -> None:
+        p = self.params
+        sxy = math.sqrt(max(np.linalg.eigvalsh(P[:2, :2]).max(), 0.0))
+        mt = match(self.plan, pts, x[:3], x[6], sigma_r, p.match, 3.0 * sxy + 0.05)
+        if self._through(mt):
+            self.counters["scans_through_walls"] += 1
+            self._inconsistent(x, P)
+            return
+        if not self._fits(mt):
+            self.counters["scans_without_fix"] += 1
+            return
+        L, nu = scan_measurement(mt, x, p.info_scale)
+        xn, Pn, d2 = fuse(x, P, L, nu)
+        if d2 > _gate(len(L), p.gate_p):
+            self.counters["scans_inconsistent"] += 1
+            self._inconsistent(x, P)
+            return
+        odometer.correct(ts, xn, Pn)
+        self.counters["scans_fused"] += 1
+        if self.noise is not None and mt.n_range > 10:
+            self.noise.add(mt.n_range, mt.range_rms_m)
+        self._bad = 0
+        if self.state is LocalisationState.RELOCALISING:
+            self._good += 1
+            if self._good >= p.confirm_scans:
+                self.state = LocalisationState.TRACKING
+                self.counters["relocalised"] += 1
+
+    def _inconsistent(self, x, P) -> None:
+        self._bad += 1
+        if self._bad >= self.params.lost_after:
+            self.state = LocalisationState.LOST
+            self.counters["lost"] += 1
+            self._prior = (x.copy(), P.copy())
+            self._bad = 0
+
+    # --- lost ---------------------------------------------------------------------------
+
+    def _searching(self, odometer: Odometer, pts: ScanPoints, ts: float, x, P, stamp: float,
+                   sigma_r: float) -> None:
+        s = self.search
+        if not s.running and not s.done:
+            if stamp < self._search_at:
+                return
+            s.start(pts)
+        s.step()
+        if not s.done:
+            return
+        seeds = [self._prior[0][:3]] if self._prior is not None else []
+        cands = s.candidates(x[6], sigma_r, self.params.match, seeds)
+        self._search_at = stamp + self.params.research_s
+        good = [c for c in cands if self._fits(c.match) and not self._through(c.match)]
+        tied = ties(good, self.params.search.ambiguity)
+        if not tied:
+            self.counters["searches_failed"] += 1
+            return
+        chosen = self._by_prior(tied) if len(tied) > 1 else tied[0]
+        xn = x.copy()
+        Pn = P.copy()
+        Pn[:3, :] = 0.0
+        Pn[:, :3] = 0.0
+        if chosen is None:  # ambiguous: the best, with a covariance spanning every tie
+            xn[:3] = tied[0].pose
+            Pn[:3, :3] = _spread(tied) + np.diag(np.square(self.params.relocalised_sigma))
+            self.state = LocalisationState.AMBIGUOUS
+            self.counters["ambiguous"] += 1
+        else:
+            xn[:3] = chosen.pose
+            Pn[:3, :3] = np.diag(np.square(self.params.relocalised_sigma))
+            self.state = LocalisationState.RELOCALISING
+            self._good = 0
+        odometer.correct(ts, xn, Pn)
+
+    def _by_prior(self, tied: list[Candidate]) -> Candidate | None:
+        """The one tie the pose before the robot got lost allows, if exactly one."""
+        if self._prior is None:
+            return None
+        x0, P0 = self._prior
+        S = P0[:3, :3] * self.params.prior_widen**2 + np.diag(
+            np.square(self.params.relocalised_sigma))
+        gate = _gate(3, self.params.gate_p)
+        ok = []
+        for c in tied:
+            d = c.pose - x0[:3]
+            d[2] = wrap_angle(d[2])
+            if float(d @ np.linalg.solve(S, d)) < gate:
+                ok.append(c)
+        return ok[0] if len(ok) == 1 else None
+
+
+def _spread(cands: list[Candidate]) -> np.ndarray:
+    """The covariance of the candidates' poses about the first (headings about its heading)."""
+    ref = cands[0].pose
+    d = np.array([[c.pose[0] - ref[0], c.pose[1] - ref[1], wrap_angle(c.pose[2] - ref[2])]
+                  for c in cands])
+    return symmetrize(d.T @ d / len(cands))
