@@ -258,14 +258,26 @@ class WheelCommand(Message):
     right_m_s: float = fld(Float(-SPEED_LIMIT_M_S, SPEED_LIMIT_M_S, "m/s"), doc="right rim speed")
 
 
+LOCALISATION_STATES = ("dead_reckoning", "tracking", "lost", "relocalising", "ambiguous")
+"""How a robot knows its pose (docs/protocol.md, Localisation): ``dead_reckoning`` odometry only
+(no floor plan), ``tracking`` matched against the floor plan, ``lost`` the scans no longer fit
+the pose, ``relocalising`` a global search's candidate being confirmed, ``ambiguous`` several
+poses fit equally well (the one published is the best by the odometry prior, its covariance
+says how unsure)."""
+
+
 @dataclass(frozen=True, eq=False, kw_only=True)
 class RobotPose(Message):
+    """A robot's estimate of its base pose in ``frame_id``, and how it got it (``localisation``)."""
+
     SCHEMA: ClassVar[str] = "boxpush.RobotPose"
     robot_id: str = fld(NAME, doc="robot id")
     frame_id: str = fld(FRAME, default="map", doc="frame of the pose")
     pose: PoseCov = fld(Nested(PoseCov), doc="robot base pose and covariance")
     linear_m_s: float = fld(Float(unit="m/s"), default=0.0, doc="forward speed estimate")
     angular_rad_s: float = fld(Float(unit="rad/s"), default=0.0, doc="turn rate estimate")
+    localisation: str = fld(Str(choices=LOCALISATION_STATES), default="dead_reckoning",
+                            doc="how the robot knows this pose (see Localisation under Payloads)")
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)

@@ -244,3 +244,36 @@ def test_no_other_exception_escapes_a_deep_field_error():
     body["boxes"] = [{"box_id": "b1", "pose": "not a pose"}]
     with pytest.raises(codec.InvalidField):
         codec.decode(_pack(body))
+
+
+def _robot_pose(**kw):
+    return m.RobotPose(stamp=3.0, seq=4, source="r1", robot_id="r1", pose=_pose(), **kw)
+
+
+@pytest.mark.parametrize("state", m.LOCALISATION_STATES)
+def test_robot_pose_localisation_round_trips(state):
+    msg = _robot_pose(localisation=state)
+    assert _wire(msg)["localisation"] == state
+    assert codec.decode(codec.encode(msg), m.RobotPose).localisation == state
+
+
+def test_robot_pose_localisation_outside_the_states_is_refused():
+    body = _wire(_robot_pose())
+    body["localisation"] = "confused"
+    with pytest.raises(codec.InvalidField, match="localisation") as e:
+        codec.decode(_pack(body))
+    assert e.value.field == "localisation"
+    body["localisation"] = 3
+    with pytest.raises(codec.InvalidField, match="localisation"):
+        codec.decode(_pack(body))
+    from protocol.schema import FieldError
+
+    with pytest.raises(FieldError, match="localisation"):
+        _robot_pose(localisation="Tracking")
+
+
+def test_robot_pose_without_localisation_is_dead_reckoning():
+    body = _wire(_robot_pose(localisation="lost"))
+    del body["localisation"]  # a publisher from before the field
+    assert codec.decode(_pack(body)).localisation == "dead_reckoning"
+    assert _robot_pose().localisation == m.LOCALISATION_STATES[0] == "dead_reckoning"
