@@ -1,5 +1,9 @@
 """Watches a running fleet over Zenoh: clock, truth, map, robot poses, observations, liveliness.
 
+Per robot it keeps the last published pose (``last_pose``, for the picture), its pose error
+against the truth (fleet/pose_accuracy.py) and its localisation states over the run
+(fleet/localisation_log.py).
+
 Used by ``boxpush fleet`` (progress and report), and by tests and benchmarks that need the same
 view. Callbacks only store the newest values under a lock; the caller reads them.
 """
@@ -19,6 +23,7 @@ from protocol.session import ErrorCounter, subscribe
 from protocol.stats import nees_band
 
 from .evaluate import MapScore, score_map
+from .localisation_log import RESTART_S, LocalisationLog
 from .mapquery import query_map
 from .pose_accuracy import PoseAccuracy
 
@@ -38,6 +43,8 @@ class Observer:
         self.poses: dict[str, list[tuple[float, float, float]]] = defaultdict(list)
         self.true_paths: dict[str, list[tuple[float, float]]] = defaultdict(list)
         self.pose_accuracy = PoseAccuracy()
+        self.localisation = LocalisationLog()
+        self.last_pose: dict[str, m.RobotPose] = {}
         self.observations: dict[str, int] = defaultdict(int)
         self.status: dict[str, m.RobotStatus] = {}
         self.max_lag_s: dict[str, float] = defaultdict(float)
@@ -84,6 +91,10 @@ class Observer:
         with self.lock:
             self.pose_accuracy.add_estimate(msg.stamp, msg.robot_id, msg.pose.as_array(),
                                             msg.pose.covariance)
+            self.localisation.add(msg.stamp, msg.robot_id, msg.localisation)
+            last = self.last_pose.get(msg.robot_id)
+            if last is None or msg.stamp >= last.stamp or msg.stamp < last.stamp - RESTART_S:
+                self.last_pose[msg.robot_id] = msg
             path = self.poses[msg.robot_id]
             if len(path) < MAX_TRACK_POINTS:
                 path.append((msg.pose.x, msg.pose.y, msg.pose.theta))
@@ -137,12 +148,14 @@ class Observer:
             factor = self.clock.measured_factor if self.clock else 0.0
             worst = max(((s.max_pos, r) for r, s in self.pose_accuracy.stats.items() if s.n),
                         default=None)
+            unsettled = self.localisation.unsettled()
         err = "-" if sc is None or not sc.matched else f"{sc.rmse_m:.3f} m"
         behind = "-" if lag is None else f"{lag[0]:.2f} s ({lag[1]})"
         pose = "-" if worst is None else f"{worst[0]:.3f} m ({worst[1]})"
         line = (f"t={t:7.1f} s  x{factor:.1f}  robots alive {alive}  boxes {n_boxes} "
-                f"({conf} confirmed)  map error {err}  pose error max {pose}  lag {behind}  "
-                f"[{states}]")
+                f"({conf} confirmed)  map error {err}  pose error max {pose}  "
+                + "".join(f"{s} {n}  " for s, n in unsettled.items())
+                + f"lag {behind}  [{states}]")
         if stalled:
             line += f"  STALLED: {','.join(stalled)}"
         return line
@@ -160,7 +173,7 @@ class Observer:
                         "lag_s": round(self.status[rid].lag_s, 3) if rid in self.status else None,
                         "max_lag_s": round(self.max_lag_s.get(rid, 0.0), 3),
                         "counters": dict(self.status[rid].counters) if rid in self.status else {},
-                        "localisation": "dead reckoning",
+                        **self.localisation.report(rid),
                         **self.pose_accuracy.report(rid),
                     }
                     for rid in sorted(set(robot_ids) | set(self.observations))
@@ -207,6 +220,9 @@ class Observer:
             f"{r}={v['pose_rmse_m']:.3f}/{v['pose_max_m']:.3f}/{v['heading_rmse_deg']:.2f}/"
             f"{v['pose_mean_nees']:.1f}" for r, v in rep["robots"].items()
             if v.get("pose_samples")))
+        lines.append("localisation per robot (state now; sim s per state; times lost): "
+                     + ", ".join(f"{r}={v['localisation']} ({_times(v)})"
+                                 for r, v in rep["robots"].items() if v.get("localisation")))
         lines.append("most sim time a robot was behind the clock: " + ", ".join(
             f"{r}={v.get('max_lag_s', 0.0):.2f} s" for r, v in rep["robots"].items()))
         if rep.get("stalled"):
@@ -223,3 +239,9 @@ class Observer:
                 s.undeclare()
             except Exception:
                 pass
+
+
+def _times(robot: dict) -> str:
+    """``tracking 58.0 s, lost 2.0 s; lost 1x`` from a robot's report entry (no ``lost 0x``)."""
+    times = ", ".join(f"{s} {t:.1f} s" for s, t in robot["localisation_time_s"].items())
+    return f"{times}; lost {robot['lost_count']}x" if robot["lost_count"] else times

@@ -69,6 +69,10 @@ def test_duration_run_reports_json_and_draws_the_map(tmp_path):
         assert r["pose_samples"] >= 300, rid  # 10 Hz poses over 45 s, scored as they came
         assert 0 < r["pose_rmse_m"] <= r["pose_max_m"] < 0.1, (rid, r)
         assert r["heading_rmse_deg"] < 5 and r["pose_mean_nees"] > 0, (rid, r)
+        # no floor plan is used yet: odometry only, the whole run
+        assert r["localisation"] == "dead_reckoning" and r["lost_count"] == 0, (rid, r)
+        assert list(r["localisation_time_s"]) == ["dead_reckoning"], (rid, r)
+        assert 40 < r["localisation_time_s"]["dead_reckoning"] <= 45.5, (rid, r)
     assert "pose error max" in err
     assert png.stat().st_size > 10_000
     assert "t=" in err  # progress went to stderr
