@@ -11,6 +11,7 @@ from protocol import messages as m
 from protocol.schema import Record, specs
 
 MAX_LIST = 16
+PLUS_MINUS = "\u00b1"
 
 
 def to_jsonable(value: Any, *, max_array: int = 1000) -> Any:
@@ -34,11 +35,32 @@ def to_jsonable(value: Any, *, max_array: int = 1000) -> Any:
     return value
 
 
+def position_cells(p: m.PoseCov | m.Pose2D) -> str:
+    return f"x={p.x:8.3f} y={p.y:8.3f} th={math.degrees(p.theta):7.1f}deg"
+
+
 def pose_cells(p: m.PoseCov) -> str:
     P = p.covariance
-    return (f"x={p.x:8.3f} y={p.y:8.3f} th={math.degrees(p.theta):7.1f}deg "
+    return (f"{position_cells(p)} "
             f"sd=({math.sqrt(max(P[0, 0], 0)):.3f},{math.sqrt(max(P[1, 1], 0)):.3f} m,"
             f"{math.degrees(math.sqrt(max(P[2, 2], 0))):.1f}deg)")
+
+
+def pose_sigmas(P: np.ndarray) -> tuple[float, float]:
+    """The 1-sigma spread of a pose covariance ``P`` (3x3 over x, y, theta): along the most
+    uncertain direction of the position (m, the square root of the largest eigenvalue of the xy
+    block) and of the heading (rad)."""
+    P = np.asarray(P, float)
+    w = np.linalg.eigvalsh(P[:2, :2])
+    return math.sqrt(max(float(w[-1]), 0.0)), math.sqrt(max(float(P[2, 2]), 0.0))
+
+
+def robot_pose_cells(msg: m.RobotPose) -> str:
+    """A robot's pose, how it knows it (its localisation state) and its sigmas
+    (:func:`pose_sigmas`) after a plus-minus sign: position in m, heading in degrees."""
+    s_xy, s_th = pose_sigmas(msg.pose.covariance)
+    return (f"{position_cells(msg.pose)} {msg.localisation:<14s} "
+            f"{PLUS_MINUS}{s_xy:.3f} m {PLUS_MINUS}{math.degrees(s_th):.2f} deg")
 
 
 def summary(msg: m.Message) -> str:
@@ -46,7 +68,7 @@ def summary(msg: m.Message) -> str:
     head = f"t={msg.stamp:9.2f} seq={msg.seq:<7d} {msg.source:<12s} {type(msg).__name__:<16s}"
     match msg:
         case m.RobotPose():
-            body = f"{msg.robot_id:<6s} {pose_cells(msg.pose)}"
+            body = f"{msg.robot_id:<6s} {robot_pose_cells(msg)}"
         case m.Scan():
             r = msg.ranges
             body = f"{msg.robot_id:<6s} {len(r)} beams, min {float(r.min()):.2f} m"

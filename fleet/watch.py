@@ -2,8 +2,9 @@
 
 By default every message under ``boxpush/<fleet>/**``, one line each, except camera frames, scans,
 encoder counts, the world's per-step ticks and the robots' acks (name a key expression to see
-those). ``--poses`` shows only robot poses: on a
-terminal as a compact table redrawn as they arrive, otherwise one line each. It ends on Ctrl-C,
+those). ``--poses`` shows only robot poses: on a terminal as a compact table redrawn as they
+arrive, otherwise one line each; a robot's line gives its pose, its localisation state and its
+sigmas (position along its most uncertain direction in m, heading in degrees). It ends on Ctrl-C,
 after ``--count`` messages, or when its output is closed (``| head``).
 """
 
@@ -22,7 +23,7 @@ from protocol import messages as m
 from protocol.errors import SetupError
 from protocol.session import Shutdown, add_zenoh_arguments, config_from_args, open_session
 
-from .format import pose_cells, summary, to_jsonable
+from .format import robot_pose_cells, summary, to_jsonable
 
 NOISY = ("/camera", "/scan", "/encoders", "/tick", "/ack")  # 10-100 Hz per robot
 
@@ -37,6 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     stop = Shutdown().install()
+    if hasattr(sys.stdout, "reconfigure"):  # a sigma's plus-minus sign on a non-UTF-8 output
+        sys.stdout.reconfigure(errors="backslashreplace")
     expr = args.keyexpr or (keys.all_robots(args.fleet, "pose") if args.poses
                             else keys.everything(args.fleet))
     default_filter = args.keyexpr is None
@@ -72,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
                 print(json.dumps({"key": key, "message": to_jsonable(msg, max_array=16)}),
                       flush=True)
             elif isinstance(msg, m.RobotPose) and args.poses and sys.stdout.isatty():
-                poses[msg.robot_id] = f"{msg.robot_id:<6s} t={msg.stamp:8.2f} {pose_cells(msg.pose)}"
+                poses[msg.robot_id] = (f"{msg.robot_id:<6s} t={msg.stamp:8.2f} "
+                                       f"{robot_pose_cells(msg)}")
                 sys.stdout.write("\x1b[2J\x1b[H" + "\n".join(poses[k] for k in sorted(poses)) + "\n")
                 sys.stdout.flush()
             else:

@@ -1,7 +1,8 @@
 """A minimal boxpush client process for integration tests.
 
-    python tests/peer.py pub ENDPOINT KEY N      publish N RobotPose messages, 20 per second
-    python tests/peer.py sub ENDPOINT KEY N      print N decoded messages as JSON lines
+    python tests/peer.py pub ENDPOINT KEY N [STATE]  publish N RobotPose messages, 20 per second,
+                                                     localisation STATE (default dead_reckoning)
+    python tests/peer.py sub ENDPOINT KEY N          print N decoded messages as JSON lines
 
 The publisher waits until a subscriber matches before it starts, then publishes N messages.
 """
@@ -18,7 +19,7 @@ from protocol import codec, messages as m
 from protocol.session import MessagePublisher, Shutdown, make_config, open_session
 
 
-def pub(endpoint: str, key: str, n: int) -> int:
+def pub(endpoint: str, key: str, n: int, state: str = "dead_reckoning") -> int:
     stop = Shutdown().install()
     with open_session(make_config(connect=[endpoint], env={})) as s:
         p = MessagePublisher(s, key, m.RobotPose)
@@ -30,7 +31,7 @@ def pub(endpoint: str, key: str, n: int) -> int:
                 break
             pose = m.PoseCov.from_arrays([1.0 + i, 2.0, 0.5], np.diag([0.01, 0.04, 0.0025]))
             p.put(m.RobotPose(stamp=0.1 * i, seq=p.next_seq(), source="r1", robot_id="r1",
-                              pose=pose))
+                              pose=pose, localisation=state))
             time.sleep(0.05)
     return 0
 
@@ -51,4 +52,4 @@ def sub(endpoint: str, key: str, n: int) -> int:
 
 if __name__ == "__main__":
     verb, endpoint, key, n = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
-    sys.exit({"pub": pub, "sub": sub}[verb](endpoint, key, n))
+    sys.exit({"pub": pub, "sub": sub}[verb](endpoint, key, n, *sys.argv[5:]))

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import pty
 import subprocess
 import sys
 import time
@@ -99,3 +101,53 @@ def test_watch_ends_quietly_when_its_reader_goes(procs, router):
     finally:
         if watch.poll() is None:
             watch.kill()
+
+
+def test_watch_poses_shows_each_robots_localisation_and_sigmas(procs, router):
+    # peer.py's covariance is diag(0.01, 0.04, 0.0025): 0.2 m along y, 0.05 rad = 2.86 deg
+    want = "tracking       \u00b10.200 m \u00b12.86 deg"
+    watch = subprocess.Popen(
+        [sys.executable, "-m", "fleet.cli", "watch", "--poses", "--connect", router,
+         "--count", "3"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, encoding="utf-8", cwd=REPO,
+        env=child_env())
+    try:
+        procs.start("pub", [sys.executable, str(REPO / "tests" / "peer.py"), "pub", router,
+                            keys.pose("default", "r1"), "200", "tracking"])
+        out, err = watch.communicate(timeout=30)
+    finally:
+        if watch.poll() is None:
+            watch.kill()
+    assert watch.returncode == 0, err
+    lines = out.splitlines()
+    assert len(lines) == 3 and all("RobotPose" in x and want in x for x in lines), out
+
+
+def test_watch_poses_table_on_a_terminal(procs, router):
+    master, slave = pty.openpty()
+    watch = subprocess.Popen(
+        [sys.executable, "-m", "fleet.cli", "watch", "--poses", "--connect", router,
+         "--count", "3"],
+        stdout=slave, stderr=subprocess.PIPE, cwd=REPO, env=child_env())
+    os.close(slave)
+    try:
+        procs.start("pub", [sys.executable, str(REPO / "tests" / "peer.py"), "pub", router,
+                            keys.pose("default", "r1"), "200", "lost"])
+        assert watch.wait(30) == 0, watch.stderr.read()
+        out = b""
+        while True:
+            try:
+                chunk = os.read(master, 4096)
+            except OSError:  # the terminal closed with the process
+                break
+            if not chunk:
+                break
+            out += chunk
+    finally:
+        os.close(master)
+        if watch.poll() is None:
+            watch.kill()
+    table = out.decode("utf-8").split("\x1b[2J\x1b[H")[-1]  # the last redraw
+    [row] = table.splitlines()
+    assert row.startswith("r1     t=") and "y=   2.000" in row, row
+    assert "lost           \u00b10.200 m \u00b12.86 deg" in row, row
