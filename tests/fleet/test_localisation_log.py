@@ -52,26 +52,13 @@ def test_a_robot_without_poses_and_the_robots_to_call_out():
     assert log.report("r3")["localisation_time_s"] == {"lost": 0.0}  # seen, for no time yet
 
 
-class FakeSession:
-    """Just enough of a zenoh.Session for an Observer that is fed by hand."""
-
-    def declare_subscriber(self, *_args, **_kw):
-        return self
-
-    def liveliness(self):
-        return self
-
-    def undeclare(self):
-        pass
-
-
 def pose(t, rid, state, cov=np.diag([1e-4, 4e-4, 1e-4])):
     return m.RobotPose(stamp=t, seq=int(t * 10), source=rid, robot_id=rid,
                        pose=m.PoseCov.from_arrays([1.0, 2.0, 0.0], cov), localisation=state)
 
 
-def test_the_fleet_report_and_progress_line_carry_the_states():
-    obs = Observer(FakeSession(), "default")
+def test_the_fleet_report_and_progress_line_carry_the_states(observer):
+    obs = observer
     for k in range(21):  # 2 s of poses at 10 Hz: r1 tracks, r2 is lost for the last 0.5 s
         t = 0.1 * k
         obs._on_pose(pose(t, "r1", "tracking"), "")
