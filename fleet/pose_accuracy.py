@@ -19,7 +19,7 @@ import numpy as np
 
 from protocol.frames import mahalanobis2, pose_error, wrap_angle
 
-MAX_TRUTH = 600  # truth samples kept per robot (60 s at 10 Hz)
+MAX_TRUTH = 3000  # truth samples kept per robot (60 s at 50 Hz)
 MAX_WAITING = 200  # poses waiting for the truth to reach their stamp, per robot
 
 

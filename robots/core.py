@@ -321,7 +321,8 @@ class RobotCore:
         v, w = self.odometer.twist
         return m.RobotPose(stamp=self.now, seq=self._next_seq("pose"), source=self.cfg.robot_id,
                            robot_id=self.cfg.robot_id, pose=m.PoseCov.from_arrays(self.pose, self.P),
-                           linear_m_s=float(v), angular_rad_s=float(w))
+                           linear_m_s=float(v), angular_rad_s=float(w),
+                           localisation=self.localiser.state.value)
 
     def status_message(self, extra_faults: tuple[str, ...] = ()) -> m.RobotStatus:
         counters = dict(self.counters)

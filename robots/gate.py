@@ -2,9 +2,9 @@
 
 A sample is taken when it is addressed to this robot and both its sequence number and its stamp
 advance on those of the last sample of its topic (so duplicates and samples overtaken by newer
-ones are dropped, counted). A stamp more than ``restart_jump_s`` behind the newest one seen means
-the world restarted: the gate forgets the old timeline and says so, and the robot resets. ``now``
-is the newest stamp seen (sim time, s). A topic silent for more than ``sensor_timeout_s`` of sim
+ones are dropped, counted). A stamp more than ``restart_jump_s`` behind the last one of its
+topic means the world restarted: the gate forgets the old timeline and says so, and the robot
+resets. ``now`` is the newest stamp seen (sim time, s). A topic silent for more than ``sensor_timeout_s`` of sim
 time is a fault. Nothing here imports zenoh.
 """
 
@@ -40,13 +40,16 @@ class SampleGate:
             self.counters["wrong_robot"] += 1
             return Admit.DROP
         verdict = Admit.TAKE
-        if msg.stamp < self.now - self.restart_jump_s:
+        last = self._last.get(topic)
+        # Compared with its own topic's last stamp: a robot that fell behind takes its newest
+        # camera frame ahead of older queued samples, which would look like time going back.
+        if last is not None and msg.stamp < last[1] - self.restart_jump_s:
             self.counters["world_restarts"] += 1
             self._last.clear()
             self.last_seen = dict.fromkeys(TOPICS)  # the old timeline's stamps mean nothing
             self.now = msg.stamp
             verdict = Admit.RESTART
-        last = self._last.get(topic)
+            last = None
         if last is not None and (msg.seq <= last[0] or msg.stamp < last[1]):
             self.counters["dropped_stale"] += 1
             return Admit.DROP

@@ -227,12 +227,12 @@ class Localiser:
         if not s.running and not s.done:
             if stamp < self._search_at:
                 return
-            s.start(pts)
+            seeds = [self._prior[0][:3]] if self._prior is not None else []
+            s.start(pts, x[6], sigma_r, self.params.match, seeds)
         s.step()
         if not s.done:
             return
-        seeds = [self._prior[0][:3]] if self._prior is not None else []
-        cands = s.candidates(x[6], sigma_r, self.params.match, seeds)
+        cands = s.candidates()
         self._search_at = stamp + self.params.research_s
         good = [c for c in cands if self._fits(c.match) and not self._through(c.match)]
         tied = ties(good, self.params.search.ambiguity)

@@ -103,3 +103,29 @@ class Procs:
 
 def router_endpoint(port: int) -> str:
     return f"tcp/127.0.0.1:{port}"
+
+
+# --- `boxpush fleet` as a child (tests/integration) ----------------------------------
+
+
+def children_of(port: int) -> list[int]:
+    """Pids of processes whose command line names the fleet's endpoint."""
+    out = subprocess.run(["ps", "-ww", "-eo", "pid=,args="], capture_output=True,
+                         text=True).stdout
+    return [int(line.split()[0]) for line in out.splitlines()
+            if f"127.0.0.1:{port}" in line and "fleet.cli" in line and " fleet " not in line]
+
+
+def start_fleet(port, *args):
+    return subprocess.Popen(
+        [sys.executable, "-m", "fleet.cli", "fleet", "--port", str(port), *args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO, env=child_env())
+
+
+def finish(p, timeout=120):
+    try:
+        return p.communicate(timeout=timeout)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()

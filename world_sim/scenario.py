@@ -197,7 +197,7 @@ class Scenario(Record):
     boxes: tuple[BoxConfig, ...] = fld(List(Nested(BoxConfig)), (), "boxes")
     robots: tuple[RobotConfig, ...] = fld(List(Nested(RobotConfig)), (), "robots")
     clock_rate_hz: float = fld(_POS, 10.0, "clock publication rate")
-    truth_rate_hz: float = fld(_POS, 10.0, "truth publication rate")
+    truth_rate_hz: float = fld(_POS, 50.0, "truth publication rate")
     source: str = ""  # the file it was read from (not a key)
 
     def _check(self) -> None:

@@ -6,37 +6,13 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 
 import pytest
 
-from support import REPO, child_env, free_port
+from support import children_of, finish, free_port, start_fleet
 
 pytestmark = pytest.mark.integration
-
-
-def children_of(port: int) -> list[int]:
-    """Pids of processes whose command line names the fleet's endpoint."""
-    out = subprocess.run(["ps", "-ww", "-eo", "pid=,args="], capture_output=True,
-                         text=True).stdout
-    return [int(line.split()[0]) for line in out.splitlines()
-            if f"127.0.0.1:{port}" in line and "fleet.cli" in line and " fleet " not in line]
-
-
-def start_fleet(port, *args):
-    return subprocess.Popen(
-        [sys.executable, "-m", "fleet.cli", "fleet", "--port", str(port), *args],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO, env=child_env())
-
-
-def finish(p, timeout=120):
-    try:
-        return p.communicate(timeout=timeout)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
 
 
 def wait_children(p, port, n, timeout=30):
@@ -67,12 +43,11 @@ def test_duration_run_reports_json_and_draws_the_map(tmp_path):
     assert sum(r["observations"] for r in rep["robots"].values()) >= 8
     for rid, r in rep["robots"].items():  # how well each robot knows where it is (from the truth)
         assert r["pose_samples"] >= 300, rid  # 10 Hz poses over 45 s, scored as they came
-        assert 0 < r["pose_rmse_m"] <= r["pose_max_m"] < 0.1, (rid, r)
-        assert r["heading_rmse_deg"] < 5 and r["pose_mean_nees"] > 0, (rid, r)
-        # no floor plan is used yet: odometry only, the whole run
-        assert r["localisation"] == "dead_reckoning" and r["lost_count"] == 0, (rid, r)
-        assert list(r["localisation_time_s"]) == ["dead_reckoning"], (rid, r)
-        assert 40 < r["localisation_time_s"]["dead_reckoning"] <= 45.5, (rid, r)
+        assert 0 < r["pose_rmse_m"] <= r["pose_max_m"] < 0.02, (rid, r)  # against the walls
+        assert r["heading_rmse_deg"] < 0.5 and 1.0 < r["pose_mean_nees"] < 6.0, (rid, r)
+        assert r["localisation"] == "tracking" and r["lost_count"] == 0, (rid, r)
+        assert list(r["localisation_time_s"]) == ["tracking"], (rid, r)
+        assert 40 < r["localisation_time_s"]["tracking"] <= 45.5, (rid, r)
     assert "pose error max" in err
     assert png.stat().st_size > 10_000
     assert "t=" in err  # progress went to stderr

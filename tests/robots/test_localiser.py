@@ -215,10 +215,13 @@ def test_a_symmetric_room_is_reported_ambiguous():
     rng = np.random.default_rng(7)
     s = GlobalSearch(room, 0.2)
     true = np.array([3.0, 2.5, 0.4])
-    s.start(ScanPoints.from_scan(scan_at(room, true, rng), ANGLES, MOUNT, 8.0))
+    s.start(ScanPoints.from_scan(scan_at(room, true, rng), ANGLES, MOUNT, 8.0), 0.0, 0.01)
+    steps = 0
     while s.running:
         s.step()
-    tied = ties(s.candidates(0.0, 0.01), 0.85)
+        steps += 1
+    assert steps <= 15  # a slice per scan: found in 1.5 s of scans
+    tied = ties(s.candidates(), 0.85)
     assert len(tied) >= 2
     twin = np.array([10.0 - true[0], 8.0 - true[1], true[2] - math.pi])
     assert min(np.hypot(*(c.pose - true)[:2]) for c in tied) < 0.02
