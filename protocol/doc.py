@@ -11,12 +11,15 @@ import sys
 from pathlib import Path
 
 from . import messages as m
-from .schema import Array, Covariance, Dict, Float, Int, List, Nested, Str, specs
+from .schema import (Array, Covariance, Dict, Float, Int, List, Nested, OptionalCovariance,
+                     Str, specs)
 
 NESTED = (m.Pose2D, m.PoseCov, m.TruthRobot, m.TruthBox, m.BoxObservation, m.BoxSize)
 
 
 def type_of(spec) -> str:
+    if isinstance(spec, OptionalCovariance):
+        return "float64 3x3 (row-major), symmetric PSD, or empty (shape [0, 0])"
     if isinstance(spec, Covariance):
         return "float64 3x3 (row-major), symmetric PSD"
     if isinstance(spec, Array):
@@ -51,7 +54,8 @@ def table(cls) -> str:
         if f.default is not dataclasses.MISSING:
             default = f" (default `{f.default!r}`)"
         elif f.default_factory is not dataclasses.MISSING:
-            default = f" (default `{f.default_factory()!r}`)"
+            v = f.default_factory()
+            default = " (default empty)" if getattr(v, "size", None) == 0 else f" (default `{v!r}`)"
         rows.append(f"| `{f.name}` | {type_of(spec)} | {f.metadata.get('doc', '')}{default} |")
     return "\n".join(rows)
 

@@ -32,6 +32,8 @@ from .schema import (
     Int,
     List,
     Nested,
+    OptionalCovariance,
+    PSD_TOL,
     Record,
     Str,
     fld,
@@ -115,9 +117,20 @@ class BoxSize(Record):
 
 @dataclass(frozen=True, eq=False, kw_only=True)
 class BoxObservation(Record):
-    """One box measured by one robot from one scan."""
+    """One box measured by one robot from one scan.
+
+    ``shared_covariance`` (map, over the box's x, y, theta) is the part of ``pose.covariance``
+    that this observation's error shares with the same robot's other observations (the robot's
+    pose error at the stamp that persists: a range offset, calibration errors, the floor plan's
+    own errors); the rest, ``pose.covariance - shared_covariance``, is independent between them
+    (the fit, the part of the pose error fresh at this stamp). Empty: not given (the receiver
+    then takes the whole robot pose part as shared). It may not exceed the total."""
 
     pose: PoseCov = fld(Nested(PoseCov), doc="box centre pose in map, covariance propagated")
+    shared_covariance: np.ndarray = fld(
+        OptionalCovariance(), default=np.zeros((0, 0)),
+        doc="the part of pose.covariance shared with the robot's other observations, "
+            "m^2/rad^2; the rest is independent between them (empty: not given)")
     relative: PoseCov = fld(Nested(PoseCov), doc="box centre pose in the robot base frame")
     robot_pose: PoseCov = fld(Nested(PoseCov), doc="the robot pose in map used for the transform")
     face: str = fld(Str(name=True), default="", doc="label colour seen ('' if none)")
@@ -127,6 +140,24 @@ class BoxObservation(Record):
     method: str = fld(Str(max_len=32), default="", doc="fit method, e.g. 'rect-ml' or 'paper'")
     size: BoxSize = fld(Nested(BoxSize), default=BoxSize(),
                         doc="the kind of box the fit found (none reported: 0 x 0)")
+
+    def _check(self) -> None:
+        S = self.shared_covariance
+        if not OptionalCovariance.given(S):
+            return
+        P = self.pose.covariance
+        scale = max(1.0, float(np.abs(P).max()), float(np.abs(S).max()))
+        low = float(np.linalg.eigvalsh(0.5 * ((P - S) + (P - S).T)).min())
+        if low < -PSD_TOL * scale:
+            raise FieldError("shared_covariance",
+                             f"exceeds pose.covariance (pose.covariance - shared_covariance has "
+                             f"the eigenvalue {low:.3g}; it must be positive semi-definite)")
+
+    @property
+    def shared(self) -> np.ndarray | None:
+        """``shared_covariance`` as a 3x3 array, or None when not given."""
+        S = self.shared_covariance
+        return S if OptionalCovariance.given(S) else None
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)

@@ -349,6 +349,43 @@ class Covariance(Array):
 
 
 @dataclass(frozen=True)
+class OptionalCovariance(Covariance):
+    """A :class:`Covariance`, or an empty array (shape ``[0, 0]``): "not given".
+
+    Any array without items reads as empty (``[0]`` as well as ``[0, 0]``); values are either
+    3x3 or of shape (0, 0). :func:`given` tells which."""
+
+    shape: tuple[int | None, ...] = (None, None)
+    doc_type = "covariance or empty"
+
+    @staticmethod
+    def given(v: np.ndarray) -> bool:
+        return v.size > 0
+
+    def coerce(self, v):
+        v = super().coerce(v)
+        if isinstance(v, np.ndarray) and v.size == 0 and v.shape != (0, 0):
+            v = np.zeros((0, 0), dtype=self.np_dtype)
+            v.setflags(write=False)
+        return v
+
+    def check(self, v, path):
+        if isinstance(v, np.ndarray) and v.shape == (0, 0) and v.dtype == self.np_dtype:
+            return
+        super().check(v, path)
+
+    def _check_shape(self, shape, path):
+        if math.prod(shape) != 0 and tuple(shape) != (3, 3):
+            raise FieldError(path, f"shape {tuple(shape)} is neither (3, 3) nor empty")
+
+    def from_wire(self, w, path):
+        return self.coerce(super().from_wire(w, path))
+
+    def from_doc(self, d, path):
+        return self.coerce(super().from_doc(d, path))
+
+
+@dataclass(frozen=True)
 class Nested(Spec):
     cls: type = object
     doc_type = "record"

@@ -18,6 +18,7 @@ from protocol.schema import (
     Int,
     List,
     Nested,
+    OptionalCovariance,
     Str,
     specs,
 )
@@ -38,7 +39,12 @@ def covariances(draw):
     return 0.5 * (P + P.T)
 
 
+EMPTY_COVARIANCE = np.zeros((0, 0))
+
+
 def for_spec(spec, overrides=None):
+    if isinstance(spec, OptionalCovariance):
+        return st.one_of(st.just(EMPTY_COVARIANCE), covariances())
     if isinstance(spec, Covariance):
         return covariances()
     if isinstance(spec, Array):
@@ -99,7 +105,19 @@ def truth_boxes(draw):
     return m.TruthBox(**base, faces=tuple(draw(st.lists(NAMES, min_size=4, max_size=4))))
 
 
-SPECIAL = {m.Scan: scans, m.CameraFrame: frames, m.TruthBox: truth_boxes}
+@st.composite
+def box_observations(draw):
+    """A shared part, when given, is added to the pose covariance: never more than the total."""
+    base = draw(_fields(m.BoxObservation, exclude={"shared_covariance"}))
+    S = draw(for_spec(OptionalCovariance()))
+    if S.size:
+        pose = base["pose"]
+        base["pose"] = pose.replace(covariance=pose.covariance + S)
+    return m.BoxObservation(**base, shared_covariance=S)
+
+
+SPECIAL = {m.Scan: scans, m.CameraFrame: frames, m.TruthBox: truth_boxes,
+           m.BoxObservation: box_observations}
 
 
 def _fields(cls, exclude=()):

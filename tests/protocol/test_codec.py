@@ -244,3 +244,66 @@ def test_no_other_exception_escapes_a_deep_field_error():
     body["boxes"] = [{"box_id": "b1", "pose": "not a pose"}]
     with pytest.raises(codec.InvalidField):
         codec.decode(_pack(body))
+
+
+def _shared_msg(shared):
+    obs = m.BoxObservation(pose=_pose(cov=np.diag([0.04, 0.03, 0.01])), relative=_pose(),
+                           robot_pose=_pose(), shared_covariance=shared)
+    return m.BoxObservations(stamp=1.0, seq=1, source="r1", robot_id="r1", observations=[obs])
+
+
+def _array(a, shape=None):
+    a = np.ascontiguousarray(a, dtype="<f8")
+    return {"dtype": "<f8", "shape": list(a.shape if shape is None else shape),
+            "data": a.tobytes()}
+
+
+def test_shared_covariance_round_trips_given_or_not():
+    S = np.diag([0.01, 0.02, 0.005])
+    back = codec.decode(codec.encode(_shared_msg(S))).observations[0]
+    assert back.shared_covariance.shape == (3, 3)
+    np.testing.assert_array_equal(back.shared, S)
+    empty = codec.decode(codec.encode(_shared_msg(np.zeros((0, 0))))).observations[0]
+    assert empty.shared is None and empty.shared_covariance.shape == (0, 0)
+    assert _wire(_shared_msg(S))["observations"][0]["shared_covariance"]["shape"] == [3, 3]
+
+
+def test_old_observations_decode_as_shared_not_given():
+    body = _wire(_obs_msg())
+    del body["observations"][0]["shared_covariance"]
+    assert codec.decode(_pack(body)).observations[0].shared is None
+    body["observations"][0]["shared_covariance"] = _array(np.zeros(0))  # shape [0]: empty too
+    assert codec.decode(_pack(body)).observations[0].shared is None
+
+
+def test_shared_covariance_equal_to_the_total_is_allowed():
+    total = np.diag([0.04, 0.03, 0.01])
+    obs = codec.decode(codec.encode(_shared_msg(total))).observations[0]
+    np.testing.assert_array_equal(obs.shared, obs.pose.covariance)
+
+
+@pytest.mark.parametrize(
+    "shared,why",
+    [(np.diag([0.05, 0.01, 0.001]), "exceeds pose.covariance"),  # more than the total in x
+     (np.array([[0.03, 0.03, 0.0], [0.03, 0.03, 0.0], [0.0, 0.0, 0.0]]), "exceeds"),  # in x+y
+     (np.diag([0.01, -0.01, 0.001]), "positive semi-definite"),
+     (np.array([[0.01, 0.005, 0.0], [0.0, 0.01, 0.0], [0.0, 0.0, 0.001]]), "symmetric")],
+)
+def test_bad_shared_covariance_rejected(shared, why):
+    body = _wire(_shared_msg(np.zeros((0, 0))))
+    body["observations"][0]["shared_covariance"] = _array(shared)
+    with pytest.raises(codec.InvalidField, match=why) as e:
+        codec.decode(_pack(body))
+    assert e.value.field == "observations[0].shared_covariance"
+
+
+def test_shared_covariance_of_another_shape_rejected():
+    body = _wire(_shared_msg(np.zeros((0, 0))))
+    body["observations"][0]["shared_covariance"] = _array(np.eye(2))
+    with pytest.raises(codec.InvalidField, match="neither") as e:
+        codec.decode(_pack(body))
+    assert e.value.field == "observations[0].shared_covariance"
+    from protocol.schema import FieldError
+
+    with pytest.raises(FieldError, match="exceeds"):  # built in code: the same check
+        _shared_msg(np.diag([0.05, 0.01, 0.001]))
