@@ -50,7 +50,8 @@ def measurements_from(batch: msgs.BoxObservations, min_var=(1e-8, 1e-8, 1e-10)) 
     for o in batch.observations:
         est = observation_estimate(
             batch.robot_id, o.pose.as_array(), o.pose.covariance, o.robot_pose.as_array(),
-            o.robot_pose.covariance, o.relative.as_array(), o.relative.covariance, min_var=min_var,
+            o.robot_pose.covariance, o.relative.as_array(), o.relative.covariance,
+            shared_cov=o.shared, min_var=min_var,
         )
         size = BoxSize(o.size.box_type, o.size.length_m, o.size.width_m)
         out.append(Measurement(batch.robot_id, batch.stamp, est, o.face,

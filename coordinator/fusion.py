@@ -12,7 +12,10 @@ Error model. The error of an :class:`Estimate` is a sum of parts::
   observations and the process noise of box motion;
 * ``e_r`` comes from robot ``r``'s pose error. Robot ``r``'s pose error is shared by every box it
   measures in one scan and is correlated over time by odometry drift by an amount the coordinator
-  does not know; robots' errors are independent of each other.
+  does not know; robots' errors are independent of each other. A robot that localises against
+  the floor plan says which part of its error persists (``BoxObservation.shared_covariance``):
+  only that part is ``e_r``, and the rest, fresh at each stamp, joins ``e_ind``
+  (:func:`observation_estimate`).
 
 Fusing an estimate with a measurement from robot ``r`` therefore treats their ``r`` parts as
 correlated by an unknown amount and everything else as independent. Split covariance
@@ -103,22 +106,34 @@ def observation_estimate(
     robot_pose, robot_cov,
     relative_pose, relative_cov,
     *,
+    shared_cov=None,
     min_var=(1e-8, 1e-8, 1e-10),
 ) -> Estimate:
-    """Split one box observation's map covariance into its robot part and its fit part.
+    """Split one box observation's map covariance into its robot part and its independent part.
 
     ``box_pose``/``box_cov``: the box in map as the robot reported it; ``robot_pose``/``robot_cov``:
-    the robot pose used; ``relative_pose``/``relative_cov``: the box in the robot frame. The
-    robot part is ``J_a P_robot J_a^T`` and the fit part ``J_b P_rel J_b^T`` (Jacobians of the
+    the robot pose used; ``relative_pose``/``relative_cov``: the box in the robot frame;
+    ``shared_cov``: the part of ``box_cov`` the robot says its other observations share
+    (``BoxObservation.shared_covariance``), or None.
+
+    Given ``shared_cov``, the robot part is ``shared_cov`` and the independent part the rest,
+    ``box_cov - shared_cov`` (its positive semi-definite part). Without it, the robot part is
+    ``J_a P_robot J_a^T`` and the independent part the fit's ``J_b P_rel J_b^T`` (Jacobians of the
     composition); any excess of the reported covariance over their sum is counted as robot part
-    (the conservative choice). ``min_var`` floors the fit part's diagonal (m^2, m^2, rad^2) so a
-    zero covariance cannot claim infinite information.
+    (the conservative choice). ``min_var`` floors the independent part's diagonal (m^2, m^2,
+    rad^2) so a zero covariance cannot claim infinite information.
     """
-    J_a, J_b = compose_jacobians(robot_pose, relative_pose)
-    D = J_a @ np.asarray(robot_cov, float) @ J_a.T
-    I = J_b @ np.asarray(relative_cov, float) @ J_b.T
-    D = symmetrize(D) + psd_part(np.asarray(box_cov, float) - D - I)
-    I = symmetrize(I) + np.diag(np.maximum(np.asarray(min_var, float) - np.diag(I), 0.0))
+    P = np.asarray(box_cov, float)
+    if shared_cov is not None:
+        D = psd_part(shared_cov)
+        I = psd_part(P - D)
+    else:
+        J_a, J_b = compose_jacobians(robot_pose, relative_pose)
+        D = J_a @ np.asarray(robot_cov, float) @ J_a.T
+        I = J_b @ np.asarray(relative_cov, float) @ J_b.T
+        D = symmetrize(D) + psd_part(P - D - I)
+        I = symmetrize(I)
+    I = I + np.diag(np.maximum(np.asarray(min_var, float) - np.diag(I), 0.0))
     return Estimate(box_pose, I, {robot_id: D})
 
 

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from bench import synthetic
 from bench.synthetic import SyntheticConfig, generate, score
 from coordinator.association import GatedAssociator
-from coordinator.core import Coordinator
+from coordinator.core import Coordinator, assemble, measurements_from
 from coordinator.fusion import (
     CovarianceIntersectionFuser,
     Estimate,
@@ -23,6 +24,7 @@ from coordinator.fusion import (
 )
 from coordinator.tracks import TrackManager
 from protocol import frames as F
+from protocol import messages as msgs
 from protocol.stats import nees_band
 
 
@@ -182,3 +184,105 @@ def test_core_on_synthetic_fleet_beats_every_single_robot_and_stays_consistent()
     # Loose on purpose: boxes of one run share robot errors, so 30 boxes are fewer samples.
     assert 1.5 < np.mean(nees) < 5.0
     assert np.mean(naive) > 2.0 * np.mean(nees)
+
+
+# --- the split a robot gives: shared part and independent part --------------------------------
+
+ROBOT, BOX = np.array([1.0, 1.0, 0.6]), np.array([4.0, 3.0, 0.7])
+Z3 = np.zeros((3, 3))
+
+
+def _observation(robot_est, P_robot, z, R, P_shared=None) -> msgs.BoxObservation:
+    """What a localised robot sends: ``P_shared`` is the part of ``P_robot`` that persists."""
+    box, P_box = F.compose_with_cov(robot_est, P_robot, z, R)
+    S = np.zeros((0, 0))
+    if P_shared is not None:
+        J_a, _ = F.compose_jacobians(robot_est, z)
+        S = F.symmetrize(J_a @ P_shared @ J_a.T)
+    return msgs.BoxObservation(pose=msgs.PoseCov.from_arrays(box, P_box), shared_covariance=S,
+                               relative=msgs.PoseCov.from_arrays(z, R),
+                               robot_pose=msgs.PoseCov.from_arrays(robot_est, P_robot),
+                               face="red")
+
+
+def test_observation_split_given_takes_the_robots_word():
+    P_r, R = np.diag([0.03**2, 0.03**2, 0.01**2]), np.diag([1e-4, 1e-4, 1e-5])
+    P_s = np.diag([0.01**2, 0.01**2, 0.003**2])
+    rel = F.relative(ROBOT, BOX)
+    o = _observation(ROBOT, P_r, rel, R, P_s)
+    (m,) = measurements_from(synthetic.batch("r1", 1.0, [o]))
+    assert_allclose(m.estimate.shared["r1"], o.shared, atol=1e-15)
+    assert_allclose(m.estimate.indep, o.pose.covariance - o.shared, atol=1e-15)
+    assert_allclose(m.estimate.covariance, o.pose.covariance, atol=1e-15)
+    # Not given: today's split, the whole robot pose part shared.
+    (old,) = measurements_from(synthetic.batch("r1", 1.0, [_observation(ROBOT, P_r, rel, R)]))
+    J_a, _ = F.compose_jacobians(ROBOT, rel)
+    assert_allclose(old.estimate.shared["r1"], J_a @ P_r @ J_a.T, atol=1e-15)
+    # Nothing shared: all independent, the floor still under the independent part.
+    tiny = observation_estimate("r1", BOX, np.zeros((3, 3)), ROBOT, Z3, rel, Z3, shared_cov=Z3)
+    assert_allclose(np.diag(tiny.indep), FusionConfig().min_var)
+    assert_allclose(tiny.shared["r1"], Z3)
+
+
+def _repeat(n: int, P_shared) -> np.ndarray:
+    """The track's covariance after ``n`` identical observations of one box by one robot."""
+    P_r, R = np.diag([0.03**2, 0.03**2, 0.01**2]), np.diag([1e-4, 1e-4, 1e-5])
+    o = _observation(ROBOT, P_r, F.relative(ROBOT, BOX), R, P_shared)
+    core = assemble(fusion=FusionConfig(q_xy_m2_s=0.0, q_theta_rad2_s=0.0))
+    for k in range(n):
+        core.process_batch(synthetic.batch("r1", 1.0 + k, [o], seq=k))
+    (t,) = core.tracks.values()
+    assert t.n_obs == n
+    return t.covariance
+
+
+def test_independent_errors_of_one_robot_shrink_like_one_over_n():
+    P_r = np.diag([0.03**2, 0.03**2, 0.01**2])
+    first = _repeat(1, Z3)
+    for n in (2, 5, 20, 40):
+        assert_allclose(_repeat(n, Z3), first / n, rtol=1e-9)  # nothing shared: Kalman
+    # A small shared part stays; the rest averages away: D + I/n.
+    P_s = np.diag([0.01**2, 0.01**2, 0.003**2])
+    J_a, _ = F.compose_jacobians(ROBOT, F.relative(ROBOT, BOX))
+    D = J_a @ P_s @ J_a.T
+    for n in (5, 40):
+        P = _repeat(n, P_s)
+        assert np.linalg.eigvalsh(P - D).min() > -1e-12
+        assert_allclose(np.diag(P), np.diag(D + (first - D) / n), rtol=0.05)
+    # Everything shared (an old robot's message): the robot part never averages away.
+    P40 = _repeat(40, None)
+    D_all = J_a @ P_r @ J_a.T
+    assert np.linalg.eigvalsh(P40 - D_all).min() > -1e-12
+    assert np.trace(P40) > 0.9 * np.trace(first)
+
+
+def _localised_trial(rng, fuser, mode, n_obs=8):
+    """One robot standing at one place observes one box ``n_obs`` times; its pose error is a
+    constant offset (shared) plus noise fresh at every observation (independent)."""
+    P_s = np.diag([0.02**2, 0.02**2, 0.005**2])
+    P_f = np.diag([0.03**2, 0.03**2, 0.01**2])
+    R = np.diag([0.01**2, 0.01**2, 0.005**2])
+    offset = rng.multivariate_normal(np.zeros(3), P_s)
+    rel = F.relative(ROBOT, BOX)
+    est = None
+    for k in range(n_obs):
+        robot = ROBOT + offset + rng.multivariate_normal(np.zeros(3), P_f)
+        z = rel + rng.multivariate_normal(np.zeros(3), R)
+        o = _observation(robot, P_s + P_f, z, R, P_s if mode == "split" else None)
+        (m,) = measurements_from(synthetic.batch("r1", 1.0 + k, [o], seq=k))
+        est = m.estimate if est is None else fuser.update(est, m.estimate)
+    return F.mahalanobis2(F.pose_error(est.mean, BOX), est.covariance)
+
+
+def test_consistency_of_a_localised_robot():
+    n = 500
+    lo, hi = nees_band(n)
+    out = {}
+    for name, fuser, mode in (("split", SplitCIFuser(), "split"),
+                              ("all shared", SplitCIFuser(), "old"),
+                              ("independent", IndependentFuser(), "split")):
+        rng = np.random.default_rng(11)
+        out[name] = np.mean([_localised_trial(rng, fuser, mode) for _ in range(n)])
+    assert lo <= out["split"] <= hi, out
+    assert out["all shared"] < lo, out  # today's split: safe, but far too conservative
+    assert out["independent"] > 2 * hi, out  # the offset averaged away: overconfident
