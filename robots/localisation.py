@@ -11,6 +11,13 @@ Usage::
 
     box_map, P_map = box_in_map(robot, P_robot, mount, fit.pose, fit.covariance)
     box_base, P_base = box_in_base(mount, fit.pose, fit.covariance)
+    S_map = shared_box_covariance(robot, P_robot_shared, mount, fit.pose)
+
+A robot that localises against a floor plan knows which part of ``P_robot`` persists from stamp
+to stamp (``P_robot_shared``: a range offset, calibration errors, the plan's own errors) and
+which is fresh at each stamp; :func:`shared_box_covariance` maps the persistent part into the
+box's map covariance (``BoxObservation.shared_covariance``) with the Jacobians of
+:func:`box_in_map`, so the measurer needs no model of how the robot's error splits.
 
 Nothing here imports zenoh.
 """
@@ -54,6 +61,21 @@ def box_in_map(robot, P_robot, mount, box_in_laser, P_box,
     _check("robot", robot, P_robot)
     base, P_base = box_in_base(mount, box_in_laser, P_box, P_mount)
     return compose_with_cov(robot, P_robot, base, P_base)
+
+
+def shared_box_covariance(robot, P_robot_shared, mount, box_in_laser, P_laser_shared=ZERO,
+                          P_mount=ZERO) -> np.ndarray:
+    """The part of :func:`box_in_map`'s covariance that the robot's other observations share.
+
+    ``P_robot_shared``: the shared part of the robot pose covariance (3x3, map); ``P_laser_shared``:
+    a shared part of the fit's covariance in the laser frame (a range offset,
+    :func:`range_bias_covariance`), zero by default; ``P_mount``: the mount's calibration
+    covariance, shared by every observation by its nature. The same first-order Jacobians as
+    :func:`box_in_map` at the same poses, so ``box_in_map(...)[1] - shared_box_covariance(...)``
+    is what is independent between observations. Returns the 3x3 covariance over the box's map
+    (x, y, theta).
+    """
+    return box_in_map(robot, P_robot_shared, mount, box_in_laser, P_laser_shared, P_mount)[1]
 
 
 def range_bias_covariance(box_in_laser, bias_sigma_m: float) -> np.ndarray:

@@ -26,6 +26,12 @@ and the observation says so: ``size.box_type`` is '' and the position covariance
 size's uncertainty (half of :data:`SIZE_SIGMA_M` per side, as the centre moves by half a
 side's error). One face alone gives no size: refused.
 
+**The shared part.** ``add(scan, at, P_shared=)`` may say which part of the robot pose
+covariance persists from stamp to stamp (a localiser knows; dead reckoning leaves it None). The
+observation then carries ``shared_covariance``: that part and the laser's range offset, mapped
+into the box's map covariance by :func:`~robots.localisation.shared_box_covariance`; the rest is
+independent between the robot's observations. With None the field is not given.
+
 **Range noise.** Every fit uses the robot's current estimate of its range sigma
 (robots/range_noise.py), which accepted fits refine. Frames: fits are in the laser frame, the
 observation in map and base (docs/pipeline.md). Nothing here imports zenoh.
@@ -45,7 +51,7 @@ from .config import BoxType, MeasureParams
 from .box_model import BoxShape, ray_cast_box
 from .laser_box import DEFAULT_CONFIG, BoxFit, fit_box
 from .localisation import (box_in_base, box_in_map, combine_fits, range_bias_covariance,
-                           refer_fit)
+                           refer_fit, shared_box_covariance)
 from .range_noise import RangeNoise
 from .scan_outline import ScanView, find_outline
 
@@ -111,10 +117,17 @@ class BoxMeasurer:
         half = math.atan2(0.5 * size + 0.1, max(r0, 0.3))
         return (b - half, b + half)
 
-    def add(self, scan: m.Scan, at: tuple[np.ndarray, np.ndarray]) -> Pending | Refused | Measured:
-        """One scan taken with the robot at ``at`` (pose, covariance at the scan's stamp)."""
+    def add(self, scan: m.Scan, at: tuple[np.ndarray, np.ndarray],
+            P_shared: np.ndarray | None = None) -> Pending | Refused | Measured:
+        """One scan taken with the robot at ``at`` (pose, covariance at the scan's stamp).
+
+        ``P_shared``: the part of ``at``'s covariance (3x3, map) that the robot's poses at other
+        stamps share, or None (not known: the observation does not give its shared part). The
+        observation uses the one given with its last scan."""
         if self.target is None:
             raise RuntimeError("add() before begin()")
+        if P_shared is not None:
+            P_shared = _checked_shared(P_shared, at[1])
         window = self.window(scan)
         kinds = (self.kind,) if self.kind is not None else self._candidates()
         tried = [(k, *self._fit(scan, window, k)) for k in kinds]
@@ -139,7 +152,7 @@ class BoxMeasurer:
         self._fits.append((fit, at[0]))
         if len(self._fits) < self.params.measure_scans:
             return PENDING
-        return self._observation(scan, at)
+        return self._observation(scan, at, P_shared)
 
     def _estimate_kind(self, scan: m.Scan, window) -> BoxType | None:
         """A box type sized from a two-face outline that stands clear at both ends, else None."""
@@ -236,13 +249,14 @@ class BoxMeasurer:
                 return "blob range"
         return ""
 
-    def _observation(self, scan: m.Scan, at) -> Measured:
+    def _observation(self, scan: m.Scan, at, P_shared) -> Measured:
         """Every fit in the laser frame of this scan's pose, combined, composed into map."""
         pose, P = at
         mount = scan.mount.as_array()
         fits = [refer_fit(f, p, pose, mount) for f, p in self._fits]
         rel_laser, P_laser, face = combine_fits(fits)
-        P_laser = P_laser + range_bias_covariance(rel_laser, self.params.laser_bias_sigma_m)
+        P_offset = range_bias_covariance(rel_laser, self.params.laser_bias_sigma_m)
+        P_laser = P_laser + P_offset
         fit0, kind = fits[-1], self.kind
         estimated = kind.name == "estimated" and kind not in self.catalogue
         if estimated:  # the centre moves by half a side's error along that side
@@ -252,8 +266,11 @@ class BoxMeasurer:
             P_laser[:2, :2] += R @ np.diag([0.5 * SIZE_SIGMA_M] * 2) ** 2 @ R.T
         rel, P_rel = box_in_base(mount, rel_laser, P_laser)
         glob, P_glob = box_in_map(pose, P, mount, rel_laser, P_laser)
+        shared = (np.zeros((0, 0)) if P_shared is None else
+                  F.symmetrize(shared_box_covariance(pose, P_shared, mount, rel_laser, P_offset)))
         obs = m.BoxObservation(
-            pose=m.PoseCov.from_arrays(glob, P_glob), relative=m.PoseCov.from_arrays(rel, P_rel),
+            pose=m.PoseCov.from_arrays(glob, P_glob), shared_covariance=shared,
+            relative=m.PoseCov.from_arrays(rel, P_rel),
             robot_pose=m.PoseCov.from_arrays(pose, P), face=face, n_faces=fit0.n_faces,
             n_points=int(fit0.n_points), residual_m=float(fit0.residual_m), method=fit0.method,
             size=m.BoxSize(box_type=ESTIMATED if estimated else kind.name,
@@ -272,6 +289,21 @@ class BoxMeasurer:
         p = F.transform_points(F.compose(pose, scan.mount.as_array()),
                                [[r * math.cos(b), r * math.sin(b)]])[0]
         return (float(p[0]), float(p[1]))
+
+
+def _checked_shared(P_shared, P) -> np.ndarray:
+    """``P_shared`` as a 3x3 array, if it is a covariance no larger than the pose's ``P``."""
+    S = np.asarray(P_shared, dtype=float)
+    if S.shape != (3, 3) or not np.isfinite(S).all():
+        raise ValueError(f"P_shared: needs a finite 3x3 matrix, got shape {S.shape}")
+    P = np.asarray(P, dtype=float)
+    scale = max(1.0, float(np.abs(P).max()))
+    if np.linalg.eigvalsh(F.symmetrize(S)).min() < -1e-12 * scale:
+        raise ValueError("P_shared: is not positive semi-definite")
+    if np.linalg.eigvalsh(F.symmetrize(P - S)).min() < -1e-12 * scale:
+        raise ValueError("P_shared: exceeds the pose covariance (P - P_shared is not positive "
+                         "semi-definite)")
+    return S
 
 
 def _beam_window(scan: m.Scan, bearing: float, half: int) -> slice:

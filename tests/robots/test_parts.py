@@ -8,10 +8,13 @@ import math
 import numpy as np
 import pytest
 
+from protocol import codec
 from protocol import messages as m
+from protocol.frames import compose_jacobians
 from robots.config import BoxType, MeasureParams
 from robots.gate import Admit, SampleGate
 from robots.kinematics import wheel_speeds
+from robots.localisation import range_bias_covariance, shared_box_covariance
 from robots.measurer import BoxMeasurer, Measured, Pending, Refused, Target
 from robots.range_noise import RangeNoise
 from world_sim.scene import Box, Scene, arena_walls
@@ -150,3 +153,46 @@ def test_one_face_gives_no_size():
     box = Box(pose=(2.5, 0.0, math.pi), length_m=0.7, width_m=0.45)  # square on: one face
     _, out = measure((BIG, MID), box, "red", scans=1)
     assert isinstance(out[0], Refused)
+
+
+def test_measurer_gives_the_shared_part_only_when_told_it():
+    """With the robot's shared pose covariance, the observation carries it (and the range
+    offset) in the box's map frame; without it, the field is not given."""
+    box = Box(pose=(2.5, 0.1, math.pi + 0.5), length_m=1.0, width_m=0.5)
+    P = np.diag([0.03**2, 0.03**2, 0.01**2])
+    P_shared = np.diag([0.01**2, 0.01**2, 0.003**2])
+    params = MeasureParams(measure_scans=2)
+    out = {}
+    for name, shared in (("none", None), ("some", P_shared), ("all", P)):
+        meas = BoxMeasurer((BIG,), params, RangeNoise(0.01))
+        meas.begin(Target("red"))
+        for k in range(2):
+            res = meas.add(scan_of(box, seed=k), (np.zeros(3), P), P_shared=shared)
+        assert isinstance(res, Measured), res
+        out[name] = res.observation
+    assert out["none"].shared is None
+    obs = out["some"]
+    rel = obs.relative.as_array()  # the mount is the base: laser frame = base frame
+    offset = range_bias_covariance(rel, params.laser_bias_sigma_m)
+    np.testing.assert_allclose(obs.shared, shared_box_covariance(np.zeros(3), P_shared,
+                                                                 np.zeros(3), rel, offset),
+                               atol=1e-15)
+    np.testing.assert_allclose(obs.pose.covariance, out["none"].pose.covariance, atol=1e-15)
+    # everything the pose says shared: what is left is the fit (without the range offset)
+    J_a, J_b = compose_jacobians(np.zeros(3), rel)
+    indep = out["all"].pose.covariance - out["all"].shared
+    np.testing.assert_allclose(indep, J_b @ (obs.relative.covariance - offset) @ J_b.T,
+                               atol=1e-12)
+    assert codec.decode(codec.encode(m.BoxObservations(
+        stamp=1.0, seq=0, source="r1", robot_id="r1", observations=[obs]))) is not None
+
+
+@pytest.mark.parametrize("P_shared, why", [(np.diag([0.04**2, 0.0, 0.0]), "exceeds"),
+                                           (np.diag([-1e-4, 0.0, 0.0]), "semi-definite"),
+                                           (np.eye(2), "3x3")])
+def test_measurer_refuses_a_shared_part_that_is_not_one(P_shared, why):
+    meas = BoxMeasurer((BIG,), MeasureParams(measure_scans=1), RangeNoise(0.01))
+    meas.begin(Target("red"))
+    box = Box(pose=(2.5, 0.1, math.pi + 0.5), length_m=1.0, width_m=0.5)
+    with pytest.raises(ValueError, match=why):
+        meas.add(scan_of(box), (np.zeros(3), np.diag([0.03**2, 0.03**2, 0.01**2])), P_shared)
