@@ -11,10 +11,17 @@ the spot first), then stops for ``dwell_s`` and scans at ``scan_hz``: every box 
 
 Errors, as a robot's localisation would make them and report them honestly:
 
-* robot pose error: initial ``N(0, diag(s_xy^2, s_xy^2, s_th^2))``, then a random walk in map
-  (x, y, theta) whose variance grows with the distance driven and the angle turned; the robot's
-  reported covariance is exactly that variance. One error is shared by every box of a scan and by
-  every scan until the robot moves again (correlated over time);
+* robot pose error, dead reckoning (the default): initial ``N(0, diag(s_xy^2, s_xy^2, s_th^2))``,
+  then a random walk in map (x, y, theta) whose variance grows with the distance driven and the
+  angle turned; the robot's reported covariance is exactly that variance. One error is shared by
+  every box of a scan and by every scan until the robot moves again (correlated over time), and
+  the observations do not say how it splits (``shared_covariance`` not given);
+* robot pose error, ``localised`` (matching the floor plan at every scan): a constant offset per
+  robot, ``N(0, diag(shared_sigma_xy^2, shared_sigma_xy^2, shared_sigma_theta^2))`` (what
+  persists: a range offset, calibration and floor plan errors), plus a part drawn afresh at
+  every scan with the ``fresh_sigma_*``; the robot reports their sum as its covariance and the
+  offset's share of each box covariance as ``shared_covariance``
+  (robots.localisation.shared_box_covariance);
 * laser fit error: independent per observation, ``N(0, R)`` in the robot frame, its standard
   deviation growing linearly with range;
 * face colour: missing with probability ``p_no_face`` (the heading is then reported on a random
@@ -37,6 +44,7 @@ from fleet.evaluate import match_boxes
 from protocol import frames as F
 from protocol import messages as msgs
 from protocol.messages import DEFAULT_FACE_COLOURS as FACES
+from robots.localisation import shared_box_covariance
 
 BOX_L_M, BOX_W_M = 1.0, 0.5
 
@@ -65,13 +73,28 @@ class SyntheticConfig:
     push_box: int = -1
     push_at_s: float = 0.0
     push_offset: tuple[float, float, float] = (0.8, 0.0, 0.0)
+    localised: bool = False  # the pose from the floor plan (offset + fresh), not dead reckoning
+    shared_sigma_xy_m: float = 0.01       # localised: the offset that persists, one per robot
+    shared_sigma_theta_rad: float = 0.003
+    fresh_sigma_xy_m: float = 0.03        # localised: the error fresh at every scan
+    fresh_sigma_theta_rad: float = 0.01
+
+    @property
+    def shared_cov(self) -> np.ndarray:
+        s, t = self.shared_sigma_xy_m, self.shared_sigma_theta_rad
+        return np.diag([s * s, s * s, t * t])
+
+    @property
+    def fresh_cov(self) -> np.ndarray:
+        s, t = self.fresh_sigma_xy_m, self.fresh_sigma_theta_rad
+        return np.diag([s * s, s * s, t * t])
 
 
 @dataclass
 class _Robot:
     robot_id: str
     pose: np.ndarray      # true pose
-    err: np.ndarray       # pose error: estimate - truth
+    err: np.ndarray       # pose error: estimate - truth (localised: the offset that persists)
     P: np.ndarray         # reported covariance of the estimate
     goal: np.ndarray | None = None
     dwell_left_s: float = 0.0
@@ -139,6 +162,8 @@ def _move(r: _Robot, cfg: SyntheticConfig, boxes: np.ndarray, dt: float,
     else:
         r.dwell_left_s = cfg.dwell_s
         return
+    if cfg.localised:
+        return
     Q = _drift_cov(cfg, ds, dturn)
     r.err = r.err + rng.multivariate_normal(np.zeros(3), Q)
     r.P = r.P + Q
@@ -153,13 +178,18 @@ def _face_seen(box: np.ndarray, robot_xy: np.ndarray) -> int:
     return int(round(phi / (math.pi / 2))) % 4
 
 
-def observation(robot_est, P_robot, rel, R, face: str = "") -> msgs.BoxObservation:
+def observation(robot_est, P_robot, rel, R, face: str = "",
+                P_shared=None) -> msgs.BoxObservation:
     """A BoxObservation as a robot builds it: the measured relative pose ``rel`` (covariance
     ``R``, robot frame) composed with the robot's estimated pose ``robot_est`` (covariance
-    ``P_robot``, map)."""
+    ``P_robot``, map); ``P_shared``, if given, is the part of ``P_robot`` that persists, and the
+    observation then carries its share of the box covariance."""
     box_map, P_map = F.compose_with_cov(robot_est, P_robot, rel, R)
+    shared = (np.zeros((0, 0)) if P_shared is None
+              else F.symmetrize(shared_box_covariance(robot_est, P_shared, np.zeros(3), rel)))
     return msgs.BoxObservation(
-        pose=msgs.PoseCov.from_arrays(box_map, P_map), relative=msgs.PoseCov.from_arrays(rel, R),
+        pose=msgs.PoseCov.from_arrays(box_map, P_map), shared_covariance=shared,
+        relative=msgs.PoseCov.from_arrays(rel, R),
         robot_pose=msgs.PoseCov.from_arrays(robot_est, P_robot), face=face, n_faces=1,
         n_points=30, method="synthetic",
     )
@@ -170,9 +200,21 @@ def batch(robot_id: str, stamp: float, observations, seq: int = 0) -> msgs.BoxOb
                                 observations=tuple(observations))
 
 
+def without_shared(batches) -> tuple[msgs.BoxObservations, ...]:
+    """The same messages without ``shared_covariance``: what a robot that does not split its
+    error sends."""
+    empty = np.zeros((0, 0))
+    return tuple(b.replace(observations=tuple(o.replace(shared_covariance=empty)
+                                              for o in b.observations)) for b in batches)
+
+
 def _observe(r: _Robot, cfg: SyntheticConfig, boxes: np.ndarray, stamp: float,
              rng: np.random.Generator, views: np.ndarray) -> msgs.BoxObservations | None:
-    est = r.pose + r.err
+    err, P_shared = r.err, None
+    if cfg.localised:
+        err = r.err + rng.multivariate_normal(np.zeros(3), cfg.fresh_cov)
+        P_shared = cfg.shared_cov
+    est = r.pose + err
     est[2] = F.wrap_angle(est[2])
     obs = []
     for i, b in enumerate(boxes):
@@ -193,7 +235,7 @@ def _observe(r: _Robot, cfg: SyntheticConfig, boxes: np.ndarray, stamp: float,
             face = FACES[(FACES.index(face) + 2) % 4]
             z[2] += math.pi
         z[2] = F.wrap_angle(z[2])
-        obs.append(observation(est, r.P, z, R, face))
+        obs.append(observation(est, r.P, z, R, face, P_shared))
         views[i] += 1
     if not obs:
         return None
@@ -206,9 +248,12 @@ def generate(cfg: SyntheticConfig, rng: np.random.Generator) -> Scenario:
     boxes = place_boxes(cfg, rng)
     robots = []
     P0 = np.diag([cfg.init_sigma_xy_m**2, cfg.init_sigma_xy_m**2, cfg.init_sigma_theta_rad**2])
+    if cfg.localised:  # the offset, and the covariance the robot reports at every scan
+        P0, P_robot = cfg.shared_cov, cfg.shared_cov + cfg.fresh_cov
     for k in range(cfg.n_robots):
         pose = np.array([*rng.uniform(0.5, cfg.arena_m - 0.5, 2), rng.uniform(-math.pi, math.pi)])
-        robots.append(_Robot(f"r{k + 1}", pose, rng.multivariate_normal(np.zeros(3), P0), P0))
+        err = rng.multivariate_normal(np.zeros(3), P0)
+        robots.append(_Robot(f"r{k + 1}", pose, err, P_robot if cfg.localised else P0))
     dt = 1.0 / cfg.scan_hz
     batches = []
     views = np.zeros(len(boxes), dtype=int)
