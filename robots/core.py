@@ -293,7 +293,7 @@ class RobotCore:
         if at is None:  # the odometry history does not reach the scan's stamp
             self.counters["scans_without_pose"] += 1
             return []
-        outcome = meas.add(scan, at)
+        outcome = meas.add(scan, at, self._shared_pose_covariance(scan.stamp, at[1]))
         self.counters["fits"] += 1
         if isinstance(outcome, Refused):
             self.counters["rejected_fits"] += 1
@@ -310,6 +310,21 @@ class RobotCore:
         return [m.BoxObservations(stamp=scan.stamp, seq=self._next_seq("boxes"),
                                   source=self.cfg.robot_id, robot_id=self.cfg.robot_id,
                                   observations=[outcome.observation])]
+
+    def _shared_pose_covariance(self, stamp: float, P_pose: np.ndarray) -> np.ndarray | None:
+        """The part of the pose covariance at ``stamp`` that the robot's poses at other stamps
+        share: what its constant unknowns (wheel errors, laser offset) explain,
+        ``P_pe P_ee^+ P_ep``; the rest is the scans' and the slip's, fresh at each fix. None
+        without a floor plan: a dead-reckoned pose's error is one slow drift, all of it shared."""
+        if self.localiser.plan is None:
+            return None
+        at = self.odometer.state_at(stamp)
+        if at is None or self.localiser.state is not LocalisationState.TRACKING:
+            return P_pose
+        P = at[2]
+        S = P[:3, 3:] @ np.linalg.pinv(P[3:, 3:]) @ P[3:, :3]
+        vals, vecs = np.linalg.eigh(F.symmetrize(P_pose - S))  # never more than the whole
+        return F.symmetrize(P_pose - (vecs * np.clip(vals, 0.0, None)) @ vecs.T)
 
     # --- outputs ------------------------------------------------------------------------
 
