@@ -58,7 +58,7 @@ def test_rates_stamps_and_sequence_numbers(default_run):
     # robots' lasers are staggered over the period
     firsts = sorted(msgs[(rid, "scan")][0].stamp for rid in ("r1", "r2", "r3"))
     assert len(set(round(f, 6) for f in firsts)) == 3
-    assert len(msgs[("", "truth")]) == 20
+    assert len(msgs[("", "truth")]) == 100  # 50 Hz
 
 
 def test_messages_carry_geometry_mounts_and_intrinsics(default_run):
