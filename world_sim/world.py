@@ -13,6 +13,9 @@ advances the physics by the scenario's fixed ``step_s``; the sim clock is ``step
   UMBmark systematic errors live there). A robot with no command for ``command_timeout_s`` of
   sim time brakes to a stop.
 * Collisions: robots, boxes, walls and obstacle outlines all collide.
+* Kidnap (tests only): :meth:`World.teleport` puts a robot elsewhere at rest, refusing a pose
+  outside the arena, inside an obstacle or overlapping anything; its wheels did not roll, so
+  its encoders do not count the jump.
 
 Every sensor is a pure function of :meth:`World.scene` (see sensors/); the world only keeps the
 wheel angles that the encoders count.
@@ -51,6 +54,17 @@ def mean_radius(length_m: float, width_m: float, n: int = 40) -> float:
     u = (np.arange(n) + 0.5) / n - 0.5
     x, y = np.meshgrid(u * length_m, u * width_m)
     return float(np.hypot(x, y).mean())
+
+
+def inside_polygon(x: float, y: float, points) -> bool:
+    """Whether ``(x, y)`` lies inside the closed polygon ``points`` (even-odd rule)."""
+    inside = False
+    n = len(points)
+    for i in range(n):
+        (x1, y1), (x2, y2) = points[i], points[(i + 1) % n]
+        if (y1 > y) != (y2 > y) and x < x1 + (y - y1) * (x2 - x1) / (y2 - y1):
+            inside = not inside
+    return inside
 
 
 @dataclass
@@ -170,6 +184,61 @@ class World:
             self._drive(rb)
         self.space.step(self.step_s)
         self.steps += 1
+
+    # --- kidnap (tests only) ----------------------------------------------------------------
+
+    def blocker(self, x: float, y: float, radius_m: float, ignore: str | None = None) -> str | None:
+        """What a disc of ``radius_m`` at map ``(x, y)`` would overlap now (outside the arena,
+        inside an obstacle, a wall, a box or a robot other than ``ignore``), or None if it is
+        free."""
+        a = self.scenario.arena
+        x0, y0 = a.origin
+        if not (x0 + radius_m < x < x0 + a.width_m - radius_m
+                and y0 + radius_m < y < y0 + a.depth_m - radius_m):
+            return (f"({x:.3f}, {y:.3f}) is not {radius_m:g} m inside the arena "
+                    f"[{x0:g}, {x0 + a.width_m:g}] x [{y0:g}, {y0 + a.depth_m:g}]")
+        for i, ob in enumerate(self.scenario.obstacles):
+            if len(ob.points) > 2 and inside_polygon(x, y, ob.points):
+                return f"({x:.3f}, {y:.3f}) is inside obstacles[{i}]"
+        names = {body: f"box {bid}" for bid, body in self.boxes.items()}
+        names.update({rb.body: f"robot {rid}" for rid, rb in self.robots.items()})
+        own = self.robots[ignore].body if ignore in self.robots else None
+        for hit in self.space.point_query((x, y), radius_m, pymunk.ShapeFilter()):
+            body = hit.shape.body
+            if body is own:
+                continue
+            what = names.get(body, "a wall or obstacle")
+            return f"a disc of {radius_m:g} m at ({x:.3f}, {y:.3f}) overlaps {what}"
+        return None
+
+    def teleport(self, robot_id: str, pose) -> None:
+        """Put robot ``robot_id`` at ``pose`` ``[x, y, theta]`` (map) at rest: body velocities
+        and wheel rim speeds zero (its wheel commands still apply from the next step). The
+        wheels did not roll, so the encoders do not count the jump. Raises ValueError for an
+        unknown robot, a pose that is not three finite numbers, or one where the robot would
+        not be free (:meth:`blocker`)."""
+        rb = self.robots.get(robot_id)
+        if rb is None:
+            raise ValueError(f"teleport: no robot {robot_id!r} in this world (robots: "
+                             f"{', '.join(self.robots)})")
+        try:
+            x, y, theta = (float(v) for v in pose)
+        except (TypeError, ValueError):
+            raise ValueError(f"teleport {robot_id}: a pose needs three numbers (x, y, theta), "
+                             f"got {pose!r}") from None
+        if not all(math.isfinite(v) for v in (x, y, theta)):
+            raise ValueError(f"teleport {robot_id}: the pose must be finite, got {pose!r}")
+        why = self.blocker(x, y, rb.cfg.radius_m, ignore=robot_id)
+        if why is not None:
+            raise ValueError(f"teleport {robot_id}: {why}")
+        theta = wrap_angle(theta)
+        for body in (rb.body, rb.control):
+            body.position = (x, y)
+            body.angle = theta
+            body.velocity = (0.0, 0.0)
+            body.angular_velocity = 0.0
+        rb.left_m_s = rb.right_m_s = 0.0
+        self.space.reindex_shapes_for_body(rb.body)
 
     # --- state -------------------------------------------------------------------------------
 
