@@ -27,7 +27,8 @@ MAX_TRACK_POINTS = 5000
 
 
 class Observer:
-    def __init__(self, session: zenoh.Session, fleet: str) -> None:
+    def __init__(self, session: zenoh.Session, fleet: str, keep_poses: bool = False) -> None:
+        """``keep_poses``: keep every scored pose over time (``pose_accuracy.tracks``)."""
         self.session = session
         self.fleet = fleet
         self.lock = threading.Lock()
@@ -37,7 +38,7 @@ class Observer:
         self.map: m.BoxMap | None = None
         self.poses: dict[str, list[tuple[float, float, float]]] = defaultdict(list)
         self.true_paths: dict[str, list[tuple[float, float]]] = defaultdict(list)
-        self.pose_accuracy = PoseAccuracy()
+        self.pose_accuracy = PoseAccuracy(keep=keep_poses)
         self.observations: dict[str, int] = defaultdict(int)
         self.status: dict[str, m.RobotStatus] = {}
         self.max_lag_s: dict[str, float] = defaultdict(float)

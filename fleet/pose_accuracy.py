@@ -6,6 +6,8 @@ two truth samples around ``t`` (heading on the shorter arc); a pose whose stamp 
 not cover yet waits (at most :data:`MAX_WAITING` per robot), one older than the truth kept is
 dropped. Per robot: position RMSE and maximum (m), heading RMSE (rad), and the mean pose NEES
 of ``(x, y, theta)`` against the pose's own covariance (3 when honest). Map frame, SI units.
+With ``keep``, every scored pose is also kept in a :class:`~fleet.pose_track.PoseTrack` per
+robot (``tracks``), for figures over time (``boxpush bench localise``).
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from protocol.frames import mahalanobis2, pose_error, wrap_angle
+
+from .pose_track import PoseTrack
 
 MAX_TRUTH = 600  # truth samples kept per robot (60 s at 10 Hz)
 MAX_WAITING = 200  # poses waiting for the truth to reach their stamp, per robot
@@ -52,10 +56,11 @@ def interpolate(t0: float, p0, t1: float, p1, t: float) -> np.ndarray:
 
 
 class PoseAccuracy:
-    def __init__(self) -> None:
+    def __init__(self, keep: bool = False) -> None:
         self._truth: dict[str, deque] = defaultdict(lambda: deque(maxlen=MAX_TRUTH))
         self._waiting: dict[str, deque] = defaultdict(lambda: deque(maxlen=MAX_WAITING))
         self.stats: dict[str, PoseStats] = defaultdict(PoseStats)
+        self.tracks: dict[str, PoseTrack] | None = defaultdict(PoseTrack) if keep else None
 
     def add_truth(self, stamp: float, robot_id: str, pose) -> None:
         hist = self._truth[robot_id]
@@ -90,18 +95,21 @@ class PoseAccuracy:
                 true = hist[k][1]
             else:
                 true = interpolate(stamps[k - 1], hist[k - 1][1], stamps[k], hist[k][1], stamp)
-            self._add(robot_id, pose, P, true)
+            self._add(robot_id, stamp, pose, P, true)
         self._waiting[robot_id] = keep
 
-    def _add(self, robot_id: str, pose, P, true) -> None:
+    def _add(self, robot_id: str, stamp: float, pose, P, true) -> None:
         e = pose_error(pose, true)
         s = self.stats[robot_id]
         d = float(math.hypot(e[0], e[1]))
+        nees = float(mahalanobis2(e, P))
         s.n += 1
         s.sq_pos += d * d
         s.max_pos = max(s.max_pos, d)
         s.sq_heading += float(e[2]) ** 2
-        s.nees += float(mahalanobis2(e, P))
+        s.nees += nees
+        if self.tracks is not None:
+            self.tracks[robot_id].add(stamp, pose, true, nees)
 
     def report(self, robot_id: str) -> dict:
         return self.stats[robot_id].as_dict() if robot_id in self.stats else PoseStats().as_dict()
