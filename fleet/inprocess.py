@@ -6,7 +6,12 @@ its wheel commands go back into the world at the same effect time as in the pace
 plus ``pace_lag_s``, world_sim/pacing.py). Every observation is scored against the true box
 nearest to it at its stamp (fleet.evaluate), and contacts (a robot touching a box, a wall or
 another robot) are counted from the true poses, so accuracy and safety can be judged on the very
-same code path.
+same code path. Every published robot pose is scored against the true pose at its stamp
+(fleet.pose_accuracy; with ``keep_poses``, kept over time too).
+
+Tests may kidnap robots: ``teleports`` (world_sim/teleport.py) are applied at the first step at
+or after their time, before that step's samples, as the world node applies them; one the world
+refuses then (its pose not free) is recorded, not raised.
 """
 
 from __future__ import annotations
@@ -24,9 +29,11 @@ from robots.config import core_config
 from robots.core import RobotCore
 from world_sim.pacing import DEFAULT_LAG_S, CommandQueue
 from world_sim.sampler import Sampler
+from world_sim.teleport import Teleport, TeleportQueue
 from world_sim.world import World
 
 from .evaluate import nearest, pose_error_nees, position_error_m
+from .pose_accuracy import PoseAccuracy
 from .robot_config import describe
 
 
@@ -46,6 +53,16 @@ class ObservationCheck:
         return position_error_m(self.error)
 
 
+@dataclass(frozen=True)
+class TeleportDone:
+    """A scheduled teleport: applied at sim time ``applied_s``, or refused (``refused`` says
+    why, ``applied_s`` is None)."""
+
+    teleport: Teleport
+    applied_s: float | None
+    refused: str = ""
+
+
 @dataclass
 class InProcessRun:
     world: World
@@ -55,6 +72,8 @@ class InProcessRun:
     contacts: dict[str, int] = field(default_factory=dict)
     min_clearance_m: dict[str, float] = field(default_factory=dict)
     map: m.BoxMap | None = None
+    pose_accuracy: PoseAccuracy = field(default_factory=PoseAccuracy)
+    teleports: list[TeleportDone] = field(default_factory=list)
 
     def truth(self) -> m.Truth:
         """Where every box of the world is now (for scoring the map)."""
@@ -106,32 +125,61 @@ def box_map(coord, stamp: float, seq: int) -> m.BoxMap:
     return m.BoxMap(stamp=stamp, seq=seq, source="coordinator", boxes=boxes)
 
 
+def _teleport_queue(world: World, teleports) -> TeleportQueue:
+    q = TeleportQueue(world.step_s)
+    for item in teleports or ():
+        tp = Teleport.of(item)
+        if tp.robot_id not in world.robots:
+            raise ValueError(f"teleport: no robot {tp.robot_id!r} in this world (robots: "
+                             f"{', '.join(world.robots)})")
+        q.push(tp)
+    return q
+
+
 def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetector | None = None,
         contact_gap_m: float = 0.005, coordinator: bool = False,
-        pace_lag_s: float = DEFAULT_LAG_S, beliefs=None) -> InProcessRun:
+        pace_lag_s: float = DEFAULT_LAG_S, beliefs=None, teleports=(), instrument=None,
+        keep_poses: bool = False) -> InProcessRun:
     """Run the closed loop for ``duration_s`` of sim time. With ``coordinator``, the
     coordinator's core fuses the observations as they come (``InProcessRun.map``). Each robot
     runs with its own configuration: ``beliefs[robot_id]`` (a robots.config.RobotDescription)
     where given, else the one ``boxpush robot-config`` writes from ``scenario``; the detector is
-    the packaged camera calibration's."""
+    the packaged camera calibration's.
+
+    ``teleports``: :class:`~world_sim.teleport.Teleport` values or ``(at_s, robot_id, (x,
+    y, theta))`` tuples (an unknown robot or a bad pose raises ValueError before the run);
+    ``instrument(cores)`` is called with the robots' cores once built, before the first step
+    (a benchmark wraps their methods there); ``keep_poses`` keeps every scored pose
+    (``InProcessRun.pose_accuracy.tracks``)."""
     world = World(scenario)
     sampler = Sampler(world)
     commands = CommandQueue(pace_lag_s, world.step_s)
+    kidnaps = _teleport_queue(world, teleports)
     ids = list(robot_ids) if robot_ids is not None else [r.robot_id for r in scenario.robots]
     descs = {rid: (beliefs or {}).get(rid) or describe(scenario, rid) for rid in ids}
     if detector is None:
         colours = tuple(dict.fromkeys(c for d in descs.values() for c in d.label_colours))
         detector = label_calibration.load().detector(colours)
     cores = {rid: RobotCore(core_config(descs[rid]), detector) for rid in ids}
+    if instrument is not None:
+        instrument(cores)
     coord = assemble() if coordinator else None
     next_map = 0.0
     res = InProcessRun(world, cores, contacts={rid: 0 for rid in ids},
-                       min_clearance_m={rid: math.inf for rid in ids})
+                       min_clearance_m={rid: math.inf for rid in ids},
+                       pose_accuracy=PoseAccuracy(keep=keep_poses))
     touching = {rid: False for rid in ids}
     while world.time < duration_s:
         for rid, (left, right) in commands.due(world.time).items():
             world.command(rid, left, right)
         world.step()
+        for tp in kidnaps.due(world.time):
+            try:
+                world.teleport(tp.robot_id, tp.pose)
+            except ValueError as e:
+                res.teleports.append(TeleportDone(tp, None, str(e)))
+            else:
+                res.teleports.append(TeleportDone(tp, world.time))
         s = sampler.sample(want_camera=lambda rid: rid in cores)
         inputs = [(msg, "on_encoders") for msg in s.encoders]
         inputs += [(msg, "on_scan") for msg in s.scans] + [(msg, "on_camera") for msg in s.frames]
@@ -143,6 +191,11 @@ def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetect
                 if isinstance(out, m.WheelCommand):
                     commands.push(out.robot_id, out.stamp, out.seq, out.left_m_s, out.right_m_s,
                                   world.time)
+                elif isinstance(out, m.RobotPose):  # stamped now: the truth is the world's
+                    res.pose_accuracy.add_truth(world.time, out.robot_id,
+                                                world.robot_pose(out.robot_id))
+                    res.pose_accuracy.add_estimate(out.stamp, out.robot_id, out.pose.as_array(),
+                                                   out.pose.covariance)
                 elif isinstance(out, m.BoxObservations):
                     res.messages.append(out)
                     if coord is not None:
