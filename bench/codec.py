@@ -144,6 +144,9 @@ def _builders() -> dict[str, tuple[str, Callable[[], m.Message]]]:
         "Scan": (f"{lspec.n_beams} beams", scan),
         "CameraFrame": (f"{cspec.width}x{cspec.height} bgr8", frame),
         "Truth": (f"{len(ROBOTS)} robots, {len(BOXES)} boxes", truth),
+        "Teleport": ("one robot, a pose", lambda: m.Teleport(
+            stamp=STAMP, seq=3, source="test", robot_id="r1",
+            pose=m.Pose2D(x=3.2, y=4.1, theta=1.2), at_s=150.0)),
         "WheelCommand": ("two speeds", lambda: m.WheelCommand(**robot, left_m_s=0.21,
                                                               right_m_s=0.25)),
         "RobotPose": ("pose + covariance", lambda: m.RobotPose(

@@ -68,6 +68,10 @@ def summary(msg: m.Message) -> str:
             body = f"{len(msg.boxes)} boxes, robots alive: {','.join(msg.robots_alive) or '-'}"
         case m.Truth():
             body = f"{len(msg.robots)} robots, {len(msg.boxes)} boxes"
+        case m.Teleport():
+            p = msg.pose
+            body = (f"{msg.robot_id:<6s} to x={p.x:.3f} y={p.y:.3f} th={p.theta:.3f} "
+                    f"at {msg.at_s:.2f} s")
         case m.Clock():
             body = f"rtf target {msg.realtime_factor:g} measured {msg.measured_factor:.2f}"
         case _:

@@ -49,6 +49,12 @@ def truth(fleet: str = DEFAULT_FLEET) -> str:
     return f"{_prefix(fleet)}/world/truth"
 
 
+def teleport(fleet: str = DEFAULT_FLEET) -> str:
+    """Test commands to the world: a Teleport (heard only by a world run with
+    ``--test-commands``)."""
+    return f"{_prefix(fleet)}/world/test/teleport"
+
+
 def world_robot(fleet: str, robot_id: str, topic: str) -> str:
     """``boxpush/<fleet>/world/robots/<id>/<topic>`` for topic in encoders, scan, camera, tick."""
     if topic not in WORLD_ROBOT_TOPICS:
@@ -171,8 +177,9 @@ def everything(fleet: str = DEFAULT_FLEET) -> str:
 class ParsedKey:
     """A boxpush key taken apart.
 
-    ``kind`` is one of: ``clock``, ``truth``, ``encoders``, ``scan``, ``camera``, ``tick``,
-    ``cmd``, ``pose``, ``boxes``, ``status``, ``ack``, ``map``, ``map_box``, ``alive``. ``ident``
+    ``kind`` is one of: ``clock``, ``truth``, ``teleport``, ``encoders``, ``scan``, ``camera``,
+    ``tick``, ``cmd``, ``pose``, ``boxes``, ``status``, ``ack``, ``map``, ``map_box``, ``alive``.
+    ``ident``
     is the robot id, box id or liveliness id where the key has one; ``role`` is set for
     liveliness keys.
     """
@@ -196,6 +203,8 @@ def parse(key: str) -> ParsedKey:
             return ParsedKey(fleet, "clock")
         case ["world", "truth"]:
             return ParsedKey(fleet, "truth")
+        case ["world", "test", "teleport"]:
+            return ParsedKey(fleet, "teleport")
         case ["world", "robots", rid, topic] if topic in WORLD_ROBOT_TOPICS:
             return ParsedKey(fleet, topic, rid)
         case ["robots", rid, topic] if topic in ROBOT_TOPICS:

@@ -244,6 +244,21 @@ class Truth(Message):
     boxes: tuple[TruthBox, ...] = fld(List(Nested(TruthBox), 1000), doc="every box")
 
 
+@dataclass(frozen=True, eq=False, kw_only=True)
+class Teleport(Message):
+    """A test-only kidnap: the world puts robot ``robot_id`` at ``pose`` (map), at rest, at the
+    first physics step at or after ``at_s`` (one already past: after the next step); its
+    encoders do not count the jump. Only a world started with ``--test-commands`` listens; it
+    refuses (logs and counts) an unknown robot or a pose not free at that time."""
+
+    SCHEMA: ClassVar[str] = "boxpush.Teleport"
+    robot_id: str = fld(NAME, doc="robot to move")
+    pose: Pose2D = fld(Nested(Pose2D), doc="where to put its base, map frame")
+    at_s: float = fld(Float(0.0, unit="s"), default=0.0,
+                      doc="apply right after the first step at or after this sim time "
+                          "(past, e.g. 0: after the next step)")
+
+
 # --- robots --------------------------------------------------------------------------------
 
 
@@ -346,6 +361,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     Scan,
     CameraFrame,
     Truth,
+    Teleport,
     WheelCommand,
     RobotPose,
     BoxObservations,

@@ -14,6 +14,12 @@ an unknown robot or one whose ``robot_id`` differs from its key is counted and l
 (rate-limited) and changes nothing. A robot without a command for ``command_timeout_s`` of sim
 time stops.
 
+With ``--test-commands`` (tests only) it also subscribes to ``world/test/teleport``
+(:class:`~protocol.messages.Teleport`): the robot is put at the pose, at rest, right after the
+first step at or after ``at_s`` (world_sim/teleport.py), before that step's samples. A teleport
+for an unknown robot, or whose pose is not free when it is due, is refused, logged and counted.
+Without the flag the key is not subscribed.
+
 Time: the sim clock advances by the physics step. Before each step the world waits for its
 paced robots (world_sim/pacing.py: never more than ``--pace-lag`` ahead of their acks, a stalled
 robot dropped after ``--pace-timeout`` wall seconds) and applies the wheel commands whose effect
@@ -60,6 +66,7 @@ from .pacing import DEFAULT_LAG_S, CommandQueue, Pacer
 from .sampler import Sampler
 from .sensors.camera import render_camera
 from .sensors.laser import true_ranges
+from .teleport import Teleport, TeleportQueue
 from .world import World
 
 log = logging.getLogger("boxpush.world")
@@ -98,6 +105,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="longest wait for --await (default 60); then the world starts anyway")
     g.add_argument("--hold", action="store_true",
                    help="after --duration, stay up (publishing nothing new) until stopped")
+    parser.add_argument("--test-commands", action="store_true",
+                        help="tests only: obey Teleport messages on world/test/teleport (kidnap "
+                             "a robot at a given sim time)")
     add_zenoh_arguments(parser)
 
 
@@ -153,12 +163,15 @@ class WorldNode:
     """The world's Zenoh edge: declares publishers and subscribers, runs the paced loop."""
 
     def __init__(self, session, world: World, fleet: str, realtime_factor: float,
-                 source: str = "world", pacer: Pacer | None = None) -> None:
+                 source: str = "world", pacer: Pacer | None = None,
+                 test_commands: bool = False) -> None:
         self.world, self.fleet, self.rtf = world, fleet, max(0.0, realtime_factor)
         self.sampler = Sampler(world, source)
         self.errors = ErrorCounter(log)
         self.pacer = pacer or Pacer(step_s=world.step_s)
         self.commands = CommandQueue(self.pacer.lag_s, world.step_s)
+        self.teleports = TeleportQueue(world.step_s)
+        self.test_commands = test_commands
         self._cv = threading.Condition()
         self._others: set[str] = set()  # liveliness of roles other than robots: "coordinator/id"
         self.stats = collections.Counter()
@@ -185,6 +198,9 @@ class WorldNode:
             session.liveliness().declare_subscriber(keys.all_alive(fleet), self._on_alive,
                                                     history=True),
         ]
+        if test_commands:
+            self.subs.append(subscribe(session, keys.teleport(fleet), m.Teleport,
+                                       self._on_teleport, self.errors, handler_error_log=log))
         self._marks: collections.deque[tuple[float, float]] = collections.deque(maxlen=256)
 
     # --- callbacks: check, then hand to the pacer under the lock --------------------------
@@ -223,6 +239,36 @@ class WorldNode:
         with self._cv:
             self.pacer.ack(rid, msg.seq, msg.stamp, msg.cmd_seq, msg.paced)
             self._cv.notify_all()
+
+    def _on_teleport(self, msg: m.Teleport, _key: str) -> None:
+        if msg.robot_id not in self.world.robots:
+            self._refuse_teleport(f"no robot {msg.robot_id!r} in this world")
+            return
+        tp = Teleport(msg.at_s, msg.robot_id, tuple(msg.pose.as_array()))
+        with self._cv:
+            self.teleports.push(tp)
+        log.info("teleport of %s to (%.3f, %.3f, %.3f) from %s queued for sim t=%.2f s",
+                 tp.robot_id, *tp.pose, msg.source, tp.at_s)
+
+    def _refuse_teleport(self, why: str) -> None:
+        with self._cv:  # from the callback thread and from the loop
+            self.stats["teleports_refused"] += 1
+            n = self.stats["teleports_refused"]
+        log.warning("teleport refused (%d so far): %s", n, why)
+
+    def _apply_teleports(self) -> None:
+        """Right after a step: the teleports due now, before the step's samples."""
+        with self._cv:
+            due = self.teleports.due(self.world.time)
+        for tp in due:
+            try:
+                self.world.teleport(tp.robot_id, tp.pose)
+            except ValueError as e:
+                self._refuse_teleport(f"at sim t={self.world.time:.2f} s: {e}")
+                continue
+            self.stats["teleports"] += 1
+            log.info("teleported %s to (%.3f, %.3f, %.3f) at sim t=%.2f s", tp.robot_id,
+                     *tp.pose, self.world.time)
 
     def _on_alive(self, sample) -> None:
         try:
@@ -329,6 +375,8 @@ class WorldNode:
             if stop.is_set():
                 break
             w.step()
+            if self.test_commands:
+                self._apply_teleports()
             self._publish()
             now = time.monotonic()
             if self.rtf > 0:
@@ -353,6 +401,9 @@ class WorldNode:
                  self.stats["frames"], self.stats["frames_skipped"], self.stats["commands"],
                  self.wait_wall_s, ",".join(self.pacer.paced) or "-",
                  ",".join(self.pacer.stalled) or "-", self.errors.snapshot() or 0)
+        if self.test_commands:
+            log.info("test commands: teleports %d, refused %d", self.stats["teleports"],
+                     self.stats["teleports_refused"])
 
     def close(self) -> None:
         for s in self.subs:
@@ -393,11 +444,14 @@ def run(args: argparse.Namespace) -> int:
         return 0
     stop = Shutdown().install()
     with open_session(config_from_args(args)) as session:
-        node = WorldNode(session, world, args.fleet, args.realtime_factor, args.id, pacer)
+        node = WorldNode(session, world, args.fleet, args.realtime_factor, args.id, pacer,
+                         test_commands=args.test_commands)
         token = session.liveliness().declare_token(keys.alive(args.fleet, "world", args.id))
         log.info("world %s: %d robots, %d boxes, step %.3f s, realtime factor %g, pace lag "
                  "%g s", sc.name, len(sc.robots), len(sc.boxes), sc.step_s, args.realtime_factor,
                  args.pace_lag)
+        if args.test_commands:
+            log.warning("test commands on: teleports on %s are obeyed", keys.teleport(args.fleet))
         print("world ready", flush=True)
         try:
             if awaited:

@@ -8,6 +8,7 @@ from protocol import keys
 def test_builders_follow_the_design():
     assert keys.clock("default") == "boxpush/default/world/clock"
     assert keys.truth("f1") == "boxpush/f1/world/truth"
+    assert keys.teleport("f1") == "boxpush/f1/world/test/teleport"
     assert keys.scan("default", "r1") == "boxpush/default/world/robots/r1/scan"
     assert keys.camera("default", "r1") == "boxpush/default/world/robots/r1/camera"
     assert keys.encoders("default", "r1") == "boxpush/default/world/robots/r1/encoders"
@@ -42,6 +43,7 @@ def test_unknown_topics_and_roles_rejected():
     [
         (keys.clock("f"), keys.ParsedKey("f", "clock")),
         (keys.truth("f"), keys.ParsedKey("f", "truth")),
+        (keys.teleport("f"), keys.ParsedKey("f", "teleport")),
         (keys.scan("f", "r1"), keys.ParsedKey("f", "scan", "r1")),
         (keys.camera("f", "r1"), keys.ParsedKey("f", "camera", "r1")),
         (keys.encoders("f", "r1"), keys.ParsedKey("f", "encoders", "r1")),

@@ -27,7 +27,7 @@ def test_field_tables_match_the_code():
 
 def test_every_key_kind_is_documented():
     text = DOC.read_text()
-    for k in [keys.clock("F"), keys.truth("F"), keys.encoders("F", "I"), keys.scan("F", "I"),
+    for k in [keys.clock("F"), keys.truth("F"), keys.teleport("F"), keys.encoders("F", "I"), keys.scan("F", "I"),
               keys.camera("F", "I"), keys.cmd("F", "I"), keys.pose("F", "I"),
               keys.boxes("F", "I"), keys.status("F", "I"), keys.map_("F"), keys.map_box("F", "B")]:
         pattern = k.replace("/F/", "/<fleet>/").replace("/I/", "/<id>/").replace("/B", "/<box>")
