@@ -313,6 +313,7 @@ class SystemRun:
     crashed: list[dict] = field(default_factory=list)
     children: list[dict] = field(default_factory=list)
     recorder: Recorder | None = None
+    attached: object = None  # what ``attach(session)`` returned
     loadavg_start: list[float] = field(default_factory=list)
     loadavg_end: list[float] = field(default_factory=list)
 
@@ -324,11 +325,14 @@ class BenchError(RuntimeError):
 def run_system(scenario: str | Path, *, realtime_factor: float, duration_s: float, busy: int = 0,
                latency: bool = False, warmup_s: float = 1.0, wall_cap_s: float | None = None,
                start_timeout_s: float = 240.0, fleet: str = FLEET,
-               robots_per_process: int = 1) -> SystemRun:
+               robots_per_process: int = 1, world_args=(), attach=None) -> SystemRun:
     """Start the busy processes, a router, this process's recorder, the coordinator, the robots
     and, once every one of them is up, the world; run to ``duration_s`` sim seconds (or the wall
     cap), read every child's CPU time, end every child (by pid, also on an error or Ctrl-C).
-    ``res.children`` lists their pids and start times afterwards."""
+    ``res.children`` lists their pids and start times afterwards. ``world_args`` are added to
+    the world's command line; ``attach(session)``, if given, is called with this process's
+    session before any role starts (to subscribe or publish beside the recorder), its result
+    kept in ``res.attached`` and closed (if it has ``close``) before the session."""
     from protocol.session import make_config, open_session
     from fleet.launch import robot_configs
     from world_sim.scenario import load
@@ -358,6 +362,8 @@ def run_system(scenario: str | Path, *, realtime_factor: float, duration_s: floa
             time.sleep(0.05)
         with open_session(make_config(connect=[ep], connect_timeout_s=20.0, env={})) as session:
             rec = res.recorder = Recorder(session, fleet, robot_ids, latency)
+            if attach is not None:
+                res.attached = attach(session)
             kids.boxpush("coordinator", "coordinator", "coordinator", *common)
             k = robots_per_process
             configs = robot_configs(sc, robot_ids, tmp / "robots")
@@ -375,7 +381,8 @@ def run_system(scenario: str | Path, *, realtime_factor: float, duration_s: floa
             awaited = ["--await", "coordinator/coordinator", "--await", "robot/*"]
             kids.boxpush("world", "world", "world", "--scenario", str(scenario),
                          "--realtime-factor", str(realtime_factor), "--duration", str(duration_s),
-                         "--hold", "--await-timeout", str(start_timeout_s), *awaited, *common)
+                         "--hold", "--await-timeout", str(start_timeout_s), *awaited,
+                         *world_args, *common)
             cpu0 = wall0 = bench0 = None
             deadline = time.monotonic() + start_timeout_s
             cap = None
@@ -414,9 +421,16 @@ def run_system(scenario: str | Path, *, realtime_factor: float, duration_s: floa
                 res.bench_cpu_s = bench1 - bench0
             if latency and not res.crashed:
                 time.sleep(SETTLE_S)
+            if hasattr(res.attached, "close"):
+                res.attached.close()
             rec.close()
         _clock_figures(res, warmup_s)
     finally:
+        if hasattr(res.attached, "close"):  # closed already unless the run failed
+            try:
+                res.attached.close()
+            except Exception:
+                pass
         kids.stop_all()
         res.children = kids.summary()
         res.loadavg_end = list(os.getloadavg())

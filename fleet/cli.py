@@ -35,6 +35,8 @@ BENCHES: dict[str, tuple[str, str]] = {
     "codec": ("bench.codec", "encode/decode cost per message type and messages per second"),
     "latency": ("bench.latency", "real processes: scan -> robot observation -> fused map, wall ms"),
     "fleet": ("bench.fleet", "real processes: robots held at realtime factor 1, sim speed at 0"),
+    "localise": ("bench.localise", "how well each robot knows where it is: pose error, NEES, "
+                                   "jumps, kidnap recovery, time per scan"),
 }
 
 
