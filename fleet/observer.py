@@ -32,7 +32,8 @@ MAX_TRACK_POINTS = 5000
 
 
 class Observer:
-    def __init__(self, session: zenoh.Session, fleet: str) -> None:
+    def __init__(self, session: zenoh.Session, fleet: str, keep_poses: bool = False) -> None:
+        """``keep_poses``: keep every scored pose over time (``pose_accuracy.tracks``)."""
         self.session = session
         self.fleet = fleet
         self.lock = threading.Lock()
@@ -42,7 +43,7 @@ class Observer:
         self.map: m.BoxMap | None = None
         self.poses: dict[str, list[tuple[float, float, float]]] = defaultdict(list)
         self.true_paths: dict[str, list[tuple[float, float]]] = defaultdict(list)
-        self.pose_accuracy = PoseAccuracy()
+        self.pose_accuracy = PoseAccuracy(keep=keep_poses)
         self.localisation = LocalisationLog()
         self.last_pose: dict[str, m.RobotPose] = {}
         self.observations: dict[str, int] = defaultdict(int)
