@@ -6,7 +6,8 @@ its wheel commands go back into the world at the same effect time as in the pace
 plus ``pace_lag_s``, world_sim/pacing.py). Every observation is scored against the true box
 nearest to it at its stamp (fleet.evaluate), and contacts (a robot touching a box, a wall or
 another robot) are counted from the true poses, so accuracy and safety can be judged on the very
-same code path.
+same code path. :func:`replay` feeds a run's messages, or some of them, to a fresh coordinator
+core on the loop's own schedule (:class:`MapFeed`), e.g. to map what one robot saw alone.
 """
 
 from __future__ import annotations
@@ -106,14 +107,55 @@ def box_map(coord, stamp: float, seq: int) -> m.BoxMap:
     return m.BoxMap(stamp=stamp, seq=seq, source="coordinator", boxes=boxes)
 
 
+MAP_PERIOD_S = 0.2  # sim seconds between the coordinator's clock ticks (and maps)
+
+
+class MapFeed:
+    """The coordinator's core fed as this loop feeds it: every BoxObservations as it comes
+    (:meth:`observe`); at every world step :meth:`clock`, which ages the tracks and takes the map
+    (``map``) once ``MAP_PERIOD_S`` of sim time has passed since the last tick."""
+
+    def __init__(self, coord) -> None:
+        self.coord = coord
+        self.map: m.BoxMap | None = None
+        self._next_s = 0.0
+
+    def observe(self, batch: m.BoxObservations) -> None:
+        self.coord.process_batch(batch)
+
+    def clock(self, now_s: float, step: int) -> None:
+        if now_s >= self._next_s:
+            self._next_s = now_s + MAP_PERIOD_S
+            self.coord.tick(now_s)
+            self.map = box_map(self.coord, now_s, step)
+
+
+def replay(batches, steps: int, step_s: float, coord=None) -> m.BoxMap | None:
+    """The map a fresh coordinator core (``coord``, else ``assemble()``) makes of ``batches``
+    fed as :func:`run` feeds it, in stamp order, over ``steps`` world steps of ``step_s``
+    (``InProcessRun.world.steps`` and ``.step_s``; later stamps are left out), e.g. one robot's
+    messages alone."""
+    feed = MapFeed(coord if coord is not None else assemble())
+    order = sorted(batches, key=lambda b: b.stamp)
+    k = 0
+    for step in range(1, steps + 1):
+        now = step * step_s
+        while k < len(order) and order[k].stamp <= now:
+            feed.observe(order[k])
+            k += 1
+        feed.clock(now, step)
+    return feed.map
+
+
 def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetector | None = None,
-        contact_gap_m: float = 0.005, coordinator: bool = False,
+        contact_gap_m: float = 0.005, coordinator=False,
         pace_lag_s: float = DEFAULT_LAG_S, beliefs=None) -> InProcessRun:
-    """Run the closed loop for ``duration_s`` of sim time. With ``coordinator``, the
-    coordinator's core fuses the observations as they come (``InProcessRun.map``). Each robot
-    runs with its own configuration: ``beliefs[robot_id]`` (a robots.config.RobotDescription)
-    where given, else the one ``boxpush robot-config`` writes from ``scenario``; the detector is
-    the packaged camera calibration's."""
+    """Run the closed loop for ``duration_s`` of sim time. With ``coordinator`` (``True``: the
+    core ``assemble()`` makes; or a core to feed), the coordinator's core fuses the observations
+    as they come (``InProcessRun.map``). Each robot runs with its own configuration:
+    ``beliefs[robot_id]`` (a robots.config.RobotDescription) where given, else the one
+    ``boxpush robot-config`` writes from ``scenario``; the detector is the packaged camera
+    calibration's."""
     world = World(scenario)
     sampler = Sampler(world)
     commands = CommandQueue(pace_lag_s, world.step_s)
@@ -123,8 +165,9 @@ def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetect
         colours = tuple(dict.fromkeys(c for d in descs.values() for c in d.label_colours))
         detector = label_calibration.load().detector(colours)
     cores = {rid: RobotCore(core_config(descs[rid]), detector) for rid in ids}
-    coord = assemble() if coordinator else None
-    next_map = 0.0
+    if coordinator is True:
+        coordinator = assemble()
+    feed = None if coordinator is False or coordinator is None else MapFeed(coordinator)
     res = InProcessRun(world, cores, contacts={rid: 0 for rid in ids},
                        min_clearance_m={rid: math.inf for rid in ids})
     touching = {rid: False for rid in ids}
@@ -145,16 +188,15 @@ def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetect
                                   world.time)
                 elif isinstance(out, m.BoxObservations):
                     res.messages.append(out)
-                    if coord is not None:
-                        coord.process_batch(out)
+                    if feed is not None:
+                        feed.observe(out)
                     for o in out.observations:
                         tid, t = nearest_truth(world, o.pose.as_array())
                         e, nees = pose_error_nees(o.pose.as_array(), o.pose.covariance, t)
                         res.checks.append(ObservationCheck(out.robot_id, out.stamp, o, tid, e, nees))
-        if coord is not None and world.time >= next_map:
-            next_map = world.time + 0.2
-            coord.tick(world.time)
-            res.map = box_map(coord, world.time, world.steps)
+        if feed is not None:
+            feed.clock(world.time, world.steps)
+            res.map = feed.map
         if world.steps % 10 == 0:
             for rid, gap in clearances(world).items():
                 if rid not in cores:
