@@ -1,4 +1,8 @@
-"""``boxpush bench fusion [--json]``: accuracy and consistency of the fused box map.
+"""``boxpush bench fusion [--json [PATH]]``: accuracy and consistency of the fused box map.
+
+``--fleet SCENARIO`` measures it in the closed loop instead (one in-process run of the scenario:
+the fused map against each robot's own, with and without the observations' split;
+bench/fusion_fleet.py). Without it, as follows.
 
 Synthetic multi-robot runs (bench/synthetic.py): robots drive between viewpoints, stop and
 scan; laser fit noise is independent; some faces are missing (heading ambiguous by pi) or wrong.
@@ -43,10 +47,12 @@ import argparse
 import json
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 
 from coordinator.core import assemble
+from coordinator.tracks import TrackConfig
 from coordinator.fusion import (CovarianceIntersectionFuser, FusionConfig, IndependentFuser,
                                 SplitCIFuser)
 from bench.synthetic import Score, SyntheticConfig, generate, score, without_shared
@@ -54,6 +60,11 @@ from protocol.stats import nees_band, quantile
 
 CASES = ("dead-reckoning", "localised")
 RATIO_TARGET = 0.7  # localised case: fused RMSE at most this times the best single robot's
+DURATION_S = 120.0  # sim seconds per synthetic run
+FLEET_DURATION_S = 300.0  # sim seconds of the closed-loop run (--fleet)
+# The synthetic runs' options and their defaults (they do not apply to --fleet).
+SYNTHETIC = {"trials": 100, "robots": 4, "boxes": 6, "p_no_face": 0.3, "p_wrong_face": 0.02,
+             "seed": 0, "case": CASES[0]}
 
 
 def methods(case: str) -> tuple[tuple[str, type, bool], ...]:
@@ -66,28 +77,45 @@ def methods(case: str) -> tuple[tuple[str, type, bool], ...]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--trials", type=int, default=100, help="independent runs (default 100)")
-    parser.add_argument("--robots", type=int, default=4, help="robots per run (default 4)")
-    parser.add_argument("--boxes", type=int, default=6, help="boxes per run (default 6)")
-    parser.add_argument("--duration", type=float, default=120.0, metavar="S",
-                        help="sim seconds per run (default 120)")
-    parser.add_argument("--p-no-face", type=float, default=0.3,
-                        help="share of observations without a face colour (default 0.3)")
-    parser.add_argument("--p-wrong-face", type=float, default=0.02,
-                        help="share with the opposite face colour (default 0.02)")
-    parser.add_argument("--seed", type=int, default=0, help="first run's seed (default 0)")
-    parser.add_argument("--case", choices=CASES, default=CASES[0],
-                        help="the robots' pose error (default dead-reckoning)")
+    d = SYNTHETIC
+    parser.add_argument("--fleet", metavar="SCENARIO",
+                        help="closed loop: one in-process run of this scenario (e.g. "
+                             "default.toml), its fused map against each robot's own; the "
+                             "synthetic options below do not apply")
+    parser.add_argument("--trials", type=int, default=d["trials"],
+                        help=f"independent runs (default {d['trials']})")
+    parser.add_argument("--robots", type=int, default=d["robots"],
+                        help=f"robots per run (default {d['robots']})")
+    parser.add_argument("--boxes", type=int, default=d["boxes"],
+                        help=f"boxes per run (default {d['boxes']})")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help=f"sim seconds per run (default {DURATION_S:.0f}; with --fleet "
+                             f"{FLEET_DURATION_S:.0f})")
+    parser.add_argument("--p-no-face", type=float, default=d["p_no_face"],
+                        help=f"share of observations without a face colour "
+                             f"(default {d['p_no_face']})")
+    parser.add_argument("--p-wrong-face", type=float, default=d["p_wrong_face"],
+                        help=f"share with the opposite face colour (default {d['p_wrong_face']})")
+    parser.add_argument("--seed", type=int, default=d["seed"],
+                        help=f"first run's seed (default {d['seed']})")
+    parser.add_argument("--case", choices=CASES, default=d["case"],
+                        help=f"the robots' pose error (default {d['case']})")
     parser.add_argument("--q-xy", type=float, default=FusionConfig.q_xy_m2_s, metavar="M2_S",
                         help="the coordinator's position process noise (default %(default)g)")
     parser.add_argument("--q-theta", type=float, default=FusionConfig.q_theta_rad2_s,
                         metavar="RAD2_S",
                         help="the coordinator's heading process noise (default %(default)g)")
-    parser.add_argument("--json", action="store_true", help="print one JSON document")
+    parser.add_argument("--confirm-hits", type=int, default=TrackConfig.confirm_hits, metavar="N",
+                        help="observations that confirm a track, i.e. put a box in a map "
+                             "(default %(default)d)")
+    parser.add_argument("--json", nargs="?", const="-", metavar="PATH",
+                        help="print one JSON document instead of the table; with PATH, write it "
+                             "there and print the table")
 
 
-def _run(batches, truth, fuser, only: str | None = None) -> tuple[Score, list[float]]:
-    core = assemble(fuser=fuser)
+def _run(batches, truth, fuser, only: str | None = None,
+         tracking: TrackConfig = TrackConfig()) -> tuple[Score, list[float]]:
+    core = assemble(fuser=fuser, tracking=tracking)
     times = []
     for b in batches:
         if only is not None and b.robot_id != only:
@@ -116,7 +144,7 @@ def _summary(scores: list[Score], times: list[float], unseen: int) -> dict:
 
 
 def measure(cfg: SyntheticConfig, trials: int, seed: int,
-            fusion: FusionConfig = FusionConfig()) -> dict:
+            fusion: FusionConfig = FusionConfig(), tracking: TrackConfig = TrackConfig()) -> dict:
     case = CASES[1] if cfg.localised else CASES[0]
     compared = methods(case)
     scores = {name: [] for name, _, _ in compared}
@@ -129,13 +157,14 @@ def measure(cfg: SyntheticConfig, trials: int, seed: int,
         stripped = without_shared(scn.batches) if case == "localised" else scn.batches
         fused = None
         for name, cls, strip in compared:
-            s, t = _run(stripped if strip else scn.batches, scn.truth, cls(fusion))
+            s, t = _run(stripped if strip else scn.batches, scn.truth, cls(fusion),
+                        tracking=tracking)
             scores[name].append(s)
             times[name] += t
             fused = s if name == "split-ci" else fused
         best = None
         for r in range(cfg.n_robots):
-            s, _ = _run(scn.batches, scn.truth, SplitCIFuser(fusion), f"r{r + 1}")
+            s, _ = _run(scn.batches, scn.truth, SplitCIFuser(fusion), f"r{r + 1}", tracking)
             if len(s.pos_err_m) and (best is None or np.mean(s.pos_err_m**2) < np.mean(best.pos_err_m**2)):
                 best = s
         if best is None:
@@ -155,7 +184,8 @@ def measure(cfg: SyntheticConfig, trials: int, seed: int,
     config = {"case": case, "trials": trials, "seed": seed, "robots": cfg.n_robots,
               "boxes": cfg.n_boxes, "duration_s": cfg.duration_s, "p_no_face": cfg.p_no_face,
               "p_wrong_face": cfg.p_wrong_face, "q_xy_m2_s": fusion.q_xy_m2_s,
-              "q_theta_rad2_s": fusion.q_theta_rad2_s, "messages": n_messages,
+              "q_theta_rad2_s": fusion.q_theta_rad2_s, "confirm_hits": tracking.confirm_hits,
+              "messages": n_messages,
               "boxes_never_seen": unseen}
     targets = {"fused_rmse_below_best_single": bool(fused_same < best_rmse),
                "split_ci_nees_inside_band": out["split-ci"]["nees_inside_band"]}
@@ -216,16 +246,53 @@ def table(res: dict) -> str:
     return "\n".join(lines)
 
 
+def emit(res: dict, text: str, json_path: str | None) -> None:
+    """The table on stdout, or the JSON document (``--json``: on stdout; ``--json PATH``: written
+    to PATH, and the table on stdout)."""
+    if json_path == "-":
+        print(json.dumps(res, indent=2))
+        return
+    if json_path:
+        Path(json_path).write_text(json.dumps(res, indent=2) + "\n")
+    print(text)
+
+
+def run_fleet(args: argparse.Namespace, fusion: FusionConfig, tracking: TrackConfig) -> int:
+    from bench import fusion_fleet
+    from world_sim.scenario import load
+
+    given = [f"--{k.replace('_', '-')}" for k, v in SYNTHETIC.items() if getattr(args, k) != v]
+    if given:
+        raise SystemExit(f"{', '.join(given)}: synthetic runs only, not with --fleet")
+    duration = FLEET_DURATION_S if args.duration is None else args.duration
+    if not (math.isfinite(duration) and duration > 0):
+        raise SystemExit(f"--duration: must be finite and > 0, got {duration}")
+    try:
+        load(args.fleet)
+    except (OSError, ValueError) as e:
+        raise SystemExit(f"--fleet {args.fleet}: {e}") from None
+    res = fusion_fleet.measure(args.fleet, duration, fusion, tracking)
+    emit(res, fusion_fleet.table(res), args.json)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
-    if args.trials < 1:
-        raise SystemExit("--trials: must be >= 1")
-    cfg = SyntheticConfig(n_robots=args.robots, n_boxes=args.boxes, duration_s=args.duration,
-                          p_no_face=args.p_no_face, p_wrong_face=args.p_wrong_face,
-                          localised=args.case == "localised")
     for flag, v in (("--q-xy", args.q_xy), ("--q-theta", args.q_theta)):
         if not (math.isfinite(v) and v >= 0.0):
             raise SystemExit(f"{flag}: must be finite and >= 0, got {v}")
     fusion = FusionConfig(q_xy_m2_s=args.q_xy, q_theta_rad2_s=args.q_theta)
-    res = measure(cfg, args.trials, args.seed, fusion)
-    print(json.dumps(res, indent=2) if args.json else table(res))
+    try:
+        tracking = TrackConfig(confirm_hits=args.confirm_hits)
+    except ValueError as e:
+        raise SystemExit(f"--{str(e).replace('_', '-')}") from None
+    if args.fleet is not None:
+        return run_fleet(args, fusion, tracking)
+    if args.trials < 1:
+        raise SystemExit("--trials: must be >= 1")
+    cfg = SyntheticConfig(n_robots=args.robots, n_boxes=args.boxes,
+                          duration_s=DURATION_S if args.duration is None else args.duration,
+                          p_no_face=args.p_no_face, p_wrong_face=args.p_wrong_face,
+                          localised=args.case == "localised")
+    res = measure(cfg, args.trials, args.seed, fusion, tracking)
+    emit(res, table(res), args.json)
     return 0
