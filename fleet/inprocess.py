@@ -12,6 +12,9 @@ same code path. Every published robot pose is scored against the true pose at it
 Tests may kidnap robots: ``teleports`` (world_sim/teleport.py) are applied at the first step at
 or after their time, before that step's samples, as the world node applies them; one the world
 refuses then (its pose not free) is recorded, not raised.
+
+:func:`replay` feeds a run's messages, or some of them, to a fresh coordinator
+core on the loop's own schedule (:class:`MapFeed`), e.g. to map what one robot saw alone.
 """
 
 from __future__ import annotations
@@ -136,15 +139,57 @@ def _teleport_queue(world: World, teleports) -> TeleportQueue:
     return q
 
 
+
+MAP_PERIOD_S = 0.2  # sim seconds between the coordinator's clock ticks (and maps)
+
+
+class MapFeed:
+    """The coordinator's core fed as this loop feeds it: every BoxObservations as it comes
+    (:meth:`observe`); at every world step :meth:`clock`, which ages the tracks and takes the map
+    (``map``) once ``MAP_PERIOD_S`` of sim time has passed since the last tick."""
+
+    def __init__(self, coord) -> None:
+        self.coord = coord
+        self.map: m.BoxMap | None = None
+        self._next_s = 0.0
+
+    def observe(self, batch: m.BoxObservations) -> None:
+        self.coord.process_batch(batch)
+
+    def clock(self, now_s: float, step: int) -> None:
+        if now_s >= self._next_s:
+            self._next_s = now_s + MAP_PERIOD_S
+            self.coord.tick(now_s)
+            self.map = box_map(self.coord, now_s, step)
+
+
+def replay(batches, steps: int, step_s: float, coord=None) -> m.BoxMap | None:
+    """The map a fresh coordinator core (``coord``, else ``assemble()``) makes of ``batches``
+    fed as :func:`run` feeds it, in stamp order, over ``steps`` world steps of ``step_s``
+    (``InProcessRun.world.steps`` and ``.step_s``; later stamps are left out), e.g. one robot's
+    messages alone."""
+    feed = MapFeed(coord if coord is not None else assemble())
+    order = sorted(batches, key=lambda b: b.stamp)
+    k = 0
+    for step in range(1, steps + 1):
+        now = step * step_s
+        while k < len(order) and order[k].stamp <= now:
+            feed.observe(order[k])
+            k += 1
+        feed.clock(now, step)
+    return feed.map
+
+
 def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetector | None = None,
-        contact_gap_m: float = 0.005, coordinator: bool = False,
+        contact_gap_m: float = 0.005, coordinator=False,
         pace_lag_s: float = DEFAULT_LAG_S, beliefs=None, teleports=(), instrument=None,
         keep_poses: bool = False) -> InProcessRun:
-    """Run the closed loop for ``duration_s`` of sim time. With ``coordinator``, the
-    coordinator's core fuses the observations as they come (``InProcessRun.map``). Each robot
-    runs with its own configuration: ``beliefs[robot_id]`` (a robots.config.RobotDescription)
-    where given, else the one ``boxpush robot-config`` writes from ``scenario``; the detector is
-    the packaged camera calibration's.
+    """Run the closed loop for ``duration_s`` of sim time. With ``coordinator`` (``True``: the
+    core ``assemble()`` makes; or a core to feed), the coordinator's core fuses the observations
+    as they come (``InProcessRun.map``). Each robot runs with its own configuration:
+    ``beliefs[robot_id]`` (a robots.config.RobotDescription) where given, else the one
+    ``boxpush robot-config`` writes from ``scenario``; the detector is the packaged camera
+    calibration's.
 
     ``teleports``: :class:`~world_sim.teleport.Teleport` values or ``(at_s, robot_id, (x,
     y, theta))`` tuples (an unknown robot or a bad pose raises ValueError before the run);
@@ -163,8 +208,9 @@ def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetect
     cores = {rid: RobotCore(core_config(descs[rid]), detector) for rid in ids}
     if instrument is not None:
         instrument(cores)
-    coord = assemble() if coordinator else None
-    next_map = 0.0
+    if coordinator is True:
+        coordinator = assemble()
+    feed = None if coordinator is False or coordinator is None else MapFeed(coordinator)
     res = InProcessRun(world, cores, contacts={rid: 0 for rid in ids},
                        min_clearance_m={rid: math.inf for rid in ids},
                        pose_accuracy=PoseAccuracy(keep=keep_poses))
@@ -198,16 +244,15 @@ def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetect
                                                    out.pose.covariance)
                 elif isinstance(out, m.BoxObservations):
                     res.messages.append(out)
-                    if coord is not None:
-                        coord.process_batch(out)
+                    if feed is not None:
+                        feed.observe(out)
                     for o in out.observations:
                         tid, t = nearest_truth(world, o.pose.as_array())
                         e, nees = pose_error_nees(o.pose.as_array(), o.pose.covariance, t)
                         res.checks.append(ObservationCheck(out.robot_id, out.stamp, o, tid, e, nees))
-        if coord is not None and world.time >= next_map:
-            next_map = world.time + 0.2
-            coord.tick(world.time)
-            res.map = box_map(coord, world.time, world.steps)
+        if feed is not None:
+            feed.clock(world.time, world.steps)
+            res.map = feed.map
         if world.steps % 10 == 0:
             for rid, gap in clearances(world).items():
                 if rid not in cores:
