@@ -20,7 +20,7 @@ code the robot processes run). With ``--processes`` the cases run as real proces
 coordinator, one process per robot, the world at realtime factor 0, paced by its robots), this
 process watching as ``boxpush fleet`` does (fleet/observer.py); the world runs with
 ``--test-commands`` and the kidnap goes to it as a ``Teleport`` over Zenoh. The truth then comes
-at 10 Hz and is interpolated to each pose's stamp.
+at 50 Hz and is interpolated to each pose's stamp.
 
 Per robot (fleet/pose_track.figures): pose RMSE and max (m), heading RMSE (deg); the mean pose
 NEES, checked against the chi-square(3) two-sided 95 % band for the mean of ``n_eff`` samples,
@@ -37,7 +37,7 @@ p95 too.
 Targets, printed PASS/FAIL (the exit code does not depend on them): RMSE <= 0.02 m, max <= 0.05 m,
 heading RMSE <= 0.5 deg, mean NEES in its band, no jump > 0.10 m, kidnap recovery <= 3 sim s,
 <= 3 ms per scan (the p95 of the localisation updates if the core reports them, else of
-``on_scan``). Dead-reckoning robots fail most of them; that is what the figures are for.
+``on_scan``).
 
 ``--json [PATH]``: the JSON document on stdout instead of the table, or written to PATH beside the
 table. ``--png PATH`` (default: PATH of ``--json`` with ``.png``): position and heading error

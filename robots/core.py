@@ -37,6 +37,8 @@ from protocol import frames as F
 from protocol import messages as m
 
 from .behaviour import STOP, Behaviour, Command, State
+
+LOOK_AROUND = Command(0.0, 0.4)  # what a lost robot does: turn slowly where it stands
 from .blob import Blob, BlobDetector
 from .config import RobotConfig
 from .gate import Admit, SampleGate
@@ -238,12 +240,16 @@ class RobotCore:
         if faults and not self.faults:
             self.counters["sensor_losses"] += 1
         self.faults = faults
-        if faults or self.localiser.holding:  # blind, or lost: stand still
+        if faults or self.localiser.holding:  # blind, lost or unsure: no task
             self.behaviour.sensors_lost(now)
         else:
             self.behaviour.sensors_back(now)
         blob_theta, self._blob_theta = self._blob_theta, None
         cmd = self.behaviour.step(now, self.pose, self._blobs, blob_theta, self._points_base)
+        if not faults and self.localiser.state in (LocalisationState.LOST,
+                                                   LocalisationState.RELOCALISING,
+                                                   LocalisationState.AMBIGUOUS):
+            cmd = LOOK_AROUND  # turn on the spot: other headings show other walls
         if self.behaviour.state is State.MEASURE and self.measurer.target is None:
             self.measurer.begin(Target(self.behaviour.target_colour, self._target_blob_size(),
                                        self._fx))

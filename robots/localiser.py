@@ -21,15 +21,18 @@ States (``LocalisationState``):
   too few beams on walls (the view blocked by boxes or robots) is not fused either: the pose
   coasts on odometry and its covariance grows honestly.
 * ``lost``: ``lost_after`` scans in a row inconsistent, or with beams through walls, where the
-  robot thinks it is (a collision that moved it, a kidnap, a wrong start pose). The robot stops (robots/core.py) and searches the whole plan
-  (robots/relocalise.py), a slice per scan.
+  robot thinks it is (a collision that moved it, a kidnap, a wrong start pose). The robot turns
+  on the spot (robots/core.py: other headings show other walls) and searches the whole plan
+  (robots/relocalise.py), a slice per scan, for where the scan it started from was taken; the
+  pose found is carried to the present by the odometry since that scan.
 * ``relocalising``: the search found one pose that fits clearly best; it is tracked with a
-  wide covariance until ``confirm_scans`` consistent scans, then ``tracking``.
+  wide covariance, the robot still turning, until ``confirm_scans`` consistent scans (a wrong
+  pose that fitted one view fails as the view changes), then ``tracking``.
 * ``ambiguous``: several distinct poses fit equally well (a symmetric room). The one the
   odometry prior (the last pose before the robot was lost, its covariance widened by
   ``prior_widen``) favours is taken if only one is consistent with it; otherwise the robot
-  publishes the best with a covariance spanning them all, stays stopped and searches again
-  every ``research_s``.
+  publishes the best with a covariance spanning them all, keeps turning on the spot and searches
+  again every ``research_s``.
 * ``dead_reckoning``: no floor plan: odometry only.
 
 Nothing here imports zenoh.
@@ -45,7 +48,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from protocol.frames import symmetrize, wrap_angle
+from protocol.frames import compose, relative, symmetrize, wrap_angle
 from protocol.stats import quantile
 
 from .floor_plan import FloorPlan
@@ -78,7 +81,7 @@ class LocaliserParams:
     min_inlier_fraction: float = 0.15  # of the beams with a return, on walls, for a fix
     max_through_fraction: float = 0.04  # of the beams that should meet a wall
     lost_after: int = 3
-    confirm_scans: int = 3
+    confirm_scans: int = 10  # a second of scans, turning: a wrong pose fails as the view changes
     relocalised_sigma: tuple[float, float, float] = (0.05, 0.05, 0.03)
     prior_widen: float = 3.0
     research_s: float = 2.0
@@ -146,6 +149,7 @@ class Localiser:
         self._good = 0
         self._prior: tuple[np.ndarray, np.ndarray] | None = None
         self._search_at = -math.inf
+        self._searched_from = np.zeros(3)
         if self.search is not None:
             self.search.cancel()
 
@@ -229,28 +233,33 @@ class Localiser:
                 return
             seeds = [self._prior[0][:3]] if self._prior is not None else []
             s.start(pts, x[6], sigma_r, self.params.match, seeds)
+            self._searched_from = x[:3].copy()  # the odometry pose of the scan searched
         s.step()
         if not s.done:
             return
         cands = s.candidates()
-        self._search_at = stamp + self.params.research_s
+        # The robot is turning: search again from what it sees now (ambiguous, every
+        # research_s: in a symmetric room every view stays ambiguous).
+        self._search_at = -math.inf
         good = [c for c in cands if self._fits(c.match) and not self._through(c.match)]
         tied = ties(good, self.params.search.ambiguity)
         if not tied:
             self.counters["searches_failed"] += 1
             return
         chosen = self._by_prior(tied) if len(tied) > 1 else tied[0]
+        moved = relative(self._searched_from, x[:3])  # turned since that scan: carry it over
         xn = x.copy()
         Pn = P.copy()
         Pn[:3, :] = 0.0
         Pn[:, :3] = 0.0
         if chosen is None:  # ambiguous: the best, with a covariance spanning every tie
-            xn[:3] = tied[0].pose
+            xn[:3] = compose(tied[0].pose, moved)
             Pn[:3, :3] = _spread(tied) + np.diag(np.square(self.params.relocalised_sigma))
             self.state = LocalisationState.AMBIGUOUS
             self.counters["ambiguous"] += 1
+            self._search_at = stamp + self.params.research_s
         else:
-            xn[:3] = chosen.pose
+            xn[:3] = compose(chosen.pose, moved)
             Pn[:3, :3] = np.diag(np.square(self.params.relocalised_sigma))
             self.state = LocalisationState.RELOCALISING
             self._good = 0

@@ -4,7 +4,9 @@ A robot that is lost (robots/localiser.py) stops and scores every pose of a grid
 floor (every ``xy_step_m`` where the plan leaves room for the robot, every ``theta_step_deg``)
 by how close its beams' end points fall to a wall: the mean of ``exp(-d^2 / 2 s^2)`` over a
 subset of the beams, ``d`` read from the plan's distance field (the likelihood field model
-AMCL uses). Boxes and robots, which the plan does not hold, lower every pose's score alike.
+AMCL uses), less the share of beams that would end behind a wall or inside an obstacle, which
+no pose but a wrong one explains. Boxes and robots, which the plan does not hold, lower every
+pose's score alike.
 The best poses after non-maximum suppression are then refined by the scan matcher
 (robots/scan_match.py) and ranked by inliers, a pose whose beams pass through walls ranking
 low. Both run a slice per scan (:meth:`GlobalSearch.step`: a part of the grid, or a few
@@ -24,7 +26,7 @@ import numpy as np
 
 from protocol.frames import wrap_angle
 
-from .floor_plan import FloorPlan
+from .floor_plan import FloorPlan, Grid
 from .scan_match import MatchParams, ScanMatch, ScanPoints, match, merit
 
 
@@ -38,6 +40,7 @@ class SearchParams:
     poses_per_step: int = 20_000  # grid poses scored per scan (about 20 ms)
     keep: int = 20  # candidates refined by the matcher
     refine_per_step: int = 4  # of them per scan (about 10 ms each)
+    beyond_m: float = 0.1  # a beam ending this far behind a wall costs what a hit on one earns
     suppress_m: float = 0.4  # candidates closer than this (and suppress_rad) are one
     suppress_rad: float = 0.35
     ambiguity: float = 0.85  # a distinct candidate with this share of the best inliers ties
@@ -60,6 +63,14 @@ class GlobalSearch:
         self.params = params
         p = params
         self.field = plan.distance_grid(p.field_cell_m, margin_m=0.5, clip_m=1.0)
+        # Where no beam can end: beyond the walls or inside an obstacle, clear of the wall.
+        f = self.field
+        h, w = f.values.shape
+        cx = f.x0 + (np.arange(w) + 0.5) * f.cell_m
+        cy = f.y0 + (np.arange(h) + 0.5) * f.cell_m
+        centres = np.column_stack([np.tile(cx, h), np.repeat(cy, w)])
+        walled = ~plan.inside(centres).reshape(h, w) & (f.values > p.beyond_m)
+        self.beyond = Grid(f.x0, f.y0, f.cell_m, walled.astype(float))
         xs = np.arange(plan.lo[0] + p.xy_step_m / 2, plan.hi[0], p.xy_step_m)
         ys = np.arange(plan.lo[1] + p.xy_step_m / 2, plan.hi[1], p.xy_step_m)
         xy = np.array([(x, y) for y in ys for x in xs])
@@ -146,7 +157,7 @@ class GlobalSearch:
         return picked
 
     def score(self, poses: np.ndarray, fine: bool = False) -> np.ndarray:
-        """Each pose's likelihood-field score for the scan being searched (0..1); ``fine``:
+        """Each pose's likelihood-field score for the scan being searched (-1..1); ``fine``:
         with twice the beams and half the spread."""
         base = self._fine if fine else self._base
         if not len(base):
@@ -156,7 +167,8 @@ class GlobalSearch:
         xy = np.stack([poses[:, :1] + c * bx - s * by, poses[:, 1:2] + s * bx + c * by], axis=-1)
         d = self.field.lookup(xy, outside=1.0)
         sigma = self.params.field_sigma_m * (0.5 if fine else 1.0)
-        return np.mean(np.exp(-0.5 * np.square(d / sigma)), axis=1)
+        hits = np.mean(np.exp(-0.5 * np.square(d / sigma)), axis=1)
+        return hits - np.mean(self.beyond.lookup(xy, outside=1.0), axis=1)
 
     def candidates(self) -> list[Candidate]:
         """The finished search's distinct poses, refined by the matcher, best first."""

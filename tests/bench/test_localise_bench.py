@@ -42,13 +42,13 @@ def test_every_case_has_finite_figures_per_robot(short):
             assert n["band_eff"][0] < 3 < n["band_eff"][1]
             assert n["band_n"][0] >= n["band_eff"][0] and n["band_1"] == [0.2158, 9.3484]
             assert r["scan_ms"]["n"] >= 8 * c["duration_s"] and r["scan_ms"]["median_ms"] > 0
-            assert r["localise_ms"] is None and r["localisation"] == "dead reckoning"
+            assert r["localise_ms"]["n"] >= 8 * c["duration_s"] and r["localisation"] == "localising"
             assert set(r["checks"]) >= {"pose_rmse_m", "pose_max_m", "heading_rmse_deg",
                                         "nees_in_band", "max_jump_m", "scan_p95_ms"}
             assert r["pass"] == all(v is not False for v in r["checks"].values())
 
 
-def test_dead_reckoning_over_a_few_seconds_is_close_and_smooth(short):
+def test_poses_over_a_few_seconds_are_close_and_smooth(short):
     doc, _ = short
     dense = doc["cases"][0]
     for rid, r in dense["robots"].items():
@@ -105,7 +105,7 @@ def test_cli_writes_json_and_png_and_prints_the_table(tmp_path, capsys):
                      str(out)]) == 0
     text = capsys.readouterr().out
     assert "case kidnap" in text and "r2 kidnapped to (8, 1, 2) at 1 s" in text
-    assert "FAIL" in text and "dead reckoning" in text
+    assert "FAIL" in text and "localising" in text  # no recovery within the 1 s left
     doc = json.loads(out.read_text())
     assert doc["png"] == str(out.with_suffix(".png"))
     assert list(doc["cases"][0]["robots"]) == ["r1", "r2", "r3"]
@@ -131,7 +131,8 @@ def test_processes_kidnap_over_zenoh_and_end_every_child():
     for c in case["system"]["children"]:
         assert c["returncode"] is not None and not pid_running(c["pid"], c["started"]), c
     r2 = case["robots"]["r2"]
-    assert r2["kidnaps"][0]["recovery_s"] is None and r2["pose_max_m"] > 2.0
+    # Lost over there, it turns, searches the floor plan and is back within 3 sim s.
+    assert r2["pose_max_m"] > 2.0 and r2["kidnaps"][0]["recovery_s"] <= 3.0
     for rid, r in case["robots"].items():
         assert r["pose_samples"] >= 40 and r["scan_ms"] is None
         rep = r["fleet_report"]  # the fleet report's own figures agree
