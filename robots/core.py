@@ -9,7 +9,7 @@ status). It wires parts that each do one thing, passed in (or built from the con
 - an :class:`~robots.odometer.Odometer`: dead reckoning with the calibration errors in the
   covariance, and the pose history every sensor stamp is looked up in;
 - a :class:`~robots.localiser.Localiser`: each scan matched against the floor plan corrects
-  the odometer at the scan's stamp; lost, it stops the robot and searches the plan;
+  the odometer at the scan's stamp; lost, the robot turns on the spot while it searches the plan;
 - the blob detector (robots/blob.py), with the labels farther than the robot measures dropped;
 - the :class:`~robots.behaviour.Behaviour`: search, centre, measure, move on;
 - a :class:`~robots.measurer.BoxMeasurer`: the catalogue entry, the laser fits, their checks,
@@ -37,8 +37,6 @@ from protocol import frames as F
 from protocol import messages as m
 
 from .behaviour import STOP, Behaviour, Command, State
-
-LOOK_AROUND = Command(0.0, 0.4)  # what a lost robot does: turn slowly where it stands
 from .blob import Blob, BlobDetector
 from .config import RobotConfig
 from .gate import Admit, SampleGate
@@ -49,6 +47,8 @@ from .measurer import BoxMeasurer, Measured, Refused, Target
 from .odometer import Odometer
 from .range_noise import RangeNoise
 from .scan_match import ScanPoints
+
+LOOK_AROUND = Command(0.0, 0.4)  # what a lost robot does: turn slowly where it stands
 
 
 def near_labels(blobs: list[Blob], frame: m.CameraFrame, label_diameter_m: dict[str, float],
@@ -246,9 +246,7 @@ class RobotCore:
             self.behaviour.sensors_back(now)
         blob_theta, self._blob_theta = self._blob_theta, None
         cmd = self.behaviour.step(now, self.pose, self._blobs, blob_theta, self._points_base)
-        if not faults and self.localiser.state in (LocalisationState.LOST,
-                                                   LocalisationState.RELOCALISING,
-                                                   LocalisationState.AMBIGUOUS):
+        if not faults and self.localiser.holding:
             cmd = LOOK_AROUND  # turn on the spot: other headings show other walls
         if self.behaviour.state is State.MEASURE and self.measurer.target is None:
             self.measurer.begin(Target(self.behaviour.target_colour, self._target_blob_size(),

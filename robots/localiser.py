@@ -155,8 +155,10 @@ class Localiser:
 
     @property
     def holding(self) -> bool:
-        """The robot must not drive or measure: it does not know where it is."""
-        return self.state in (LocalisationState.LOST, LocalisationState.AMBIGUOUS)
+        """The robot must not go about its task: it does not know, or is not sure, where it
+        is (it turns on the spot, robots/core.py)."""
+        return self.state in (LocalisationState.LOST, LocalisationState.RELOCALISING,
+                              LocalisationState.AMBIGUOUS)
 
     @property
     def confident(self) -> bool:
