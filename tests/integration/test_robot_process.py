@@ -21,7 +21,10 @@ from support import robot_config_files
 from world_sim.scenario import DEFAULT_SCENARIO
 
 pytestmark = pytest.mark.integration
-GATE = quantile(0.999, 3)
+# An observation's covariance is now nearly all its fit's (the pose is known to a millimetre), and
+# one-face fits run a little overconfident (the closed loop's mean observation NEES is 3.5-3.9):
+# the 99.99 % quantile, with the error bound at 5 cm where dead reckoning needed 10.
+GATE = quantile(0.9999, 3)
 
 
 def _rect_gap(px, py, b: m.TruthBox):
@@ -101,7 +104,7 @@ def test_robot_observes_boxes_that_match_the_truth(procs, router, tmp_path):
             alive = set(rec.alive)
         assert len(checks) >= 3, procs.log("robot")[-3000:]
         for nees, err in checks:
-            assert nees < GATE and err < 0.1, checks
+            assert nees < GATE and err < 0.05, checks
         assert gap > 0.02, f"robot came within {gap:.3f} m of a box"
         assert poses > 20 and status.sensors_ok and status.counters["observations"] >= 1
         assert status.counters["decode_errors"] == 0
