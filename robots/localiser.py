@@ -87,15 +87,6 @@ class LocaliserParams:
     research_s: float = 2.0
 
 
-@dataclass(frozen=True)
-class Fused:
-    """What one fused scan changed: the squared Mahalanobis distance of its innovation and its
-    rank."""
-
-    d2: float
-    rank: int
-
-
 @functools.lru_cache(maxsize=64)
 def _gate(dof: int, p: float) -> float:
     return quantile(p, dof)

@@ -45,7 +45,6 @@ class MatchParams:
     min_gate_m: float = 0.02
     incidence_floor: float = 0.25  # |n . d| floor: grazing beams are not trusted beyond this
     regularise_sigma: tuple[float, float, float] = (0.2, 0.2, 0.1)  # towards the prior (ICP only)
-    min_range_m: float = 0.05
     see_through_m: float = 0.15  # a beam this much beyond the plan's wall went through it
     min_inliers: int = 30
 
