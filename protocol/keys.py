@@ -17,7 +17,7 @@ _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_-]{0,63}$")
 
 ROLES = ("router", "world", "robot", "coordinator")
 WORLD_ROBOT_TOPICS = ("encoders", "scan", "camera", "tick")
-ROBOT_TOPICS = ("cmd", "pose", "boxes", "status", "ack")
+ROBOT_TOPICS = ("cmd", "pose", "boxes", "status", "ack", "task")
 
 
 class KeyError_(ValueError):
@@ -149,6 +149,32 @@ def all_map_boxes(fleet: str = DEFAULT_FLEET) -> str:
     return f"{_prefix(fleet)}/map/boxes/*"
 
 
+# --- goals and tasks -----------------------------------------------------------------------
+
+
+def goal(fleet: str, goal_id: str) -> str:
+    """A user's Goal: ``boxpush/<fleet>/goals/<goal_id>``."""
+    return f"{_prefix(fleet)}/goals/{check_name(goal_id, 'goal id')}"
+
+
+def all_goals(fleet: str = DEFAULT_FLEET) -> str:
+    return f"{_prefix(fleet)}/goals/*"
+
+
+def goal_status(fleet: str, goal_id: str) -> str:
+    """A goal's GoalStatus (put by the dispatcher, queryable): ``goals/<goal_id>/status``."""
+    return f"{_prefix(fleet)}/goals/{check_name(goal_id, 'goal id')}/status"
+
+
+def all_goal_status(fleet: str = DEFAULT_FLEET) -> str:
+    return f"{_prefix(fleet)}/goals/*/status"
+
+
+def task(fleet: str, robot_id: str) -> str:
+    """The dispatcher's Task for one robot: ``boxpush/<fleet>/tasks/<robot_id>``."""
+    return f"{_prefix(fleet)}/tasks/{check_name(robot_id, 'robot id')}"
+
+
 # --- liveliness ----------------------------------------------------------------------------
 
 
@@ -178,7 +204,9 @@ class ParsedKey:
     """A boxpush key taken apart.
 
     ``kind`` is one of: ``clock``, ``truth``, ``teleport``, ``encoders``, ``scan``, ``camera``,
-    ``tick``, ``cmd``, ``pose``, ``boxes``, ``status``, ``ack``, ``map``, ``map_box``, ``alive``.
+    ``tick``, ``cmd``, ``pose``, ``boxes``, ``status``, ``ack``, ``task`` (a robot's TaskProgress),
+    ``map``, ``map_box``, ``goal``, ``goal_status``, ``task_order`` (the dispatcher's Task),
+    ``alive``.
     ``ident``
     is the robot id, box id or liveliness id where the key has one; ``role`` is set for
     liveliness keys.
@@ -213,6 +241,12 @@ def parse(key: str) -> ParsedKey:
             return ParsedKey(fleet, "map")
         case ["map", "boxes", bid]:
             return ParsedKey(fleet, "map_box", bid)
+        case ["goals", gid]:
+            return ParsedKey(fleet, "goal", gid)
+        case ["goals", gid, "status"]:
+            return ParsedKey(fleet, "goal_status", gid)
+        case ["tasks", rid]:
+            return ParsedKey(fleet, "task_order", rid)
         case ["alive", role, ident] if role in ROLES:
             return ParsedKey(fleet, "alive", ident, role)
     raise KeyError_(f"unknown boxpush key: {key!r}")

@@ -398,6 +398,135 @@ class BoxMap(Message):
     robots_gone: tuple[str, ...] = fld(List(NAME, 1000), default=(), doc="robots that left")
 
 
+# --- goals and pushing ---------------------------------------------------------------------
+
+GOAL_STATES = ("pending", "assigned", "pushing", "delivered", "failed", "cancelled")
+"""A goal's progress (docs/protocol.md, Goals): ``pending`` accepted, waiting for robots;
+``assigned`` a team is on its way to the box; ``pushing`` the box is moving; ``delivered`` the
+map puts the box inside the tolerance; ``failed`` refused or given up (``reason`` says why);
+``cancelled`` withdrawn by its owner."""
+
+PUSH_PHASES = ("idle", "approach", "push", "reposition", "wait", "done", "stalled", "failed")
+"""What a robot does for its task: ``idle`` no task; ``approach`` driving to its contact point;
+``push`` in contact, moving the box; ``reposition`` backing off to a new contact; ``wait``
+holding for team mates or a robot in the way; ``done`` the box is inside the tolerance as the
+robot sees it; ``stalled`` pushing without the box moving; ``failed`` no path (``reason``)."""
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class Goal(Message):
+    """A user's request on ``goals/<goal_id>``: move one box to ``pose``. The box is named by its
+    map id (``box_id``) or by where it is now (``near``, the map box nearest that point within
+    ``near_radius_m``); exactly one of the two. A later Goal with the same id replaces it;
+    ``cancel`` withdraws it."""
+
+    SCHEMA: ClassVar[str] = "boxpush.Goal"
+    goal_id: str = fld(NAME, doc="goal id, the key chunk")
+    box_id: str = fld(Str(name=True), default="", doc="map box id ('' when named by ``near``)")
+    near: tuple[float, ...] = fld(List(Float(unit="m"), 2), default=(),
+                                  doc="map [x, y] the box is near now (empty when ``box_id``)")
+    near_radius_m: float = fld(Float(0.0, 100.0, "m", lo_open=True), default=0.5,
+                               doc="how far from ``near`` the box's map centre may be")
+    pose: Pose2D = fld(Nested(Pose2D), doc="target pose of the box centre, map frame")
+    tolerance_m: float = fld(Float(0.0, 10.0, "m", lo_open=True), default=0.05,
+                             doc="delivered when the centre is this close")
+    tolerance_deg: float = fld(Float(0.0, 180.0, "deg", lo_open=True), default=5.0,
+                               doc="... and the heading this close (degrees)")
+    cancel: bool = fld(Bool(), default=False, doc="withdraw the goal of this id")
+
+    def _check(self) -> None:
+        if self.cancel:
+            return
+        if bool(self.box_id) == bool(self.near):
+            raise FieldError("box_id", "name the box by exactly one of box_id and near")
+        if self.near and len(self.near) != 2:
+            raise FieldError("near", f"a point needs two numbers [x, y], got {len(self.near)}")
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class GoalStatus(Message):
+    """A goal's progress on ``goals/<goal_id>/status``, put by the coordinator's dispatcher on
+    every change and answered to ``get``. ``error_m`` / ``heading_error_deg``: the map box
+    against the target (0 before the box is known)."""
+
+    SCHEMA: ClassVar[str] = "boxpush.GoalStatus"
+    goal_id: str = fld(NAME, doc="goal id")
+    state: str = fld(Str(choices=GOAL_STATES), doc="progress (see Goals under Payloads)")
+    reason: str = fld(Str(max_len=512), default="", doc="why it failed or waits")
+    box_id: str = fld(Str(name=True), default="", doc="the map box ('' until resolved)")
+    pose: Pose2D = fld(Nested(Pose2D), doc="target pose, map frame")
+    tolerance_m: float = fld(Float(0.0, 10.0, "m", lo_open=True), default=0.05,
+                             doc="position tolerance")
+    tolerance_deg: float = fld(Float(0.0, 180.0, "deg", lo_open=True), default=5.0,
+                               doc="heading tolerance (degrees)")
+    robots: tuple[str, ...] = fld(List(NAME, 1000), default=(), doc="the team on it now")
+    needs_robots: int = fld(Int(0, 1000), default=0,
+                            doc="robots the box needs (its sliding friction against traction)")
+    error_m: float = fld(Float(0.0, unit="m"), default=0.0, doc="map centre to target")
+    heading_error_deg: float = fld(Float(0.0, 180.0, "deg"), default=0.0,
+                                   doc="map heading to target (degrees)")
+    delivered_s: float = fld(Float(0.0, unit="s"), default=0.0,
+                             doc="sim time it was delivered (0: not yet)")
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class Task(Message):
+    """The dispatcher's order to one robot on ``tasks/<robot_id>``; each replaces the last. An
+    empty ``goal_id`` stands the robot down. ``team`` lists every robot on the box in slot order
+    (formation: slot ``i`` of ``n`` pushes the face at offset ``(i + 1/2) / n - 1/2`` of its
+    length); a member at its contact point reports ``wait`` until a task with ``go`` comes (the
+    dispatcher sends it when every member waits); ``box_pose`` is the map's estimate when the task was made; a task is re-sent when the
+    map moves the box."""
+
+    SCHEMA: ClassVar[str] = "boxpush.Task"
+    robot_id: str = fld(NAME, doc="robot the task is for")
+    goal_id: str = fld(Str(name=True), default="", doc="goal ('' : no task, stop pushing)")
+    box_id: str = fld(Str(name=True), default="", doc="map box to push")
+    box_pose: Pose2D = fld(Nested(Pose2D), default=Pose2D(x=0.0, y=0.0, theta=0.0),
+                           doc="the box in the map now")
+    box_size: BoxSize = fld(Nested(BoxSize), default=BoxSize(), doc="the box's kind and size")
+    target: Pose2D = fld(Nested(Pose2D), default=Pose2D(x=0.0, y=0.0, theta=0.0),
+                         doc="target pose of the box centre, map frame")
+    tolerance_m: float = fld(Float(0.0, 10.0, "m", lo_open=True), default=0.05,
+                             doc="position tolerance")
+    tolerance_deg: float = fld(Float(0.0, 180.0, "deg", lo_open=True), default=5.0,
+                               doc="heading tolerance (degrees)")
+    team: tuple[str, ...] = fld(List(NAME, 100), default=(), doc="robots on this box, slot order")
+    slot: int = fld(Int(0, 99), default=0, doc="this robot's index in ``team``")
+    go: bool = fld(Bool(), default=True,
+                   doc="push now (a team waits at its contacts until every member is there)")
+
+    def _check(self) -> None:
+        if self.goal_id and (self.robot_id not in self.team
+                             or self.team.index(self.robot_id) != self.slot):
+            raise FieldError("slot", f"{self.robot_id} is not slot {self.slot} of {self.team}")
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class TaskProgress(Message):
+    """What a robot does for its task, on ``robots/<id>/task`` at 2 Hz and on every change.
+    ``push_force_n`` (its traction: the most it can push) and ``box_loads_n`` (per box kind of
+    its catalogue, the force that slides one) come from its configuration, so the dispatcher
+    sizes teams from them. While pushing, ``box_pose`` is the robot's own estimate of the box."""
+
+    SCHEMA: ClassVar[str] = "boxpush.TaskProgress"
+    robot_id: str = fld(NAME, doc="robot id")
+    goal_id: str = fld(Str(name=True), default="", doc="goal it works on ('' : none)")
+    box_id: str = fld(Str(name=True), default="", doc="the box ('' : none)")
+    phase: str = fld(Str(choices=PUSH_PHASES), default="idle",
+                     doc="what it does (see Goals under Payloads)")
+    reason: str = fld(Str(max_len=512), default="", doc="why stalled or failed")
+    box_seen: bool = fld(Bool(), default=False, doc="``box_pose`` holds an estimate")
+    box_pose: Pose2D = fld(Nested(Pose2D), default=Pose2D(x=0.0, y=0.0, theta=0.0),
+                           doc="its own estimate of the box while it works on it")
+    push_force_n: float = fld(Float(0.0, unit="N"), default=0.0,
+                              doc="the most force it can push with (traction x weight)")
+    box_loads_n: dict[str, float] = fld(Dict(Float(0.0, unit="N")), default={},
+                                        doc="force that slides each box kind it knows")
+    ready: bool = fld(Bool(), default=False,
+                      doc="localised and free to take a task")
+
+
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     Clock,
     Encoders,
@@ -412,5 +541,9 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     SensorAck,
     FusedBox,
     BoxMap,
+    Goal,
+    GoalStatus,
+    Task,
+    TaskProgress,
 )
 BY_SCHEMA: dict[str, type[Message]] = {m.SCHEMA: m for m in MESSAGE_TYPES}

@@ -26,10 +26,11 @@ from protocol.schema import (
 NAMES = st.from_regex(r"\A[A-Za-z0-9_][A-Za-z0-9_-]{0,15}\Z")
 
 
-def floats(lo, hi, big=1e6):
+def floats(lo, hi, big=1e6, lo_open=False, hi_open=False):
     lo = -big if lo is None else lo
     hi = big if hi is None else min(hi, max(big, lo + 1))
-    return st.floats(lo, hi, allow_nan=False, allow_infinity=False)
+    return st.floats(lo, hi, allow_nan=False, allow_infinity=False, exclude_min=lo_open,
+                     exclude_max=hi_open)
 
 
 @st.composite
@@ -56,7 +57,7 @@ def for_spec(spec, overrides=None):
             el = st.floats(spec.lo or -1e3, spec.hi or 1e3, width=32 if dt.itemsize == 4 else 64)
         return hnp.arrays(dt, shape, elements=el)
     if isinstance(spec, Float):
-        return floats(spec.lo, spec.hi)
+        return floats(spec.lo, spec.hi, lo_open=spec.lo_open, hi_open=spec.hi_open)
     if isinstance(spec, Int):
         lo = -(2**40) if spec.lo is None else spec.lo
         hi = 2**40 if spec.hi is None else spec.hi
@@ -116,7 +117,32 @@ def box_observations(draw):
     return m.BoxObservation(**base, shared_covariance=S)
 
 
-SPECIAL = {m.Scan: scans, m.CameraFrame: frames, m.TruthBox: truth_boxes,
+@st.composite
+def goals(draw):
+    """A goal names its box by map id or by a point, never both (a cancel may name neither)."""
+    base = draw(_fields(m.Goal, exclude={"box_id", "near", "cancel"}))
+    how = draw(st.sampled_from(["id", "near", "cancel"]))
+    if how == "id":
+        return m.Goal(**base, box_id=draw(NAMES))
+    if how == "near":
+        return m.Goal(**base, near=(draw(floats(-100, 100)), draw(floats(-100, 100))))
+    return m.Goal(**base, cancel=True)
+
+
+@st.composite
+def tasks(draw):
+    """A task's robot is in its team at its slot (or the task is empty)."""
+    base = draw(_fields(m.Task, exclude={"team", "slot"}))
+    if not base["goal_id"]:
+        return m.Task(**base)
+    team = list(dict.fromkeys(draw(st.lists(NAMES, max_size=3))) )
+    team = [r for r in team if r != base["robot_id"]]
+    slot = draw(st.integers(0, len(team)))
+    team.insert(slot, base["robot_id"])
+    return m.Task(**base, team=tuple(team), slot=slot)
+
+
+SPECIAL = {m.Goal: goals, m.Task: tasks, m.Scan: scans, m.CameraFrame: frames, m.TruthBox: truth_boxes,
            m.BoxObservation: box_observations}
 
 

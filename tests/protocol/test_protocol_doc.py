@@ -29,8 +29,12 @@ def test_every_key_kind_is_documented():
     text = DOC.read_text()
     for k in [keys.clock("F"), keys.truth("F"), keys.teleport("F"), keys.encoders("F", "I"), keys.scan("F", "I"),
               keys.camera("F", "I"), keys.cmd("F", "I"), keys.pose("F", "I"),
-              keys.boxes("F", "I"), keys.status("F", "I"), keys.map_("F"), keys.map_box("F", "B")]:
-        pattern = k.replace("/F/", "/<fleet>/").replace("/I/", "/<id>/").replace("/B", "/<box>")
+              keys.boxes("F", "I"), keys.status("F", "I"), keys.robot("F", "I", "task"),
+              keys.map_("F"), keys.map_box("F", "B"), keys.goal("F", "G"),
+              keys.goal_status("F", "G"), keys.task("F", "I")]:
+        pattern = (k.replace("/F/", "/<fleet>/").replace("/I/", "/<id>/").replace("/B", "/<box>")
+                   .replace("/G", "/<goal>"))
+        pattern = pattern[:-2] + "/<id>" if pattern.endswith("/I") else pattern
         assert f"`{pattern}`" in text, pattern
 
 
