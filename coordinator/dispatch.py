@@ -1,0 +1,696 @@
+"""The dispatcher's pure core: which robots push which box (docs/pushing.md, Allocation).
+
+No Zenoh here: coordinator/node.py feeds it decoded messages and publishes what ``tick`` returns.
+Conventions: map frame, metres, radians (degrees only where the wire says so); time is simulation
+time, the ``now`` the node passes (the world's clock) and the stamps of the robots' messages.
+
+Inputs: users' :class:`Goal` s (``goal``), the robots' :class:`TaskProgress` (``progress``) and
+:class:`RobotPose` (``robot_pose``), robots that left (``robot_gone``) and the map as it is now
+(``boxes``). ``tick(now)`` does the work: resolves goals against the map, drops team members
+that stopped helping (impatience), sizes teams, assigns free robots optimally
+(``scipy.optimize.linear_sum_assignment``), follows the teams' progress, and returns the
+:class:`Task` s and :class:`GoalStatus` es to publish: those that changed, plus a refresh of
+every live one each ``refresh_s``. Bad input never raises: a goal that cannot be handled becomes
+``failed`` with a reason; a message that cannot be used is counted in ``errors`` and logged in
+``events``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from protocol import messages as msgs
+from protocol.schema import record_from_doc, record_to_doc
+
+SCHEMA = "boxpush.coordinator.dispatch"
+VERSION = 1
+ACTIVE = ("pending", "assigned", "pushing")
+TERMINAL = ("delivered", "failed", "cancelled")
+GOOD_LOCALISATION = ("tracking", "dead_reckoning")
+FORBIDDEN = 1e9  # cost of a barred robot (never chosen: such pairs are rejected after solving)
+
+
+@dataclass(frozen=True)
+class DispatchParams:
+    """Every threshold of the dispatcher (sim seconds, metres, newtons)."""
+
+    unknown_grace_s: float = 20.0  # a box the map does not know (or lost) fails the goal after this
+    margin: float = 0.8  # a team pushes with at most margin x the sum of its members' forces
+    max_team: int = 6  # a stall never grows a team beyond this
+    silence_s: float = 3.0  # a robot without TaskProgress this long is not alive
+    lost_s: float = 3.0  # a member lost / relocalising / ambiguous this long is dropped
+    bar_s: float = 60.0  # a dropped robot is not given the same goal again for this long
+    max_attempts: int = 3  # teams dropped before the goal fails
+    refresh_s: float = 2.0  # every live task and status is re-sent this often
+    terminal_refresh_s: float = 10.0  # a finished goal's status is re-sent this long
+    target_weight: float = 0.0  # cost += target_weight x (box to target distance)
+    clearance_m: float = 0.0  # a target's footprint must clear other boxes by this
+    default_length_m: float = 0.5  # footprint of a box whose size is not reported
+    default_width_m: float = 0.5
+    box_moved_m: float = 0.05  # a task is re-sent when the map moves its box this far
+    box_moved_deg: float = 5.0  # ... or turns it this much
+
+
+@dataclass
+class _Robot:
+    robot_id: str
+    progress: msgs.TaskProgress | None = None
+    heard_s: float = -math.inf  # stamp of the last TaskProgress
+    pose: msgs.RobotPose | None = None
+    bad_since: float | None = None  # localisation lost / relocalising / ambiguous since
+    gone: bool = False
+
+
+@dataclass
+class _Goal:
+    goal: msgs.Goal
+    received_s: float
+    state: str = "pending"
+    reason: str = ""
+    box_id: str = ""
+    team: tuple[str, ...] = ()
+    go: bool = False
+    formed_s: float = 0.0
+    attempts: int = 0
+    reasons: list[str] = field(default_factory=list)
+    barred: dict[str, float] = field(default_factory=dict)  # robot -> sim time the bar ends
+    needs: int = 0
+    needs_floor: int = 0  # raised by stalls
+    reserved: tuple[str, ...] = ()  # members of a team just dissolved: first in line for it
+    missing_since: float | None = None  # the resolved box left the map at
+    delivered_s: float = 0.0
+    ended_s: float = 0.0
+    error_m: float = 0.0
+    heading_error_deg: float = 0.0
+
+    @property
+    def active(self) -> bool:
+        return self.state in ACTIVE
+
+
+class Dispatcher:
+    """Goals in, tasks and statuses out; see the module docstring."""
+
+    def __init__(self, params: DispatchParams = DispatchParams(), source: str = "coordinator"):
+        self.params = params
+        self.source = source
+        self.goals: dict[str, _Goal] = {}
+        self.robots: dict[str, _Robot] = {}
+        self.map: dict[str, msgs.FusedBox] = {}
+        self.now_s = 0.0
+        self.errors = 0
+        self.events: list[str] = []
+        self._seq = 0
+        self._sent_tasks: dict[str, msgs.Task] = {}  # robot -> last task sent
+        self._sent_status: dict[str, tuple] = {}  # goal -> key of the last status sent
+        self._standdown: set[str] = set()  # robots to stand down at the next tick
+        self._last_refresh = -math.inf
+
+    # --- inputs ----------------------------------------------------------------------------
+
+    def goal(self, msg: msgs.Goal, now: float) -> None:
+        try:
+            self._goal(msg, float(now))
+        except Exception as e:  # never raise out of the dispatcher
+            self._error(f"goal {getattr(msg, 'goal_id', '?')}: {e!r}")
+            gid = getattr(msg, "goal_id", "")
+            if isinstance(gid, str) and gid:
+                g = self.goals.get(gid)
+                if g is None or g.goal is not msg:
+                    try:
+                        g = self.goals[gid] = _Goal(msg, self.now_s)
+                    except Exception:
+                        return
+                self._fail(g, f"bad goal: {e}")
+
+    def progress(self, msg: msgs.TaskProgress) -> None:
+        try:
+            r = self._robot(msg.robot_id)
+            if msg.stamp >= r.heard_s or r.gone:
+                r.progress, r.heard_s, r.gone = msg, float(msg.stamp), False
+        except Exception as e:
+            self._error(f"progress: {e!r}")
+
+    def robot_pose(self, msg: msgs.RobotPose) -> None:
+        try:
+            r = self._robot(msg.robot_id)
+            if r.pose is not None and msg.stamp < r.pose.stamp:
+                return
+            r.pose = msg
+            if msg.localisation in GOOD_LOCALISATION:
+                r.bad_since = None
+            elif r.bad_since is None:
+                r.bad_since = float(msg.stamp)
+        except Exception as e:
+            self._error(f"robot pose: {e!r}")
+
+    def robot_gone(self, robot_id: str, now: float) -> None:
+        try:
+            self._robot(robot_id).gone = True
+            self.now_s = max(self.now_s, float(now))
+        except Exception as e:
+            self._error(f"robot gone: {e!r}")
+
+    def boxes(self, boxes: Sequence[msgs.FusedBox], now: float) -> None:
+        """The map as it is now (every box; a box missing from it has left the map)."""
+        try:
+            self.map = {b.box_id: b for b in boxes}
+            self.now_s = max(self.now_s, float(now))
+        except Exception as e:
+            self._error(f"boxes: {e!r}")
+
+    # --- outputs ---------------------------------------------------------------------------
+
+    def tick(self, now: float) -> tuple[list[msgs.Task], list[msgs.GoalStatus]]:
+        """Advance to sim time ``now``; the tasks and statuses to publish now."""
+        try:
+            self.now_s = max(self.now_s, float(now))
+            for g in self._sorted_goals():
+                if g.active:
+                    try:
+                        self._follow(g)
+                    except Exception as e:
+                        self._error(f"goal {g.goal.goal_id}: {e!r}")
+                        self._fail(g, f"internal error: {e}")
+            self._assign()
+            return self._outputs()
+        except Exception as e:
+            self._error(f"tick: {e!r}")
+            return [], []
+
+    def statuses(self) -> list[msgs.GoalStatus]:
+        """Every goal's status (for ``get``), by goal id."""
+        return [self._status(g) for g in self._sorted_goals()]
+
+    def drain_events(self) -> list[str]:
+        ev, self.events = self.events, []
+        return ev
+
+    # --- persistence -----------------------------------------------------------------------
+
+    def to_doc(self) -> dict:
+        """The goals as a JSON-able document (robots are not saved: they report again)."""
+        return {
+            "schema": SCHEMA, "version": VERSION, "now_s": self.now_s, "seq": self._seq,
+            "goals": [{
+                "goal": record_to_doc(g.goal), "received_s": g.received_s, "state": g.state,
+                "reason": g.reason, "box_id": g.box_id, "team": list(g.team), "go": g.go,
+                "formed_s": g.formed_s, "attempts": g.attempts, "reasons": list(g.reasons),
+                "barred": dict(g.barred), "needs": g.needs, "needs_floor": g.needs_floor,
+                "missing_since": g.missing_since, "delivered_s": g.delivered_s,
+                "ended_s": g.ended_s, "error_m": g.error_m,
+                "heading_error_deg": g.heading_error_deg,
+            } for g in self._sorted_goals()],
+        }
+
+    @classmethod
+    def from_doc(cls, doc: dict, params: DispatchParams = DispatchParams(),
+                 source: str = "coordinator") -> "Dispatcher":
+        """A dispatcher resumed from :meth:`to_doc`; raises ValueError on a bad document. Teams
+        are kept: a member that does not report within ``silence_s`` of the first tick is
+        dropped as usual."""
+        if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
+            raise ValueError(f"not a {SCHEMA} document")
+        if doc.get("version") != VERSION:
+            raise ValueError(f"{SCHEMA}: unsupported version {doc.get('version')!r}")
+        d = cls(params, source)
+        d.now_s = float(doc.get("now_s", 0.0))
+        for i, e in enumerate(doc.get("goals", [])):
+            try:
+                g = _Goal(record_from_doc(msgs.Goal, e["goal"]), float(e["received_s"]))
+                state = str(e["state"])
+                if state not in msgs.GOAL_STATES:
+                    raise ValueError(f"unknown state {state!r}")
+                g.state, g.reason, g.box_id = state, str(e["reason"]), str(e["box_id"])
+                g.team = tuple(str(r) for r in e["team"])
+                g.go, g.formed_s = bool(e["go"]), float(e["formed_s"])
+                g.attempts, g.reasons = int(e["attempts"]), [str(r) for r in e["reasons"]]
+                g.barred = {str(k): float(v) for k, v in e["barred"].items()}
+                g.needs, g.needs_floor = int(e["needs"]), int(e["needs_floor"])
+                ms = e["missing_since"]
+                g.missing_since = None if ms is None else float(ms)
+                g.delivered_s, g.ended_s = float(e["delivered_s"]), float(e["ended_s"])
+                g.error_m = float(e["error_m"])
+                g.heading_error_deg = float(e["heading_error_deg"])
+            except (KeyError, TypeError, ValueError, AttributeError) as err:
+                raise ValueError(f"{SCHEMA}: goals[{i}]: {err}") from None
+            d.goals[g.goal.goal_id] = g
+        d._seq = int(doc.get("seq", 0))
+        return d
+
+    # --- goals -----------------------------------------------------------------------------
+
+    def _goal(self, msg: msgs.Goal, now: float) -> None:
+        self.now_s = max(self.now_s, now)
+        old = self.goals.get(msg.goal_id)
+        if msg.cancel:
+            if old is None:
+                g = _Goal(msg, now)
+                self.goals[msg.goal_id] = g
+                self._end(g, "cancelled", "cancelled by its owner (never active)")
+            elif old.active:
+                self._dissolve(old)
+                self._end(old, "cancelled", "cancelled by its owner")
+            return
+        g = _Goal(msg, now)
+        replacing = old is not None and old.active
+        if replacing:  # re-plan: a fresh goal; the old one's box is free for it
+            old_state, old.state = old.state, "cancelled"
+            self.events.append(f"{msg.goal_id} replaced: re-planned")
+        self.goals[msg.goal_id] = g
+        self._resolve(g)
+        if replacing:
+            if g.active and g.box_id and g.box_id == old.box_id and old.team:
+                # the same box: the team keeps it and gets the new target
+                g.team, g.go, g.formed_s, g.state = old.team, old.go, old.formed_s, old_state
+            else:
+                self._standdown.update(old.team)
+                g.reserved = old.team
+
+    def _resolve(self, g: _Goal) -> bool:
+        """Find the goal's box in the map; check the target. False while it waits or failed."""
+        msg, p = g.goal, self.params
+        if g.box_id:
+            return True
+        box = None
+        if msg.box_id:
+            box = self.map.get(msg.box_id)
+            if box is None:
+                missing = f"no box '{msg.box_id}' in the map"
+            elif box.state == "tentative":
+                box, missing = None, f"box '{msg.box_id}' is not yet confirmed in the map"
+        else:
+            x, y = msg.near
+            best = math.inf
+            for b in sorted(self.map.values(), key=lambda b: b.box_id):
+                d = math.hypot(b.pose.x - x, b.pose.y - y)
+                if b.state == "confirmed" and d <= msg.near_radius_m and d < best:
+                    box, best = b, d
+            missing = f"no box within {msg.near_radius_m:g} m of ({x:g}, {y:g})"
+        if box is None:
+            if self.now_s - g.received_s >= p.unknown_grace_s:
+                self._fail(g, missing)
+            else:
+                g.reason = missing
+            return False
+        other = self._goal_on(box.box_id, g)
+        if other is not None:
+            self._fail(g, f"{box.box_id} already has goal {other}")
+            return False
+        hit = self._target_blocked(g, box)
+        if hit:
+            self._fail(g, hit)
+            return False
+        g.box_id, g.reason = box.box_id, ""
+        self.events.append(f"{msg.goal_id}: box {box.box_id}")
+        return True
+
+    def _goal_on(self, box_id: str, me: _Goal) -> str | None:
+        for o in self._sorted_goals():
+            if o is not me and o.active and o.box_id == box_id:
+                return o.goal.goal_id
+        return None
+
+    def _target_blocked(self, g: _Goal, box: msgs.FusedBox) -> str:
+        """Why the box at its target would overlap another map box or goal target ('' if not)."""
+        t = g.goal.pose
+        mine = _rect(t.x, t.y, t.theta, *self._size(box), self.params.clearance_m)
+        for b in sorted(self.map.values(), key=lambda b: b.box_id):
+            if b.box_id == box.box_id:
+                continue
+            if _overlap(mine, _rect(b.pose.x, b.pose.y, b.pose.theta, *self._size(b))):
+                return (f"target ({t.x:g}, {t.y:g}) overlaps box {b.box_id} at "
+                        f"({b.pose.x:.2f}, {b.pose.y:.2f})")
+        for o in self._sorted_goals():
+            if o is g or not o.active or not o.box_id or o.box_id not in self.map:
+                continue
+            ot = o.goal.pose
+            if _overlap(mine, _rect(ot.x, ot.y, ot.theta, *self._size(self.map[o.box_id]))):
+                return f"target ({t.x:g}, {t.y:g}) overlaps the target of goal {o.goal.goal_id}"
+        return ""
+
+    def _size(self, b: msgs.FusedBox) -> tuple[float, float]:
+        if b.size.length_m > 0 and b.size.width_m > 0:
+            return b.size.length_m, b.size.width_m
+        return self.params.default_length_m, self.params.default_width_m
+
+    def _follow(self, g: _Goal) -> None:
+        """One goal's step: resolve, errors, impatience, progress, delivery."""
+        p = self.params
+        if not g.box_id and not self._resolve(g):
+            return
+        box = self.map.get(g.box_id)
+        if box is None:
+            if g.missing_since is None:
+                g.missing_since = self.now_s
+            if g.team:
+                self._dissolve(g)
+            g.state = "pending"
+            g.reason = f"box {g.box_id} is no longer in the map"
+            if self.now_s - g.missing_since >= p.unknown_grace_s:
+                self._fail(g, g.reason)
+            return
+        g.missing_since = None
+        g.error_m, g.heading_error_deg = self._errors(g, box)
+        g.needs = self._needs(g, box)
+        if not g.team:
+            return
+        members = {r: self._robot(r) for r in g.team}
+        for r in members.values():  # a member never heard (e.g. after a restart) gets a grace
+            if r.heard_s == -math.inf:
+                r.heard_s = self.now_s
+        phases = {rid: self._phase(g, r) for rid, r in members.items()}
+        # a failure with no path: the pose cannot be reached
+        for rid in g.team:
+            ph, why = phases[rid]
+            if ph == "failed" and why.startswith("no path"):
+                self._dissolve(g)
+                self._fail(g, why)
+                return
+        # delivery: the map box inside the tolerance and a member says done
+        if any(ph == "done" for ph, _ in phases.values()) and self._inside(g):
+            self._dissolve(g)
+            g.delivered_s = self.now_s
+            self._end(g, "delivered", "")
+            return
+        # impatience: members that stopped helping
+        dropped: list[tuple[str, str]] = []
+        stalled = []
+        for rid, r in members.items():
+            ph, why = phases[rid]
+            if r.gone:
+                dropped.append((rid, f"{rid} left"))
+            elif self.now_s - r.heard_s > p.silence_s:
+                dropped.append((rid, f"{rid} silent for {self.now_s - r.heard_s:.1f} s"))
+            elif r.bad_since is not None and self.now_s - r.bad_since > p.lost_s:
+                dropped.append((rid, f"{rid} {r.pose.localisation if r.pose else 'lost'} for "
+                                     f"{self.now_s - r.bad_since:.1f} s"))
+            elif ph == "stalled":
+                stalled.append(rid)
+                dropped.append((rid, f"{rid} stalled" + (f": {why}" if why else "")))
+            elif ph == "failed":
+                dropped.append((rid, f"{rid} failed" + (f": {why}" if why else "")))
+        if stalled and not (len(dropped) > len(stalled)):
+            # only stalls: was the team too small for the box?
+            if len(g.team) < g.needs:
+                self.events.append(f"{g.goal.goal_id}: team of {len(g.team)} stalled; "
+                                   f"re-sized to {g.needs}")
+                keep = g.team
+                self._dissolve(g)
+                g.reserved = keep
+                g.state, g.reason = "pending", f"re-sized to {g.needs} robots"
+                return
+            if len(stalled) == len(g.team) and len(g.team) < p.max_team:
+                g.needs_floor = max(g.needs_floor, len(g.team) + 1)
+                g.needs = self._needs(g, box)
+        if dropped:
+            for rid, _ in dropped:
+                g.barred[rid] = self.now_s + p.bar_s
+            why = "; ".join(w for _, w in dropped)
+            g.attempts += 1
+            g.reasons = (g.reasons + [why])[-p.max_attempts:]
+            self.events.append(f"{g.goal.goal_id}: dropped {', '.join(r for r, _ in dropped)} "
+                               f"({why}), attempt {g.attempts}")
+            keep = tuple(r for r in g.team if r not in g.barred)
+            self._dissolve(g)
+            g.reserved = keep
+            if g.attempts >= p.max_attempts:
+                self._fail(g, f"gave up after {g.attempts} attempts: " + " | ".join(g.reasons))
+            else:
+                g.state, g.reason = "pending", f"re-assigning: {why}"
+            return
+        # a team of several waits at its contacts until every member is there
+        if not g.go and all(ph in ("wait", "push") for ph, _ in phases.values()):
+            g.go = True
+        if g.state == "assigned" and any(ph == "push" for ph, _ in phases.values()):
+            g.state, g.reason = "pushing", ""
+
+    def _phase(self, g: _Goal, r: _Robot) -> tuple[str, str]:
+        """The member's phase for this goal since the team formed ('' when none yet)."""
+        m = r.progress
+        if m is None or m.goal_id != g.goal.goal_id or m.stamp < g.formed_s:
+            return "", ""
+        return m.phase, m.reason
+
+    def _errors(self, g: _Goal, box: msgs.FusedBox) -> tuple[float, float]:
+        t = g.goal.pose
+        d = math.hypot(box.pose.x - t.x, box.pose.y - t.y)
+        a = abs(math.remainder(box.pose.theta - t.theta, 2 * math.pi))
+        if not box.heading_known:
+            a = min(a, math.pi - a)  # the map's heading is ambiguous by pi
+        return d, min(180.0, math.degrees(a))
+
+    def _inside(self, g: _Goal) -> bool:
+        return (g.error_m <= g.goal.tolerance_m
+                and g.heading_error_deg <= g.goal.tolerance_deg)
+
+    def _needs(self, g: _Goal, box: msgs.FusedBox) -> int:
+        """ceil(load / (margin x force)): load for the box's kind (largest over the robots'
+        reports; an unknown kind: the largest load known), force the weakest robot's."""
+        loads: dict[str, float] = {}
+        forces = []
+        for r in self.robots.values():
+            m = r.progress
+            if m is None or r.gone:
+                continue
+            if m.push_force_n > 0:
+                forces.append(m.push_force_n)
+            for k, v in m.box_loads_n.items():
+                loads[k] = max(loads.get(k, 0.0), v)
+        kind = box.size.box_type
+        load = loads.get(kind, max(loads.values(), default=0.0))
+        n = 1
+        if load > 0 and forces:
+            n = max(1, math.ceil(load / (self.params.margin * min(forces)) - 1e-9))
+        return max(n, g.needs_floor)
+
+    # --- teams -----------------------------------------------------------------------------
+
+    def _usable(self, rid: str) -> bool:
+        """Alive, heard lately, localised, with a pose: may push (ready or not)."""
+        r = self.robots.get(rid)
+        return (r is not None and not r.gone and r.progress is not None
+                and self.now_s - r.heard_s <= self.params.silence_s and r.pose is not None
+                and r.pose.localisation in GOOD_LOCALISATION)
+
+    def _free(self) -> list[str]:
+        """Robots that may take any task: usable, ready and on no team."""
+        busy = {r for g in self.goals.values() if g.active for r in g.team}
+        return [rid for rid in sorted(self.robots) if rid not in busy and self._usable(rid)
+                and self.robots[rid].progress.ready]
+
+    def _assign(self) -> None:
+        """Free robots to waiting goals: optimal assignment over goal slots, all-or-nothing.
+        The members of a team dissolved in this tick (``reserved``) may rejoin their goal
+        without reporting ready first (they are standing down from it)."""
+        p = self.params
+        waiting = [g for g in self._sorted_goals()
+                   if g.active and g.box_id and not g.team and g.box_id in self.map]
+        try:
+            if waiting:
+                self._assign_to(waiting)
+        finally:
+            for g in self.goals.values():
+                g.reserved = ()
+
+    def _assign_to(self, waiting: list[_Goal]) -> None:
+        p = self.params
+        free = self._free()
+        busy = {r for g in self.goals.values() if g.active for r in g.team}
+        reserved = {r for g in waiting for r in g.reserved
+                    if r not in busy and self._usable(r)}
+        rows = sorted(set(free) | reserved)
+        for g in waiting:
+            for rid in [r for r, until in g.barred.items() if until <= self.now_s]:
+                del g.barred[rid]
+
+        def allowed(g: _Goal) -> list[str]:
+            return [r for r in rows if r not in g.barred and (r in free or r in g.reserved)]
+
+        cands = list(waiting)
+        while cands:
+            able = []  # a goal that needs more robots than it may have cannot start
+            for g in cands:
+                n = len(allowed(g))
+                if n >= g.needs:
+                    able.append(g)
+                else:
+                    self._wait_reason(g, n)
+            cands = able
+            if not cands:
+                return
+            cols = [g for g in cands for _ in range(g.needs)]
+            ok = {g.goal.goal_id: set(allowed(g)) for g in cands}
+            cost = np.full((len(rows), len(cols)), FORBIDDEN)
+            for i, rid in enumerate(rows):
+                pose = self.robots[rid].pose.pose
+                for j, g in enumerate(cols):
+                    if rid not in ok[g.goal.goal_id]:
+                        continue
+                    b = self.map[g.box_id].pose
+                    c = math.hypot(pose.x - b.x, pose.y - b.y)
+                    c += p.target_weight * math.hypot(b.x - g.goal.pose.x, b.y - g.goal.pose.y)
+                    cost[i, j] = c
+            got: dict[str, list[str]] = {}
+            for i, j in zip(*linear_sum_assignment(cost)):
+                if cost[i, j] < FORBIDDEN:
+                    got.setdefault(cols[j].goal.goal_id, []).append(rows[i])
+            short = [g for g in cands if len(got.get(g.goal.goal_id, ())) < g.needs]
+            if short:
+                for g in short:
+                    self._wait_reason(g, len(allowed(g)))
+                cands = [g for g in cands if g not in short]
+                continue
+            for g in cands:
+                self._form(g, tuple(sorted(got[g.goal.goal_id])))
+            return
+
+    def _wait_reason(self, g: _Goal, n_free: int) -> None:
+        g.reason = (f"waiting for {g.needs} free robot{'s' if g.needs != 1 else ''} "
+                    f"({n_free} free)")
+
+    def _form(self, g: _Goal, team: tuple[str, ...]) -> None:
+        g.team, g.go, g.formed_s = team, len(team) == 1, self.now_s
+        g.state, g.reason = "assigned", ""
+        for r in team:
+            self._standdown.discard(r)
+        self.events.append(f"{g.goal.goal_id}: team {', '.join(team)} on {g.box_id}")
+
+    def _dissolve(self, g: _Goal) -> None:
+        self._standdown.update(g.team)
+        g.team, g.go = (), False
+
+    def _fail(self, g: _Goal, reason: str) -> None:
+        self._dissolve(g)
+        self._end(g, "failed", reason)
+
+    def _end(self, g: _Goal, state: str, reason: str) -> None:
+        g.state, g.reason, g.ended_s = state, reason, self.now_s
+        self.events.append(f"{g.goal.goal_id} {state}" + (f": {reason}" if reason else ""))
+
+    # --- messages --------------------------------------------------------------------------
+
+    def _outputs(self) -> tuple[list[msgs.Task], list[msgs.GoalStatus]]:
+        p = self.params
+        refresh = self.now_s - self._last_refresh >= p.refresh_s
+        if refresh:
+            self._last_refresh = self.now_s
+        want: dict[str, msgs.Task] = {}
+        for g in self._sorted_goals():
+            if g.active and g.team:
+                for slot, rid in enumerate(g.team):
+                    want[rid] = self._task(g, rid, slot)
+        for rid in sorted(self._standdown):
+            if rid not in want:
+                want[rid] = self._idle(rid)
+        self._standdown.clear()
+        if refresh:  # a robot still reporting a goal it does not have: stand it down again
+            for rid, r in sorted(self.robots.items()):
+                if rid not in want and not r.gone and r.progress is not None \
+                        and r.progress.goal_id:
+                    want[rid] = self._idle(rid)
+        tasks = []
+        for rid in sorted(want):
+            t, last = want[rid], self._sent_tasks.get(rid)
+            if refresh or last is None or self._task_changed(last, t):
+                t = _restamp(t, self.now_s, self._next_seq())
+                tasks.append(t)
+                self._sent_tasks[rid] = t
+        statuses = []
+        for g in self._sorted_goals():
+            s = self._status(g)
+            key = _status_key(s)
+            recent = g.active or self.now_s - g.ended_s <= p.terminal_refresh_s
+            if self._sent_status.get(g.goal.goal_id) != key or (refresh and recent):
+                statuses.append(replace(s, seq=self._next_seq()))
+                self._sent_status[g.goal.goal_id] = key
+        return tasks, statuses
+
+    def _task_changed(self, a: msgs.Task, b: msgs.Task) -> bool:
+        if (a.goal_id, a.box_id, a.team, a.slot, a.go, a.tolerance_m, a.tolerance_deg) != \
+                (b.goal_id, b.box_id, b.team, b.slot, b.go, b.tolerance_m, b.tolerance_deg):
+            return True
+        if (a.box_size.box_type, a.box_size.length_m, a.box_size.width_m) != \
+                (b.box_size.box_type, b.box_size.length_m, b.box_size.width_m):
+            return True
+        if (a.target.x, a.target.y, a.target.theta) != (b.target.x, b.target.y, b.target.theta):
+            return True
+        moved = math.hypot(a.box_pose.x - b.box_pose.x, a.box_pose.y - b.box_pose.y)
+        turned = abs(math.degrees(math.remainder(a.box_pose.theta - b.box_pose.theta,
+                                                 2 * math.pi)))
+        return moved >= self.params.box_moved_m or turned >= self.params.box_moved_deg
+
+    def _task(self, g: _Goal, rid: str, slot: int) -> msgs.Task:
+        b = self.map[g.box_id]
+        return msgs.Task(
+            stamp=self.now_s, seq=0, source=self.source, robot_id=rid, goal_id=g.goal.goal_id,
+            box_id=g.box_id, box_pose=msgs.Pose2D(x=b.pose.x, y=b.pose.y, theta=b.pose.theta),
+            box_size=b.size, target=g.goal.pose, tolerance_m=g.goal.tolerance_m,
+            tolerance_deg=g.goal.tolerance_deg, team=g.team, slot=slot, go=g.go)
+
+    def _idle(self, rid: str) -> msgs.Task:
+        return msgs.Task(stamp=self.now_s, seq=0, source=self.source, robot_id=rid)
+
+    def _status(self, g: _Goal) -> msgs.GoalStatus:
+        m = g.goal
+        pose = m.pose if not m.cancel else msgs.Pose2D(x=0.0, y=0.0, theta=0.0)
+        return msgs.GoalStatus(
+            stamp=max(0.0, self.now_s), seq=self._seq, source=self.source, goal_id=m.goal_id, state=g.state, reason=g.reason[:512], box_id=g.box_id,
+            pose=pose, tolerance_m=m.tolerance_m, tolerance_deg=m.tolerance_deg,
+            robots=g.team, needs_robots=min(1000, g.needs), error_m=g.error_m,
+            heading_error_deg=g.heading_error_deg, delivered_s=g.delivered_s)
+
+    # --- helpers ---------------------------------------------------------------------------
+
+    def _robot(self, rid: str) -> _Robot:
+        r = self.robots.get(rid)
+        if r is None:
+            r = self.robots[rid] = _Robot(rid)
+        return r
+
+    def _sorted_goals(self) -> list[_Goal]:
+        return [self.goals[k] for k in sorted(self.goals)]
+
+    def _next_seq(self) -> int:
+        self._seq += 1
+        return self._seq
+
+    def _error(self, what: str) -> None:
+        self.errors += 1
+        self.events.append(f"dispatch error: {what}")
+
+
+def _restamp(t: msgs.Task, now: float, seq: int) -> msgs.Task:
+    return replace(t, stamp=max(0.0, now), seq=seq)
+
+
+def _status_key(s: msgs.GoalStatus) -> tuple:
+    return (s.state, s.reason, s.box_id, s.robots, s.needs_robots, round(s.error_m, 2),
+            round(s.heading_error_deg, 1), s.delivered_s)
+
+
+def _rect(x: float, y: float, th: float, length: float, width: float,
+          grow: float = 0.0) -> np.ndarray:
+    """The 4 corners of a box footprint (grown by ``grow`` on every side)."""
+    c, s = math.cos(th), math.sin(th)
+    hl, hw = length / 2 + grow, width / 2 + grow
+    local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
+    return local @ np.array([[c, s], [-s, c]]) + np.array([x, y])
+
+
+def _overlap(a: np.ndarray, b: np.ndarray, eps: float = 1e-9) -> bool:
+    """Two convex polygons overlap (touching is not overlapping): separating axis test."""
+    for poly in (a, b):
+        for i in range(len(poly)):
+            e = poly[(i + 1) % len(poly)] - poly[i]
+            n = np.array([-e[1], e[0]])
+            pa, pb = a @ n, b @ n
+            if pa.max() <= pb.min() + eps * np.linalg.norm(n) or \
+                    pb.max() <= pa.min() + eps * np.linalg.norm(n):
+                return False
+    return True

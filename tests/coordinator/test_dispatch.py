@@ -1,0 +1,394 @@
+"""The dispatcher's pure core: resolve and refuse, team size, optimal assignment, tasks, progress,
+impatience, persistence. Closed-form scenarios in sim time; no zenoh."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from coordinator.dispatch import DispatchParams, Dispatcher
+from protocol import messages as msgs
+
+LOADS = {"small": 6.0, "big": 20.0}
+
+
+def box(bid, x, y, th=0.0, state="confirmed", kind="small", L=0.4, W=0.3, known=True):
+    return msgs.FusedBox(stamp=0.0, seq=1, source="coordinator", box_id=bid,
+                         pose=msgs.PoseCov.from_arrays([x, y, th], np.eye(3) * 1e-4),
+                         state=state, heading_known=known,
+                         size=msgs.BoxSize(box_type=kind, length_m=L, width_m=W))
+
+
+def goal(gid, x=5.0, y=5.0, th=0.0, box_id="", near=(), cancel=False, **kw):
+    return msgs.Goal(stamp=0.0, seq=1, source="user", goal_id=gid, box_id=box_id,
+                     near=tuple(near), pose=msgs.Pose2D(x=x, y=y, theta=th), cancel=cancel, **kw)
+
+
+def prog(rid, t, phase="idle", ready=True, gid="", bid="", reason="", force=10.0, loads=LOADS):
+    return msgs.TaskProgress(stamp=t, seq=1, source=rid, robot_id=rid, goal_id=gid, box_id=bid,
+                             phase=phase, reason=reason, push_force_n=force,
+                             box_loads_n=dict(loads), ready=ready)
+
+
+def rpose(rid, t, x, y, loc="tracking"):
+    return msgs.RobotPose(stamp=t, seq=1, source=rid, robot_id=rid,
+                          pose=msgs.PoseCov.from_arrays([x, y, 0.0], np.eye(3) * 1e-4),
+                          localisation=loc)
+
+
+class World:
+    """A dispatcher with robots at fixed places that report every tick."""
+
+    def __init__(self, robots: dict[str, tuple[float, float]], boxes=(), params=None):
+        self.d = Dispatcher(params or DispatchParams())
+        self.at = dict(robots)
+        self.phase = {r: ("idle", True, "", "") for r in robots}  # phase, ready, goal, reason
+        self.silent: set[str] = set()
+        self.loc = {r: "tracking" for r in robots}
+        self.map = list(boxes)
+        self.d.boxes(self.map, 0.0)
+        self.t = 0.0
+        self.tasks: dict[str, msgs.Task] = {}
+        self.status: dict[str, msgs.GoalStatus] = {}
+
+    def set(self, rid, phase, ready=False, gid=None, reason=""):
+        g = gid if gid is not None else self.tasks[rid].goal_id
+        self.phase[rid] = (phase, ready, g, reason)
+
+    def step(self, dt=0.5, n=1):
+        out = []
+        for _ in range(n):
+            self.t += dt
+            for r in sorted(self.at):
+                if r in self.silent:
+                    continue
+                ph, ready, g, why = self.phase[r]
+                self.d.progress(prog(r, self.t, ph, ready, g, reason=why))
+                self.d.robot_pose(rpose(r, self.t, *self.at[r], loc=self.loc[r]))
+            self.d.boxes(self.map, self.t)
+            tasks, sts = self.d.tick(self.t)
+            for t in tasks:
+                self.tasks[t.robot_id] = t
+            for s in sts:
+                self.status[s.goal_id] = s
+            out.append((tasks, sts))
+        return out
+
+    def goal(self, g):
+        self.d.goal(g, self.t)
+
+    def team(self, gid):
+        return self.status[gid].robots
+
+    def accept(self):
+        """Every robot with a task reports approach (busy, not ready)."""
+        for r, t in self.tasks.items():
+            if t.goal_id:
+                self.set(r, "approach")
+            else:
+                self.phase[r] = ("idle", True, "", "")
+
+
+# --- resolve and refuse ----------------------------------------------------------------------
+
+
+def test_unknown_box_waits_then_fails_after_the_grace():
+    w = World({"r1": (0, 0)})
+    w.goal(goal("g1", box_id="m9"))
+    w.step()
+    assert w.status["g1"].state == "pending"
+    assert w.status["g1"].reason == "no box 'm9' in the map"
+    w.step(dt=1.0, n=18)
+    assert w.status["g1"].state == "pending"
+    w.step(dt=1.0, n=2)
+    assert w.status["g1"].state == "failed" and w.status["g1"].reason == "no box 'm9' in the map"
+
+
+def test_box_arriving_in_the_map_within_the_grace_is_used():
+    w = World({"r1": (0, 0)})
+    w.goal(goal("g1", box_id="m1"))
+    w.step(n=4)
+    w.map = [box("m1", 1, 0)]
+    w.step()
+    assert w.status["g1"].state == "assigned" and w.status["g1"].box_id == "m1"
+    assert w.tasks["r1"].goal_id == "g1" and w.tasks["r1"].go
+
+
+def test_near_takes_the_nearest_confirmed_box_and_refuses_when_none():
+    w = World({"r1": (0, 0)}, [box("m1", 3.3, 2.0), box("m2", 3.1, 2.0),
+                              box("m3", 3.0, 2.05, state="tentative")])
+    w.goal(goal("g1", near=(3.0, 2.0)))
+    w.goal(goal("g2", near=(3.0, 5.0), x=8.0))
+    w.step()
+    assert w.status["g1"].box_id == "m2"
+    w.step(dt=1.0, n=20)
+    assert w.status["g2"].state == "failed"
+    assert w.status["g2"].reason == "no box within 0.5 m of (3, 5)"
+
+
+def test_a_target_overlapping_another_box_fails_at_once():
+    w = World({"r1": (0, 0)}, [box("m1", 1, 0), box("m2", 4, 4)])
+    w.goal(goal("g1", box_id="m1", x=4.2, y=4.1))
+    s = w.d.statuses()[0]
+    assert s.state == "failed" and "overlaps box m2" in s.reason
+    w.goal(goal("g2", box_id="m1", x=4.0, y=4.4))  # 0.3 wide boxes: 0.4 apart clear
+    assert w.d.statuses()[1].state == "pending"
+
+
+def test_never_two_goals_on_one_box():
+    w = World({"r1": (0, 0), "r2": (1, 1)}, [box("m1", 1, 0)])
+    w.goal(goal("g1", box_id="m1"))
+    w.goal(goal("g2", near=(1.0, 0.1), x=7.0))
+    w.step()
+    assert w.status["g2"].state == "failed" and w.status["g2"].reason == "m1 already has goal g1"
+    assert w.status["g1"].state == "assigned"
+
+
+def test_cancel_stands_the_team_down():
+    w = World({"r1": (0, 0)}, [box("m1", 1, 0)])
+    w.goal(goal("g1", box_id="m1"))
+    w.step()
+    assert w.tasks["r1"].goal_id == "g1"
+    w.accept()
+    w.step()
+    w.goal(goal("g1", cancel=True))
+    w.step()
+    assert w.status["g1"].state == "cancelled" and w.status["g1"].robots == ()
+    assert w.tasks["r1"].goal_id == "" and w.tasks["r1"].robot_id == "r1"
+
+
+def test_a_goal_with_the_same_id_re_plans():
+    w = World({"r1": (0, 0)}, [box("m1", 1, 0)])
+    w.goal(goal("g1", box_id="m1", x=5.0))
+    w.step()
+    w.accept()
+    w.step()
+    w.goal(goal("g1", box_id="m1", x=6.0))
+    tasks, _ = w.step()[0]
+    (t,) = [t for t in tasks if t.robot_id == "r1"]
+    assert t.goal_id == "g1" and t.target.x == 6.0
+    assert w.status["g1"].state == "assigned"
+
+
+# --- team size and assignment ----------------------------------------------------------------
+
+
+def test_team_size_from_loads_and_forces():
+    w = World({f"r{i}": (i, 0) for i in range(1, 5)},
+              [box("m1", 1, 1), box("m2", 3, 3, kind="big"), box("m3", 5, 5, kind="odd")])
+    w.goal(goal("g1", box_id="m1", x=1, y=8))
+    w.goal(goal("g2", box_id="m2", x=3, y=8))
+    w.goal(goal("g3", box_id="m3", x=8, y=1))
+    w.step()
+    # 6 / (0.8 x 10) -> 1; 20 / 8 -> 3; an unknown kind takes the largest load known -> 3
+    assert [w.status[g].needs_robots for g in ("g1", "g2", "g3")] == [1, 3, 3]
+    # 4 robots: g1 (1) and one of the 3-robot goals start; the other waits
+    started = [g for g in ("g1", "g2", "g3") if w.status[g].state == "assigned"]
+    assert "g1" in started and len(started) == 2
+    waiting = [g for g in ("g2", "g3") if g not in started][0]
+    assert w.status[waiting].reason.startswith("waiting for 3 free robots")
+
+
+def test_assignment_minimises_total_distance_and_is_deterministic():
+    def run():
+        w = World({"rb": (0, 0), "ra": (10, 0)}, [box("m1", 9, 0), box("m2", 1, 0)])
+        w.goal(goal("g1", box_id="m1", x=9, y=5))
+        w.goal(goal("g2", box_id="m2", x=1, y=5))
+        tasks, sts = w.step()[0]
+        return [(t.robot_id, t.goal_id, t.team, t.slot, t.go) for t in tasks], \
+            [(s.goal_id, s.robots) for s in sts]
+    a = run()
+    assert a == run()
+    assert ("ra", "g1", ("ra",), 0, True) in a[0] and ("rb", "g2", ("rb",), 0, True) in a[0]
+
+
+def test_a_goal_that_cannot_be_filled_gives_its_robots_to_others():
+    w = World({"r1": (3, 0), "r2": (0, 10)}, [box("big", 3, 0.5, kind="big"), box("m1", 0, 9)])
+    w.goal(goal("g1", box_id="big", x=3, y=5))   # needs 3: only 2 robots
+    w.goal(goal("g2", box_id="m1", x=5, y=9))
+    w.step()
+    assert w.status["g1"].state == "pending"
+    assert w.status["g1"].reason == "waiting for 3 free robots (2 free)"
+    assert w.status["g2"].robots == ("r2",)  # the nearer one; r1 stays free
+    assert "r1" not in w.tasks
+
+
+def test_team_waits_for_every_member_then_goes():
+    w = World({"r2": (0, 0), "r1": (1, 0), "r3": (9, 9)},
+              [box("m1", 0.5, 1, kind="mid")])
+    w.d.progress(prog("r9", 0.0, ready=False, loads={"mid": 12.0}))  # a robot that knows "mid"
+    w.goal(goal("g1", box_id="m1", x=0.5, y=6))
+    w.step()
+    assert w.status["g1"].needs_robots == 2 and w.status["g1"].robots == ("r1", "r2")
+    t1, t2 = w.tasks["r1"], w.tasks["r2"]
+    assert (t1.team, t1.slot, t2.slot) == (("r1", "r2"), 0, 1)
+    assert not t1.go and not t2.go
+    w.accept()
+    w.set("r1", "wait")
+    w.step()
+    assert not w.tasks["r1"].go
+    w.set("r2", "wait")
+    tasks, _ = w.step()[0]
+    assert {t.robot_id for t in tasks} == {"r1", "r2"} and all(t.go for t in tasks)
+    w.set("r1", "push")
+    w.step()
+    assert w.status["g1"].state == "pushing"
+
+
+def test_tasks_are_refreshed_every_2_s_and_re_sent_when_the_box_moves():
+    w = World({"r1": (0, 0)}, [box("m1", 1, 0)])
+    w.goal(goal("g1", box_id="m1"))
+    w.step(dt=0.5)
+    w.accept()
+    sent = [bool([t for t in tasks if t.robot_id == "r1"]) for tasks, _ in w.step(dt=0.5, n=8)]
+    assert sent == [False, False, False, True, False, False, False, True]
+    w.map = [box("m1", 1.02, 0)]
+    assert not w.step()[0][0]  # 2 cm: not a move
+    w.map = [box("m1", 1.1, 0)]
+    (t,) = w.step()[0][0]
+    assert math.isclose(t.box_pose.x, 1.1)
+    seqs = [t.seq for t in w.step(dt=2.0, n=3) for t in t[0]]
+    assert seqs == sorted(seqs) and len(set(seqs)) == 3
+
+
+# --- progress -> goal state ------------------------------------------------------------------
+
+
+def test_delivered_needs_the_map_inside_the_tolerance_and_a_done():
+    w = World({"r1": (0, 0)}, [box("m1", 1, 0)])
+    w.goal(goal("g1", box_id="m1", x=3.0, y=0.0, tolerance_m=0.05, tolerance_deg=5.0))
+    w.step()
+    assert math.isclose(w.status["g1"].error_m, 2.0)
+    w.accept()
+    w.set("r1", "push")
+    w.step()
+    assert w.status["g1"].state == "pushing"
+    w.set("r1", "done")
+    w.step()
+    assert w.status["g1"].state == "pushing"  # the map does not agree yet
+    w.map = [box("m1", 2.97, 0.0, th=0.05)]
+    w.step()
+    s = w.status["g1"]
+    assert s.state == "delivered" and s.delivered_s == w.t and s.robots == ()
+    assert s.error_m < 0.05 and math.isclose(s.heading_error_deg, math.degrees(0.05))
+    assert w.tasks["r1"].goal_id == ""
+
+
+def test_heading_ambiguous_by_pi_when_the_map_does_not_know_it():
+    w = World({"r1": (0, 0)}, [box("m1", 3.0, 0.0, th=math.pi - 0.01, known=False)])
+    w.goal(goal("g1", box_id="m1", x=3.0, y=0.0))
+    w.step()
+    assert w.status["g1"].heading_error_deg < 1.0
+
+
+# --- impatience ------------------------------------------------------------------------------
+
+
+def test_a_silent_member_is_dropped_barred_and_replaced():
+    w = World({"r1": (0, 0), "r2": (5, 0)}, [box("m1", 1, 0)])
+    w.goal(goal("g1", box_id="m1"))
+    w.step()
+    assert w.team("g1") == ("r1",)
+    w.accept()
+    w.silent.add("r1")
+    w.step(dt=0.5, n=6)
+    assert w.team("g1") == ("r1",)
+    w.step(dt=0.5, n=1)  # 3.5 s silent
+    assert w.team("g1") == ("r2",) and w.status["g1"].state == "assigned"
+    assert w.d.goals["g1"].barred["r1"] == w.t + 60.0
+    w.silent.clear()
+    w.phase["r2"] = ("failed", False, "g1", "wheel fault")
+    w.phase["r1"] = ("idle", True, "", "")
+    w.step()
+    assert w.status["g1"].state == "pending"  # r1 is barred, r2 failed: nobody
+    assert w.status["g1"].reason.startswith("waiting for 1 free robot (0 free)")
+
+
+def test_stalled_lost_and_gone_members_and_the_attempt_limit():
+    p = DispatchParams(bar_s=1000.0)
+    w = World({"r1": (0, 0), "r2": (2, 0), "r3": (4, 0), "r4": (6, 0)}, [box("m1", 1, 0)], p)
+    w.goal(goal("g1", box_id="m1"))
+    w.step()
+    assert w.team("g1") == ("r1",)
+    w.accept()
+    w.set("r1", "stalled", reason="box does not move")
+    w.step()
+    assert w.team("g1") == ("r2", "r3")  # a lone stall grows the team to 2
+    assert w.d.goals["g1"].reasons == ["r1 stalled: box does not move"]
+    w.phase["r1"] = ("idle", True, "", "")
+    w.accept()
+    w.loc["r2"] = "lost"
+    w.step(dt=1.0, n=4)  # lost for 3 s: not yet
+    assert w.team("g1") == ("r2", "r3")
+    w.step(dt=1.0)
+    assert w.team("g1") == ("r3", "r4") and "r2 lost for" in w.d.goals["g1"].reasons[-1]
+    w.accept()
+    w.silent.add("r4")
+    w.d.robot_gone("r4", w.t)
+    w.step()
+    s = w.status["g1"]
+    assert s.state == "failed" and s.reason.startswith("gave up after 3 attempts")
+    assert "r4 left" in s.reason and w.tasks["r3"].goal_id == ""
+
+
+def test_no_path_fails_the_goal_with_the_robots_reason():
+    w = World({"r1": (0, 0)}, [box("m1", 1, 0)])
+    w.goal(goal("g1", box_id="m1"))
+    w.step()
+    w.set("r1", "failed", reason="no path to the contact point")
+    w.step()
+    s = w.status["g1"]
+    assert s.state == "failed" and s.reason == "no path to the contact point"
+    assert w.tasks["r1"].goal_id == ""
+
+
+def test_resize_when_the_load_is_learned_after_the_assignment():
+    w = World({"r1": (0, 0), "r2": (2, 0)}, [box("m1", 1, 0, kind="mid")])
+    w.d.progress(prog("r1", 0.0, loads={}))
+    w.d.progress(prog("r2", 0.0, loads={}))
+    w.goal(goal("g1", box_id="m1"))
+    d = w.d
+    d.robot_pose(rpose("r1", 0.0, 0, 0))
+    d.robot_pose(rpose("r2", 0.0, 2, 0))
+    d.boxes(w.map, 0.0)
+    tasks, sts = d.tick(0.0)
+    assert [t.robot_id for t in tasks] == ["r1"] and sts[0].needs_robots == 1
+    # a robot now says a "mid" box takes 12 N: two robots; r1 stalls alone
+    d.progress(prog("r1", 0.5, "stalled", ready=False, gid="g1", loads={"mid": 12.0}))
+    d.progress(prog("r2", 0.5, loads={"mid": 12.0}))
+    tasks, sts = d.tick(0.5)
+    assert sts[0].needs_robots == 2 and d.goals["g1"].barred == {}
+    assert d.goals["g1"].attempts == 0
+
+
+# --- robustness and persistence --------------------------------------------------------------
+
+
+def test_bad_input_never_raises():
+    d = Dispatcher()
+    d.progress(None)
+    d.robot_pose(object())
+    d.boxes([None], 1.0)
+    d.goal(None, 1.0)
+    assert d.tick(2.0) == ([], []) and d.errors == 4
+
+
+def test_goals_survive_a_restart():
+    w = World({"r1": (0, 0), "r2": (5, 0)}, [box("m1", 1, 0), box("m2", 5, 1)])
+    w.goal(goal("g1", box_id="m1"))
+    w.goal(goal("g2", box_id="m9"))
+    w.step()
+    w.accept()
+    w.silent.add("r2")
+    w.step()
+    doc = json.loads(json.dumps(w.d.to_doc()))
+    d2 = Dispatcher.from_doc(doc)
+    assert [s.state for s in d2.statuses()] == ["assigned", "pending"]
+    assert d2.statuses()[0].robots == ("r1",)
+    w.d = d2
+    w.step()
+    assert w.status["g1"].robots == ("r1",) and w.tasks["r1"].goal_id == "g1"
+    w.step(dt=1.0, n=20)
+    assert w.status["g2"].state == "failed"
