@@ -54,6 +54,8 @@ class DispatchParams:
     default_width_m: float = 0.5
     box_moved_m: float = 0.05  # a task is re-sent when the map moves its box this far
     box_moved_deg: float = 5.0  # ... or turns it this much
+    settle_s: float = 0.5  # a member's reports count from this long after its team formed
+    clock_reset_s: float = 30.0  # sim time jumping back this far: a restarted world
 
 
 @dataclass
@@ -131,7 +133,8 @@ class Dispatcher:
     def progress(self, msg: msgs.TaskProgress) -> None:
         try:
             r = self._robot(msg.robot_id)
-            if msg.stamp >= r.heard_s or r.gone:
+            self._advance_if_reset(float(msg.stamp))
+            if msg.stamp >= r.heard_s or r.gone or self._reset(msg.stamp, r.heard_s):
                 r.progress, r.heard_s, r.gone = msg, float(msg.stamp), False
         except Exception as e:
             self._error(f"progress: {e!r}")
@@ -139,7 +142,9 @@ class Dispatcher:
     def robot_pose(self, msg: msgs.RobotPose) -> None:
         try:
             r = self._robot(msg.robot_id)
-            if r.pose is not None and msg.stamp < r.pose.stamp:
+            self._advance_if_reset(float(msg.stamp))
+            if r.pose is not None and msg.stamp < r.pose.stamp \
+                    and not self._reset(msg.stamp, r.pose.stamp):
                 return
             r.pose = msg
             if msg.localisation in GOOD_LOCALISATION:
@@ -152,7 +157,7 @@ class Dispatcher:
     def robot_gone(self, robot_id: str, now: float) -> None:
         try:
             self._robot(robot_id).gone = True
-            self.now_s = max(self.now_s, float(now))
+            self._advance(float(now))
         except Exception as e:
             self._error(f"robot gone: {e!r}")
 
@@ -160,7 +165,7 @@ class Dispatcher:
         """The map as it is now (every box; a box missing from it has left the map)."""
         try:
             self.map = {b.box_id: b for b in boxes}
-            self.now_s = max(self.now_s, float(now))
+            self._advance(float(now))
         except Exception as e:
             self._error(f"boxes: {e!r}")
 
@@ -169,7 +174,7 @@ class Dispatcher:
     def tick(self, now: float) -> tuple[list[msgs.Task], list[msgs.GoalStatus]]:
         """Advance to sim time ``now``; the tasks and statuses to publish now."""
         try:
-            self.now_s = max(self.now_s, float(now))
+            self._advance(float(now))
             for g in self._sorted_goals():
                 if g.active:
                     try:
@@ -246,7 +251,7 @@ class Dispatcher:
     # --- goals -----------------------------------------------------------------------------
 
     def _goal(self, msg: msgs.Goal, now: float) -> None:
-        self.now_s = max(self.now_s, now)
+        self._advance(now)
         old = self.goals.get(msg.goal_id)
         if msg.cancel:
             if old is None:
@@ -433,7 +438,8 @@ class Dispatcher:
     def _phase(self, g: _Goal, r: _Robot) -> tuple[str, str]:
         """The member's phase for this goal since the team formed ('' when none yet)."""
         m = r.progress
-        if m is None or m.goal_id != g.goal.goal_id or m.stamp < g.formed_s:
+        if m is None or m.goal_id != g.goal.goal_id \
+                or m.stamp < g.formed_s + self.params.settle_s:
             return "", ""
         return m.phase, m.reason
 
@@ -488,7 +494,6 @@ class Dispatcher:
         """Free robots to waiting goals: optimal assignment over goal slots, all-or-nothing.
         The members of a team dissolved in this tick (``reserved``) may rejoin their goal
         without reporting ready first (they are standing down from it)."""
-        p = self.params
         waiting = [g for g in self._sorted_goals()
                    if g.active and g.box_id and not g.team and g.box_id in self.map]
         try:
@@ -640,7 +645,8 @@ class Dispatcher:
         m = g.goal
         pose = m.pose if not m.cancel else msgs.Pose2D(x=0.0, y=0.0, theta=0.0)
         return msgs.GoalStatus(
-            stamp=max(0.0, self.now_s), seq=self._seq, source=self.source, goal_id=m.goal_id, state=g.state, reason=g.reason[:512], box_id=g.box_id,
+            stamp=max(0.0, self.now_s), seq=self._seq, source=self.source, goal_id=m.goal_id,
+            state=g.state, reason=g.reason[:512], box_id=g.box_id,
             pose=pose, tolerance_m=m.tolerance_m, tolerance_deg=m.tolerance_deg,
             robots=g.team, needs_robots=min(1000, g.needs), error_m=g.error_m,
             heading_error_deg=g.heading_error_deg, delivered_s=g.delivered_s)
@@ -655,6 +661,35 @@ class Dispatcher:
 
     def _sorted_goals(self) -> list[_Goal]:
         return [self.goals[k] for k in sorted(self.goals)]
+
+    def _reset(self, stamp: float, last: float) -> bool:
+        """``stamp`` is so far before ``last`` that the world must have restarted."""
+        return stamp < last - self.params.clock_reset_s
+
+    def _advance_if_reset(self, stamp: float) -> None:
+        if self._reset(stamp, self.now_s):
+            self._advance(stamp)
+
+    def _advance(self, now: float) -> None:
+        """The clock moves to ``now``; a jump back of more than ``clock_reset_s`` (a restarted
+        world) shifts every time kept by the same amount, so ages and bars are kept."""
+        if self._reset(now, self.now_s):
+            shift = now - self.now_s
+            for g in self.goals.values():
+                g.received_s += shift
+                g.formed_s += shift
+                g.ended_s += shift
+                if g.missing_since is not None:
+                    g.missing_since += shift
+                g.barred = {r: t + shift for r, t in g.barred.items()}
+            for r in self.robots.values():
+                r.heard_s += shift
+                if r.bad_since is not None:
+                    r.bad_since += shift
+            self._last_refresh += shift
+            self.events.append(f"sim clock went back {-shift:.1f} s: ages kept")
+            self.now_s = now
+        self.now_s = max(self.now_s, now)
 
     def _next_seq(self) -> int:
         self._seq += 1

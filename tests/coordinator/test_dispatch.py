@@ -363,6 +363,33 @@ def test_resize_when_the_load_is_learned_after_the_assignment():
     assert d.goals["g1"].attempts == 0
 
 
+def test_reports_from_before_the_team_settled_do_not_count():
+    w = World({"r1": (0, 0)}, [box("m1", 1, 0)])
+    w.goal(goal("g1", box_id="m1"))
+    w.step()
+    formed = w.t
+    # a stall the robot reports before it has read its task
+    w.d.progress(prog("r1", formed + 0.2, "stalled", ready=False, gid="g1"))
+    w.d.tick(formed + 0.2)
+    assert w.d.statuses()[0].robots == ("r1",) and w.d.goals["g1"].attempts == 0
+
+
+def test_a_restarted_world_clock_keeps_teams_and_grace():
+    w = World({"r1": (0, 0)}, [box("m1", 1, 0)])
+    w.goal(goal("g1", box_id="m1"))
+    w.goal(goal("g2", box_id="m9"))
+    w.step(dt=1.0, n=100)
+    w.accept()
+    w.step()
+    assert w.status["g1"].robots == ("r1",) and w.status["g2"].state == "failed"
+    w.goal(goal("g3", box_id="m8"))
+    w.t = 0.0  # the world restarts at 0
+    w.step(dt=1.0, n=10)
+    assert w.status["g1"].robots == ("r1",) and w.status["g1"].state == "assigned"
+    assert w.status["g3"].state == "pending"  # 10 s of its 20 s grace
+    assert any("sim clock went back" in e for e in w.d.drain_events())
+
+
 # --- robustness and persistence --------------------------------------------------------------
 
 
