@@ -146,6 +146,21 @@ def test_never_two_goals_on_one_box():
     assert w.status["g1"].state == "assigned"
 
 
+def test_a_target_overlapping_another_goals_target_fails():
+    w = World({"r1": (0, 0)}, [box("m1", 1, 0), box("m2", 2, 0)])
+    w.goal(goal("g1", box_id="m1", x=5.0, y=5.0))
+    w.goal(goal("g2", box_id="m2", x=5.1, y=5.1))
+    s = w.d.statuses()[1]
+    assert s.state == "failed" and s.reason == "target (5.1, 5.1) overlaps the target of goal g1"
+
+
+def test_cancelling_an_unknown_goal_is_recorded():
+    w = World({"r1": (0, 0)})
+    w.goal(goal("g7", cancel=True))
+    w.step()
+    assert w.status["g7"].state == "cancelled"
+
+
 def test_cancel_stands_the_team_down():
     w = World({"r1": (0, 0)}, [box("m1", 1, 0)])
     w.goal(goal("g1", box_id="m1"))
@@ -170,6 +185,32 @@ def test_a_goal_with_the_same_id_re_plans():
     (t,) = [t for t in tasks if t.robot_id == "r1"]
     assert t.goal_id == "g1" and t.target.x == 6.0
     assert w.status["g1"].state == "assigned"
+
+
+def test_a_goal_replaced_with_another_box_moves_the_team():
+    w = World({"r1": (0, 0)}, [box("m1", 1, 0), box("m2", -1, 0)])
+    w.goal(goal("g1", box_id="m1"))
+    w.step()
+    w.accept()
+    w.step()
+    w.goal(goal("g1", box_id="m2"))
+    w.step()
+    assert w.tasks["r1"].goal_id == "g1" and w.tasks["r1"].box_id == "m2"
+    assert w.status["g1"].box_id == "m2" and w.status["g1"].robots == ("r1",)
+
+
+def test_a_robot_still_reporting_a_goal_it_lost_is_stood_down_again():
+    w = World({"r1": (0, 0)}, [box("m1", 1, 0)])
+    w.goal(goal("g1", box_id="m1"))
+    w.step()
+    w.accept()
+    w.goal(goal("g1", cancel=True))
+    w.step()
+    assert w.tasks["r1"].goal_id == ""
+    resent = [t for tasks, _ in w.step(dt=0.5, n=4) for t in tasks]  # it missed the stand-down
+    assert [t.goal_id for t in resent] == [""]
+    w.phase["r1"] = ("idle", True, "", "")
+    assert not [t for tasks, _ in w.step(dt=0.5, n=8) for t in tasks]
 
 
 # --- team size and assignment ----------------------------------------------------------------
