@@ -41,9 +41,10 @@ class DispatchParams:
 
     unknown_grace_s: float = 20.0  # a box the map does not know (or lost) fails the goal after this
     margin: float = 0.8  # a team pushes with at most margin x the sum of its members' forces
-    max_team: int = 6  # a stall never grows a team beyond this
+    max_team: int = 6  # largest team: a box that needs more fails; a stall grows a team to it
     silence_s: float = 3.0  # a robot without TaskProgress this long is not alive
     lost_s: float = 3.0  # a member lost / relocalising / ambiguous this long is dropped
+    take_s: float = 5.0  # a member not reporting its task this long after it got it is dropped
     bar_s: float = 60.0  # a dropped robot is not given the same goal again for this long
     max_attempts: int = 3  # teams dropped before the goal fails
     refresh_s: float = 2.0  # every live task and status is re-sent this often
@@ -65,6 +66,7 @@ class _Robot:
     heard_s: float = -math.inf  # stamp of the last TaskProgress
     pose: msgs.RobotPose | None = None
     bad_since: float | None = None  # localisation lost / relocalising / ambiguous since
+    created_s: float = 0.0  # dispatcher time this robot was first heard of
     gone: bool = False
 
 
@@ -363,6 +365,9 @@ class Dispatcher:
         g.missing_since = None
         g.error_m, g.heading_error_deg = self._errors(g, box)
         g.needs = self._needs(g, box)
+        if g.needs > p.max_team:
+            self._fail(g, f"{g.box_id} needs {g.needs} robots; a team has at most {p.max_team}")
+            return
         if not g.team:
             return
         members = {r: self._robot(r) for r in g.team}
@@ -400,6 +405,8 @@ class Dispatcher:
                 dropped.append((rid, f"{rid} stalled" + (f": {why}" if why else "")))
             elif ph == "failed":
                 dropped.append((rid, f"{rid} failed" + (f": {why}" if why else "")))
+            elif not ph and self.now_s - max(g.formed_s, r.created_s) > p.take_s:
+                dropped.append((rid, f"{rid} has not taken the task"))
         if stalled and not (len(dropped) > len(stalled)):
             # only stalls: was the team too small for the box?
             if len(g.team) < g.needs:
@@ -412,7 +419,7 @@ class Dispatcher:
                 return
             if len(stalled) == len(g.team) and len(g.team) < p.max_team:
                 g.needs_floor = max(g.needs_floor, len(g.team) + 1)
-                g.needs = self._needs(g, box)
+                g.needs = min(p.max_team, self._needs(g, box))
         if dropped:
             for rid, _ in dropped:
                 g.barred[rid] = self.now_s + p.bar_s
@@ -588,8 +595,13 @@ class Dispatcher:
         want: dict[str, msgs.Task] = {}
         for g in self._sorted_goals():
             if g.active and g.team:
-                for slot, rid in enumerate(g.team):
-                    want[rid] = self._task(g, rid, slot)
+                try:
+                    mine = {rid: self._task(g, rid, slot) for slot, rid in enumerate(g.team)}
+                except Exception as e:
+                    self._error(f"goal {g.goal.goal_id}: {e!r}")
+                    self._fail(g, f"cannot make its tasks: {e}")
+                    continue
+                want.update(mine)
         for rid in sorted(self._standdown):
             if rid not in want:
                 want[rid] = self._idle(rid)
@@ -656,7 +668,7 @@ class Dispatcher:
     def _robot(self, rid: str) -> _Robot:
         r = self.robots.get(rid)
         if r is None:
-            r = self.robots[rid] = _Robot(rid)
+            r = self.robots[rid] = _Robot(rid, created_s=self.now_s)
         return r
 
     def _sorted_goals(self) -> list[_Goal]:

@@ -374,6 +374,26 @@ def test_stalled_lost_and_gone_members_and_the_attempt_limit():
     assert "r4 left" in s.reason and w.tasks["r3"].goal_id == ""
 
 
+def test_a_member_that_never_takes_its_task_is_dropped():
+    w = World({"r1": (0, 0), "r2": (3, 0)}, [box("m1", 1, 0)])
+    w.goal(goal("g1", box_id="m1"))
+    w.step()
+    assert w.team("g1") == ("r1",)
+    w.phase["r1"] = ("idle", False, "", "")  # it keeps saying idle: it never read the task
+    w.step(dt=1.0, n=5)
+    assert w.team("g1") == ("r1",)
+    w.step(dt=1.0)
+    assert w.team("g1") == ("r2",) and "r1 has not taken the task" in w.d.goals["g1"].reasons[0]
+
+
+def test_a_box_beyond_the_largest_team_fails():
+    w = World({"r1": (0, 0)}, [box("m1", 1, 0, kind="big")], DispatchParams(max_team=2))
+    w.goal(goal("g1", box_id="m1"))
+    w.step()
+    assert w.status["g1"].state == "failed"
+    assert w.status["g1"].reason == "m1 needs 3 robots; a team has at most 2"
+
+
 def test_no_path_fails_the_goal_with_the_robots_reason():
     w = World({"r1": (0, 0)}, [box("m1", 1, 0)])
     w.goal(goal("g1", box_id="m1"))
@@ -419,9 +439,9 @@ def test_a_restarted_world_clock_keeps_teams_and_grace():
     w = World({"r1": (0, 0)}, [box("m1", 1, 0)])
     w.goal(goal("g1", box_id="m1"))
     w.goal(goal("g2", box_id="m9"))
-    w.step(dt=1.0, n=100)
-    w.accept()
     w.step()
+    w.accept()
+    w.step(dt=1.0, n=100)
     assert w.status["g1"].robots == ("r1",) and w.status["g2"].state == "failed"
     w.goal(goal("g3", box_id="m8"))
     w.t = 0.0  # the world restarts at 0
