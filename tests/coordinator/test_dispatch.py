@@ -480,3 +480,31 @@ def test_goals_survive_a_restart():
     assert w.status["g1"].robots == ("r1",) and w.tasks["r1"].goal_id == "g1"
     w.step(dt=1.0, n=20)
     assert w.status["g2"].state == "failed"
+
+
+def test_the_same_inputs_in_another_order_give_the_same_tasks():
+    def run(order):
+        d = Dispatcher()
+        robots = {"r1": (0, 0), "r2": (0, 0), "r3": (4, 0), "r4": (4, 0)}  # ties on purpose
+        boxes = [box("m1", 2, 1), box("m2", 2, -1, kind="mid")]
+        for rid in (sorted(robots) if order else sorted(robots, reverse=True)):
+            d.progress(prog(rid, 1.0, loads={"small": 6.0, "mid": 12.0}))
+            d.robot_pose(rpose(rid, 1.0, *robots[rid]))
+        d.boxes(boxes if order else boxes[::-1], 1.0)
+        for g in ([goal("g1", box_id="m1", y=6), goal("g2", box_id="m2", y=-6)][::1 if order
+                                                                                  else -1]):
+            d.goal(g, 1.0)
+        tasks, _ = d.tick(1.0)
+        return sorted((t.robot_id, t.goal_id, t.team, t.slot, t.go) for t in tasks)
+    a = run(True)
+    assert a == run(False) and len(a) == 3
+
+
+def test_rotated_footprints_overlap_only_when_they_do():
+    w = World({"r1": (0, 0)}, [box("m1", 0, 0), box("m2", 3, 3, L=1.0, W=0.2)])
+    # a 0.4 x 0.3 box at 45 deg, its centre 0.33 m from m2's along m2's long axis: overlaps
+    w.goal(goal("g1", box_id="m1", x=3.33, y=3.0, th=math.pi / 4))
+    assert w.d.statuses()[0].state == "failed"
+    # the same beside m2's thin side, 0.4 m off its axis: clear (half-diagonal 0.25 + 0.1)
+    w.goal(goal("g2", box_id="m1", x=3.0, y=3.4, th=math.pi / 4))
+    assert w.d.statuses()[1].state == "pending"
