@@ -59,6 +59,9 @@ def measurements_from(batch: msgs.BoxObservations, min_var=(1e-8, 1e-8, 1e-10)) 
     return out
 
 
+PUSH_HOLD_S = 2.0  # sim s a box counts as pushed after a robot last said so
+
+
 class Coordinator:
     """``process(robot_id, stamp_s, measurements) -> Changes``; ``tracks`` is the map."""
 
@@ -74,13 +77,25 @@ class Coordinator:
         self.clock_reset_s = clock_reset_s
         self.n_measurements = 0
         self.events: list[str] = []  # human-readable life-cycle events, drained by the node
+        self.pushed: dict[str, float] = {}  # box id -> sim time a robot last said it pushes it
+
+    def pushing(self, box_id: str, stamp_s: float) -> None:
+        """A robot says it pushes box ``box_id`` at ``stamp_s``: the box is on the move from then
+        until ``PUSH_HOLD_S`` after the last such word (tracked with the pushed process noise,
+        under its own id, rather than re-identified when it has moved)."""
+        self.pushed[box_id] = max(self.pushed.get(box_id, -math.inf), float(stamp_s))
+
+    def _is_pushed(self, box_id: str, stamp_s: float) -> bool:
+        t = self.pushed.get(box_id)
+        return t is not None and stamp_s <= t + PUSH_HOLD_S
 
     def process(self, robot_id: str, stamp_s: float, ms: Sequence[Measurement]) -> Changes:
         ch = Changes()
         self._advance_clock(stamp_s)
         ch.add(self.tick(self.now_s))
         order = list(self.tracks.values())
-        predicted = [self.manager.predict(t, stamp_s) for t in order]
+        predicted = [self.manager.predict(t, stamp_s, self._is_pushed(t.track_id, stamp_s))
+                     for t in order]
         result = self.associator.associate(predicted, ms)
         by_id = {t.track_id: t for t in predicted}
         confirmed_now = set()

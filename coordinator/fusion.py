@@ -213,14 +213,18 @@ class FusionConfig:
 
     ``q_xy_m2_s``: position variance added per second of sim time (m^2/s); ``q_theta_rad2_s``:
     heading variance per second (rad^2/s); ``min_var``: floor of an observation's fit variances.
+    ``q_pushed_*``: the same while a robot says it pushes the box (it moves at up to ~0.3 m/s
+    between the pusher's fits at 10 Hz).
     """
 
     q_xy_m2_s: float = 1e-7       # ~1 cm after 1000 s unseen: slow drift, bumps
-    q_theta_rad2_s: float = 1e-7  # a push is handled by re-initialisation, not by this
+    q_theta_rad2_s: float = 1e-7  # an unannounced push is handled by relocation, not by this
     min_var: tuple[float, float, float] = (1e-8, 1e-8, 1e-10)
+    q_pushed_xy_m2_s: float = 0.02
+    q_pushed_theta_rad2_s: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("q_xy_m2_s", "q_theta_rad2_s"):
+        for name in ("q_xy_m2_s", "q_theta_rad2_s", "q_pushed_xy_m2_s", "q_pushed_theta_rad2_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"{name}: must be finite and >= 0, got {v}")
@@ -236,11 +240,14 @@ class SplitCIFuser:
     def __init__(self, config: FusionConfig | None = None) -> None:
         self.config = config or FusionConfig()
 
-    def predict(self, est: Estimate, dt_s: float) -> Estimate:
+    def predict(self, est: Estimate, dt_s: float, pushed: bool = False) -> Estimate:
         if dt_s <= 0.0:
             return est
         c = self.config
-        Q = np.diag([c.q_xy_m2_s, c.q_xy_m2_s, c.q_theta_rad2_s]) * dt_s
+        if pushed:
+            Q = np.diag([c.q_pushed_xy_m2_s, c.q_pushed_xy_m2_s, c.q_pushed_theta_rad2_s]) * dt_s
+        else:
+            Q = np.diag([c.q_xy_m2_s, c.q_xy_m2_s, c.q_theta_rad2_s]) * dt_s
         return Estimate(est.mean, est.indep + Q, est.shared)
 
     def update(self, track: Estimate, measurement: Estimate) -> Estimate:

@@ -214,9 +214,10 @@ class TrackManager:
             face_agree=int(m.heading_known), size=m.size,
         )
 
-    def predict(self, t: Track, stamp_s: float) -> Track:
-        """The track with process noise up to ``stamp_s`` (no change for an older stamp)."""
-        return replace(t, estimate=self.fuser.predict(t.estimate, stamp_s - t.stamp_s))
+    def predict(self, t: Track, stamp_s: float, pushed: bool = False) -> Track:
+        """The track with process noise up to ``stamp_s`` (no change for an older stamp); a
+        ``pushed`` box's is the fuser's for a box on the move."""
+        return replace(t, estimate=self.fuser.predict(t.estimate, stamp_s - t.stamp_s, pushed))
 
     def _vote(self, est: Estimate, agree: int, conflict: int):
         """Turn ``est`` by pi if the votes against its branch outnumber those for it; returns
