@@ -18,7 +18,11 @@ Keys (``<f>`` is the fleet):
 * answers ``get`` on ``boxpush/<f>/map`` (the current BoxMap) and on ``boxpush/<f>/map/boxes/*``
   (each matching FusedBox; an error reply for a box id it does not know);
 * follows liveliness tokens ``boxpush/<f>/alive/robot/*`` (history on): BoxMap.robots_alive and
-  robots_gone; holds its own token ``boxpush/<f>/alive/coordinator/<id>``.
+  robots_gone; holds its own token ``boxpush/<f>/alive/coordinator/<id>``;
+* runs the dispatcher (dispatch.py, its edge dispatch_edge.py): goals in on ``goals/*``, the
+  robots' TaskProgress and RobotPose from the same ``robots/*/*`` subscriber, Tasks out on
+  ``tasks/<id>`` and GoalStatus on ``goals/<goal>/status``. A box a robot says it pushes is
+  tracked as moving (core.py ``pushing``).
 
 Threads: Zenoh callbacks only decode and enqueue (or read an immutable snapshot for queries);
 one loop owns the core, persists (store.py) and publishes. A new or retired id is saved before it
@@ -53,6 +57,7 @@ from protocol.stats import CHI2_3_999
 
 from .association import AssociationConfig
 from .core import Changes, Coordinator, assemble, fused_box
+from .dispatch_edge import DispatchEdge
 from .fusion import FusionConfig
 from .ordering import ObservationOrder
 from .store import State, StateError, StateStore
@@ -68,7 +73,7 @@ class CoordinatorNode:
 
     def __init__(self, session: zenoh.Session, fleet: str, ident: str, core: Coordinator,
                  store: StateStore | None, *, robots_gone=(), map_interval_s: float = 0.2,
-                 save_interval_s: float = 1.0) -> None:
+                 save_interval_s: float = 1.0, dispatcher=None) -> None:
         self.session, self.fleet, self.ident = session, fleet, ident
         self.core, self.store = core, store
         self.map_interval_s, self.save_interval_s = map_interval_s, save_interval_s
@@ -88,6 +93,10 @@ class CoordinatorNode:
         self._map_seq = 0  # seq of the last BoxMap published (query replies carry it too)
         self._last_map = self._last_save = self._last_stats = 0.0
         self.n_batches = 0
+        self.dispatch = None if dispatcher is None else DispatchEdge(
+            session, fleet, dispatcher, self._enqueue, self.errors,
+            str(store.dir) if store is not None else None)
+        self._map_for_dispatch = True
 
     # --- Zenoh callbacks (short: enqueue, or read the snapshot) ---------------------------
 
@@ -97,6 +106,9 @@ class CoordinatorNode:
             self.errors.add("robot_id", ValueError(f"robot_id {m.robot_id!r} on key {key}"))
         elif isinstance(m, msgs.SensorAck):
             self._enqueue(("ack", rid, m.seq, m.stamp))
+        elif isinstance(m, (msgs.TaskProgress, msgs.RobotPose)):
+            if self.dispatch is not None:
+                self._enqueue(("progress" if isinstance(m, msgs.TaskProgress) else "pose", m))
         elif m.frame_id != "map":
             self.errors.add("frame_id", ValueError(f"frame_id {m.frame_id!r} is not 'map'"))
         else:
@@ -153,8 +165,10 @@ class CoordinatorNode:
         self._map_pub = MessagePublisher(s, keys.map_(f), msgs.BoxMap)
         # Observations and acks through one subscriber, which keeps each robot's order: an
         # ack then always comes after the observations it covers (ordering.py).
-        self._decl.append(subscribe(s, keys.all_robots_all(f),
-                                    {"boxes": msgs.BoxObservations, "ack": msgs.SensorAck},
+        kinds = {"boxes": msgs.BoxObservations, "ack": msgs.SensorAck}
+        if self.dispatch is not None:
+            kinds |= {"task": msgs.TaskProgress, "pose": msgs.RobotPose}
+        self._decl.append(subscribe(s, keys.all_robots_all(f), kinds,
                                     self._on_robot, self.errors, handler_error_log=log))
         self._decl.append(s.liveliness().declare_subscriber(
             keys.all_alive(f, "robot"), self._on_alive, history=True))
@@ -167,6 +181,8 @@ class CoordinatorNode:
         self._decl.append(s.liveliness().declare_token(keys.alive(f, "coordinator", self.ident)))
         self._publish_boxes(set(self.core.tracks), set())
         self._map_dirty = True
+        if self.dispatch is not None:
+            self.dispatch.start()
         log.info("coordinator %s up: fleet %s, %d boxes restored, state %s", self.ident, f,
                  len(self.core.tracks), self.store.path if self.store else "not persisted")
 
@@ -187,9 +203,14 @@ class CoordinatorNode:
                 self.order.ack(item[1], item[2], item[3], now)
             elif item[0] == "clock":
                 self._clock = item[1]
+            elif item[0] in ("goal", "progress", "pose"):
+                self._guarded("dispatch", lambda item=item: self._dispatch_input(item))
             else:
                 self.order.alive(item[1], item[2])
                 alive_changed |= self._robot_seen(item[1], item[2])
+                if not item[2] and self.dispatch is not None:
+                    self._guarded("dispatch", lambda rid=item[1]: self.dispatch.dispatcher
+                                  .robot_gone(rid, self._sim_now()))
         for batch in self.order.release(now):
             self._guarded("boxes", lambda: ch.add(self.core.process_batch(batch)))
             self.n_batches += 1
@@ -212,9 +233,35 @@ class CoordinatorNode:
         self._map_dirty |= bool(ch) or alive_changed
         if self._map_dirty and now - self._last_map >= self.map_interval_s:
             self._publish_map()
+        if self.dispatch is not None:
+            self._guarded("dispatch", lambda: self._dispatch_tick(bool(ch)))
         if now - self._last_stats >= STATS_EVERY_S:
             self._last_stats = now
             self._log_stats()
+
+    def _sim_now(self) -> float:
+        return max(self.core.now_s, self._clock or 0.0)
+
+    def _dispatch_input(self, item) -> None:
+        d = self.dispatch.dispatcher
+        if item[0] == "goal":
+            self.dispatch.goal(item[1], item[2], item[3], self._sim_now())
+        elif item[0] == "progress":
+            p = item[1]
+            if p.phase == "push" and p.box_id:
+                self.core.pushing(p.box_id, p.stamp)
+            d.progress(p)
+        else:
+            d.robot_pose(item[1])
+
+    def _dispatch_tick(self, map_changed: bool) -> None:
+        now = self._sim_now()
+        if map_changed or self._map_for_dispatch:
+            self._map_for_dispatch = False
+            with self._lock:
+                boxes = list(self._boxes.values())
+            self.dispatch.dispatcher.boxes(boxes, now)
+        self.dispatch.publish(now)
 
     def _guarded(self, what: str, fn) -> None:
         try:
@@ -314,6 +361,8 @@ class CoordinatorNode:
     def close(self) -> None:
         if self._save_dirty:
             self.save()
+        if self.dispatch is not None:
+            self.dispatch.close()
         for d in reversed(self._decl):
             try:
                 d.undeclare()
@@ -337,6 +386,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--state-dir", default=os.environ.get("BOXPUSH_STATE_DIR"), metavar="DIR",
                         help="persist the map here and resume from it (env BOXPUSH_STATE_DIR); "
                              "without it the map lives in memory only")
+    parser.add_argument("--no-dispatch", action="store_true",
+                        help="map only: take no goals and give robots no tasks")
     parser.add_argument("--map-interval", type=float, default=0.2, metavar="S",
                         help="least wall time between BoxMap publications (default 0.2)")
     parser.add_argument("--save-interval", type=float, default=1.0, metavar="S",
@@ -380,6 +431,7 @@ def run(args: argparse.Namespace) -> int:
             store = StateStore(args.state_dir).lock()
             state = store.load()
         core = build_core(args, state)
+        dispatcher = DispatchEdge.load(args.state_dir, args.id)
     except (StateError, ValueError) as e:
         log.error("cannot start: %s", e)
         if store is not None:
@@ -390,7 +442,8 @@ def run(args: argparse.Namespace) -> int:
             node = CoordinatorNode(session, args.fleet, args.id, core, store,
                                    robots_gone=state.robots_gone if state else (),
                                    map_interval_s=args.map_interval,
-                                   save_interval_s=args.save_interval)
+                                   save_interval_s=args.save_interval,
+                                   dispatcher=None if args.no_dispatch else dispatcher)
             try:
                 node.start()
                 print("coordinator ready", flush=True)

@@ -254,6 +254,7 @@ def subscribe(
     *,
     max_bytes: int = codec.DEFAULT_MAX_BYTES,
     handler_error_log: logging.Logger | None = None,
+    on_delete: Callable[[str], None] | None = None,
 ) -> zenoh.Subscriber:
     """Subscribe with a callback that decodes, validates and hands over ``(message, key)``.
 
@@ -265,12 +266,20 @@ def subscribe(
 
     Bad payloads are counted in ``errors`` under the schema and never reach ``on_message``;
     an exception inside ``on_message`` is counted as ``handler`` (the first with its traceback,
-    later ones in the rate-limited log) so it cannot kill the session's callback thread.
+    later ones in the rate-limited log) so it cannot kill the session's callback thread. A
+    delete (a map box retired) carries no payload: it goes to ``on_delete(key)`` if given.
     """
     logger = handler_error_log or log
     by_kind = cls if isinstance(cls, dict) else None
 
     def _cb(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            if on_delete is not None:
+                try:
+                    on_delete(str(sample.key_expr))
+                except Exception as e:
+                    errors.add("handler", e)
+            return
         want = cls
         if by_kind is not None:
             try:
