@@ -1,0 +1,598 @@
+"""The path of a pushed box: from its pose to a target pose, around walls, obstacles and boxes.
+
+Conventions: map frame (REP-103), SI units, radians. A box pose is ``[x, y, theta]`` of its
+centre, theta the angle of the box x axis (its long side, ``length_m``) from map x. Faces are
+indexed as everywhere in robots/: 0: +x, 1: +y, 2: -x, 3: -y; pushing face ``k`` means standing
+outside it and pushing along its inward normal, the map direction ``theta + push_angle(k)``.
+
+The motion model (why this planner). A robot is a disc: it touches a face at one point. In
+the world the floor friction of a box is a force cap ``mu m g`` and an independent torque cap
+``mu m g r_eff`` (world_sim/world.py, ``r_eff`` the footprint's mean radius, 0.29 m for 1 m x
+0.5 m). Lynch & Mason's stable-pushing argument, applied to that friction law, gives two stable
+motions for one pusher, not a continuum of curvatures:
+
+* **translate**: a push whose line of force passes within ``r_eff`` of the centre moves the box
+  without turning it, in the pusher's direction, as long as that direction lies inside the
+  contact's friction cone (robot-box friction 0.5: +-26.6 deg about the face normal). The
+  planner uses a cone of ``crab_rad`` (10 deg), leaving the controller room to steer.
+* **rotate**: pushing a long face (1 or 3) at ``pivot_offset_m`` (0.4 m) from its middle,
+  beyond ``r_eff``, turns the box about its centre without moving it: the torque cap gives way
+  at a force (``T/0.4``) below the force cap.
+
+A car-like arc (translate and turn at once) needs two contacts (a team on one face, each robot
+at its own speed): ``team_turn_radius_m`` enables arcs for a team; for one robot they are off.
+
+Method: a lattice search (hybrid A*: continuous poses, a grid of ``cell_m`` x ``cell_m`` x
+``heading_bins`` x 4 faces for the closed set) over three actions: translate one ``step_m`` in
+the cone of the pushed face (three directions), rotate in place by one heading bin, and change
+the pushed face (a re-position of the robot, ``reposition_cost_m``). From every node expanded
+an analytic shot is tried first: [rotate to a heading whose face points at the goal] ->
+translate straight to the goal -> rotate to the goal heading (the final heading correction). In
+open floor the start node's shot is the answer (< 2 ms); the search is for cluttered floors.
+Why not Dubins/Reeds-Shepp: a single pusher cannot follow their arcs in this world (above), and
+the rotate-in-place action makes shortest paths polylines, which a lattice with straight shots
+finds quickly. Collision: the box footprint (perimeter samples every ``sample_m``) and the
+robot disc behind the pushed face are looked up in a signed distance field (walls from the
+floor plan, other boxes as rectangles) and must keep ``box_clearance_m`` and
+``robot_clearance_m``; the field's cell and the sample spacing are added to the thresholds, so
+the true clearance is at least the one asked.
+
+Result: :class:`BoxPath` (waypoints ``(N, 3)``, the face pushed on each segment, the kind of
+each segment, length) or :class:`Refusal` (a reason). Nothing here imports zenoh.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from protocol.frames import wrap_angle
+
+from .floor_plan import FloorPlan
+
+HALF_PI = 0.5 * math.pi
+TRANSLATE, ROTATE = "translate", "rotate"
+
+
+def push_angle(face: int) -> float:
+    """The direction (box frame, rad) in which pushing face ``face`` moves the box."""
+    return face * HALF_PI + math.pi
+
+
+def face_half_length(face: int, length_m: float, width_m: float) -> float:
+    """Half the extent of face ``face`` (faces 0 and 2 are ``width_m`` long, 1 and 3 ``length_m``)."""
+    return 0.5 * (width_m if face % 2 == 0 else length_m)
+
+
+def face_depth(face: int, length_m: float, width_m: float) -> float:
+    """Distance (m) from the box centre to face ``face``."""
+    return 0.5 * (length_m if face % 2 == 0 else width_m)
+
+
+def team_offsets(face: int, length_m: float, width_m: float, team_size: int) -> list[float]:
+    """Contact offsets along face ``face`` (m, from its middle, positive counter-clockwise
+    about the box, i.e. towards box +y on face 0): slot ``i`` of ``n`` at
+    ``((i + 1/2)/n - 1/2)`` of the face's length."""
+    full = 2.0 * face_half_length(face, length_m, width_m)
+    return [((i + 0.5) / team_size - 0.5) * full for i in range(team_size)]
+
+
+def face_frame(box_pose: Sequence[float], face: int, length_m: float, width_m: float):
+    """Map ``(middle, outward normal, tangent)`` of face ``face``: the tangent is the normal
+    turned +90 deg (the direction of positive offsets)."""
+    x, y, th = (float(v) for v in box_pose)
+    a = th + face * HALF_PI
+    n = np.array([math.cos(a), math.sin(a)])
+    t = np.array([-n[1], n[0]])
+    mid = np.array([x, y]) + face_depth(face, length_m, width_m) * n
+    return mid, n, t
+
+
+@dataclass(frozen=True)
+class Rect:
+    """A rectangle (another box): centre pose ``[x, y, theta]`` (map), extents along its x and y."""
+
+    pose: tuple[float, float, float]
+    length_m: float
+    width_m: float
+
+
+@dataclass(frozen=True)
+class PathParams:
+    """Planner tuning (m, rad)."""
+
+    cell_m: float = 0.1  # closed-set grid
+    heading_bins: int = 24  # closed-set headings; also the rotation step (15 deg)
+    step_m: float = 0.3  # translation step
+    crab_rad: float = math.radians(10.0)  # translation cone about the face normal
+    pivot_offset_m: float = 0.4  # rotate: contact this far from a long face's middle
+    team_turn_radius_m: float = math.inf  # arcs for a team (inf: none)
+    box_clearance_m: float = 0.05
+    robot_clearance_m: float = 0.05
+    contact_gap_m: float = 0.02  # robot surface to face when planning room for it
+    reposition_cost_m: float = 1.5
+    rotate_cost_m_per_rad: float = 0.6
+    crab_cost: float = 0.1  # extra cost per metre off the face normal
+    field_cell_m: float = 0.03
+    sample_m: float = 0.05
+    heuristic_weight: float = 1.5
+    max_expansions: int = 4000
+    time_limit_s: float = 0.25
+
+
+@dataclass(frozen=True)
+class BoxPath:
+    """A planned path of the box centre.
+
+    ``waypoints[i] -> waypoints[i + 1]`` is segment ``i``, of kind ``kinds[i]`` (``translate``:
+    the box slides straight at constant heading; ``rotate``: it turns about its centre) pushed
+    on face ``faces[i]``. ``length_m``: translation length; ``rotation_rad``: total turning;
+    ``repositions``: how many times the pushed face changes; ``plan_ms``: the wall time taken."""
+
+    waypoints: np.ndarray
+    faces: tuple[int, ...]
+    kinds: tuple[str, ...]
+    length_m: float
+    rotation_rad: float
+    repositions: int
+    plan_ms: float = 0.0
+
+    def __len__(self) -> int:
+        return len(self.faces)
+
+
+@dataclass(frozen=True)
+class Refusal:
+    """Why no path was planned."""
+
+    reason: str
+
+    def __bool__(self) -> bool:
+        return False
+
+
+class _Field:
+    """A signed distance field (m): positive in free space, negative inside walls and boxes."""
+
+    def __init__(self, x0: float, y0: float, cell: float, values: np.ndarray, outside: float):
+        self.x0, self.y0, self.cell, self.values, self.outside = x0, y0, cell, values, outside
+
+    def lookup(self, xy: np.ndarray) -> np.ndarray:
+        i = np.floor((xy[..., 0] - self.x0) / self.cell).astype(np.int64)
+        j = np.floor((xy[..., 1] - self.y0) / self.cell).astype(np.int64)
+        h, w = self.values.shape
+        ok = (i >= 0) & (i < w) & (j >= 0) & (j < h)
+        out = np.full(i.shape, self.outside)
+        out[ok] = self.values[j[ok], i[ok]]
+        return out
+
+    def centres(self, i0: int, i1: int, j0: int, j1: int) -> np.ndarray:
+        xs = self.x0 + (np.arange(i0, i1) + 0.5) * self.cell
+        ys = self.y0 + (np.arange(j0, j1) + 0.5) * self.cell
+        return np.stack(np.meshgrid(xs, ys), axis=-1)
+
+    def copy(self) -> "_Field":
+        return _Field(self.x0, self.y0, self.cell, self.values.copy(), self.outside)
+
+
+def rect_signed_distance(xy: np.ndarray, pose, length_m: float, width_m: float) -> np.ndarray:
+    """Signed distance (m) of points ``xy`` (..., 2) from a rectangle (negative inside)."""
+    x, y, th = (float(v) for v in pose)
+    c, s = math.cos(th), math.sin(th)
+    dx, dy = xy[..., 0] - x, xy[..., 1] - y
+    qx, qy = np.abs(c * dx + s * dy) - 0.5 * length_m, np.abs(-s * dx + c * dy) - 0.5 * width_m
+    outside = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0))
+    return outside + np.minimum(np.maximum(qx, qy), 0.0)
+
+
+def perimeter_samples(length_m: float, width_m: float, spacing_m: float) -> np.ndarray:
+    """Points (box frame) on the rectangle's outline every ``spacing_m`` or less, and on its
+    long axis."""
+    hl, hw = 0.5 * length_m, 0.5 * width_m
+    nx = max(2, int(math.ceil(length_m / spacing_m)) + 1)
+    ny = max(2, int(math.ceil(width_m / spacing_m)) + 1)
+    xs, ys = np.linspace(-hl, hl, nx), np.linspace(-hw, hw, ny)
+    pts = [np.column_stack([xs, np.full(nx, hw)]), np.column_stack([xs, np.full(nx, -hw)]),
+           np.column_stack([np.full(ny, hl), ys]), np.column_stack([np.full(ny, -hl), ys]),
+           np.column_stack([xs, np.zeros(nx)])]
+    return np.unique(np.vstack(pts), axis=0)
+
+
+class BoxPlanner:
+    """Plans box paths on one floor plan (its distance field is built once, at construction).
+
+    ``plan`` may be None (no walls: the floor is open around the boxes)."""
+
+    def __init__(self, plan: FloorPlan | None, robot_radius_m: float = 0.2,
+                 params: PathParams | None = None) -> None:
+        self.floor = plan
+        self.robot_radius_m = float(robot_radius_m)
+        self.params = params or PathParams()
+        self._walls: _Field | None = None
+        self._wall_field()  # once per floor plan (tens of ms), not in the first plan's time
+
+    # --- the distance field -------------------------------------------------------------
+
+    def _wall_field(self) -> _Field | None:
+        if self.floor is None:
+            return None
+        if self._walls is None:
+            p, fp = self.params, self.floor
+            g = fp.distance_grid(p.field_cell_m, margin_m=0.3, clip_m=1.0)
+            h, w = g.values.shape
+            xs = g.x0 + (np.arange(w) + 0.5) * g.cell_m
+            ys = g.y0 + (np.arange(h) + 0.5) * g.cell_m
+            X, Y = np.meshgrid(xs, ys)
+            inside = fp.inside(np.column_stack([X.ravel(), Y.ravel()])).reshape(h, w)
+            self._walls = _Field(g.x0, g.y0, g.cell_m, np.where(inside, g.values, -g.values),
+                                 outside=-1.0)
+        return self._walls
+
+    def field(self, obstacles: Iterable[Rect], around: Sequence[Sequence[float]]) -> _Field:
+        """The signed distance field of the walls and the rectangles ``obstacles``; without a
+        floor plan it covers the points ``around`` grown by 3 m."""
+        walls = self._wall_field()
+        obstacles = list(obstacles)
+        if walls is None:
+            pts = np.array([list(a)[:2] for a in around] + [list(o.pose)[:2] for o in obstacles])
+            lo, hi = pts.min(axis=0) - 3.0, pts.max(axis=0) + 3.0
+            c = self.params.field_cell_m
+            w, h = (int(math.ceil(v)) for v in (hi - lo) / c)
+            f = _Field(float(lo[0]), float(lo[1]), c, np.ones((h, w)), outside=1.0)
+        else:
+            f = walls.copy() if obstacles else walls
+        h, w = f.values.shape
+        for o in obstacles:
+            reach = 0.5 * math.hypot(o.length_m, o.width_m) + 1.0
+            i0 = max(0, int((o.pose[0] - reach - f.x0) / f.cell))
+            i1 = min(w, int((o.pose[0] + reach - f.x0) / f.cell) + 1)
+            j0 = max(0, int((o.pose[1] - reach - f.y0) / f.cell))
+            j1 = min(h, int((o.pose[1] + reach - f.y0) / f.cell) + 1)
+            if i0 >= i1 or j0 >= j1:
+                continue
+            d = rect_signed_distance(f.centres(i0, i1, j0, j1), o.pose, o.length_m, o.width_m)
+            f.values[j0:j1, i0:i1] = np.minimum(f.values[j0:j1, i0:i1], d)
+        return f
+
+    # --- planning ---------------------------------------------------------------------------
+
+    def plan(self, start, goal, length_m: float, width_m: float, obstacles: Iterable[Rect] = (),
+             team_size: int = 1) -> BoxPath | Refusal:
+        """A path for a ``length_m`` x ``width_m`` box from pose ``start`` to pose ``goal``
+        pushed by ``team_size`` robots, or the reason there is none."""
+        t0 = time.perf_counter()
+        search = _Search(self, np.asarray(start, float), np.asarray(goal, float), float(length_m),
+                         float(width_m), list(obstacles), int(team_size))
+        out = search.run()
+        ms = 1e3 * (time.perf_counter() - t0)
+        if isinstance(out, BoxPath):
+            return BoxPath(out.waypoints, out.faces, out.kinds, out.length_m, out.rotation_rad,
+                           out.repositions, ms)
+        return out
+
+
+def plan_box_path(start, goal, length_m: float, width_m: float, plan: FloorPlan | None,
+                  obstacles: Iterable[Rect] = (), robot_radius_m: float = 0.2,
+                  params: PathParams | None = None, team_size: int = 1) -> BoxPath | Refusal:
+    """One-off :meth:`BoxPlanner.plan` (builds the wall field each call: keep a
+    :class:`BoxPlanner` to plan often on one floor plan)."""
+    return BoxPlanner(plan, robot_radius_m, params).plan(start, goal, length_m, width_m,
+                                                         obstacles, team_size)
+
+
+class _Search:
+    """One planning problem (internal)."""
+
+    def __init__(self, planner: BoxPlanner, start, goal, length_m, width_m, obstacles, team):
+        self.p = p = planner.params
+        self.r = planner.robot_radius_m
+        self.start = np.array([start[0], start[1], wrap_angle(start[2])])
+        self.goal = np.array([goal[0], goal[1], wrap_angle(goal[2])])
+        self.L, self.W, self.team = length_m, width_m, max(1, team)
+        self.obstacles = obstacles
+        self.field = planner.field(obstacles, [self.start, self.goal])
+        slack = p.field_cell_m * math.sqrt(0.5) + 0.5 * p.sample_m
+        self.box_thresh = p.box_clearance_m + slack
+        self.robot_thresh = self.r + p.robot_clearance_m + p.field_cell_m * math.sqrt(0.5)
+        self.samples = perimeter_samples(length_m, width_m, p.sample_m)
+        self.rot_step = 2.0 * math.pi / p.heading_bins
+        # Which faces a team of this size may push (the robots must fit side by side).
+        need = self.team * 2.0 * self.r + (self.team - 1) * 0.05
+        self.faces = [k for k in range(4)
+                      if self.team == 1 or 2 * face_half_length(k, length_m, width_m) >= need]
+        self.rot_faces = [1, 3]
+        # Robot centres (box frame) behind each face, for translation and for rotation.
+        self.push_pts = {k: self._contact_points(k, team_offsets(k, length_m, width_m, self.team))
+                         for k in range(4)}
+        po = min(p.pivot_offset_m, face_half_length(1, length_m, width_m) - 0.05)
+        self.pivot_offset = po
+        self.rot_pts = {  # (face, direction) -> robot centre(s)
+            (k, d): self._rotate_points(k, d) for k in self.rot_faces for d in (1, -1)}
+
+    # --- geometry ---------------------------------------------------------------------------
+
+    def _contact_points(self, face: int, offsets) -> np.ndarray:
+        a = face * HALF_PI
+        n = np.array([math.cos(a), math.sin(a)])
+        t = np.array([-n[1], n[0]])
+        depth = face_depth(face, self.L, self.W) + self.r + self.p.contact_gap_m
+        return np.array([depth * n + o * t for o in offsets])
+
+    def rotate_contact(self, face: int, direction: int) -> float:
+        """Offset along long face ``face`` at which a push turns the box ``direction`` (+1
+        counter-clockwise)."""
+        # Pushing face 3 (-y, force +y) at box x > 0 turns it counter-clockwise; the offset
+        # along face 3 (tangent = +x) is then positive; face 1's tangent is -x: the same sign.
+        return direction * self.pivot_offset
+
+    def _rotate_points(self, face: int, direction: int) -> np.ndarray:
+        if self.team == 1:
+            return self._contact_points(face, [self.rotate_contact(face, direction)])
+        # A team turns the box with a couple: slot 0 on this face, slot 1 on the opposite one.
+        other = (face + 2) % 4
+        return np.vstack([self._contact_points(face, [self.rotate_contact(face, direction)]),
+                          self._contact_points(other, [self.rotate_contact(other, direction)])])
+
+    def _to_map(self, poses: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        """Points (P, 2) in the frames of poses (M, 3) -> map (M, P, 2)."""
+        c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
+        x = poses[:, 0][:, None] + c * pts[None, :, 0] - s * pts[None, :, 1]
+        y = poses[:, 1][:, None] + s * pts[None, :, 0] + c * pts[None, :, 1]
+        return np.stack([x, y], axis=-1)
+
+    def box_free(self, poses: np.ndarray) -> np.ndarray:
+        """Per pose (M, 3): the box footprint keeps its clearance."""
+        d = self.field.lookup(self._to_map(poses, self.samples))
+        return d.min(axis=1) >= self.box_thresh
+
+    def robots_free(self, poses: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        d = self.field.lookup(self._to_map(poses, pts))
+        return d.min(axis=1) >= self.robot_thresh
+
+    def translate_free(self, poses: np.ndarray, face: int) -> np.ndarray:
+        return self.box_free(poses) & self.robots_free(poses, self.push_pts[face])
+
+    def rotation_free(self, xy, th0: float, th1: float, face: int) -> bool:
+        d = wrap_angle(th1 - th0)
+        n = max(2, int(math.ceil(abs(d) / math.radians(5.0))) + 1)
+        ths = th0 + np.linspace(0.0, d, n)
+        poses = np.column_stack([np.full(n, xy[0]), np.full(n, xy[1]), ths])
+        direction = 1 if d >= 0 else -1
+        return bool(np.all(self.box_free(poses))
+                    and np.all(self.robots_free(poses, self.rot_pts[(face, direction)])))
+
+    def line_free(self, a, b, th: float, face: int) -> bool:
+        dist = math.hypot(b[0] - a[0], b[1] - a[1])
+        n = max(2, int(math.ceil(dist / 0.1)) + 1)
+        u = np.linspace(0.0, 1.0, n)
+        poses = np.column_stack([a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1]),
+                                 np.full(n, th)])
+        return bool(np.all(self.translate_free(poses, face)))
+
+    def best_rot_face(self, xy, th0: float, th1: float, prefer: int) -> int | None:
+        """A long face from which the box can be turned from ``th0`` to ``th1`` at ``xy``."""
+        order = sorted(self.rot_faces, key=lambda k: k != prefer)
+        for k in order:
+            if self.rotation_free(xy, th0, th1, k):
+                return k
+        return None
+
+    # --- the search ------------------------------------------------------------------------
+
+    def _refuse_goal(self) -> Refusal | None:
+        g = self.goal
+        for i, o in enumerate(self.obstacles):
+            corners = self._to_map(g[None, :], self.samples)[0]
+            if (rect_signed_distance(corners, o.pose, o.length_m, o.width_m).min()
+                    < self.p.box_clearance_m):
+                return Refusal(f"the goal ({g[0]:.2f}, {g[1]:.2f}) overlaps obstacle box {i} at "
+                               f"({o.pose[0]:.2f}, {o.pose[1]:.2f}) or is within "
+                               f"{self.p.box_clearance_m:g} m of it")
+        centre = self.field.lookup(g[None, :2])[0]
+        if centre < 0.0:
+            return Refusal(f"the goal ({g[0]:.2f}, {g[1]:.2f}) is inside a wall or obstacle, or "
+                           "outside the arena")
+        if not self.box_free(g[None, :])[0]:
+            return Refusal(f"the goal ({g[0]:.2f}, {g[1]:.2f}) puts the box within "
+                           f"{self.p.box_clearance_m:g} m of a wall")
+        return None
+
+    def run(self) -> BoxPath | Refusal:
+        why = self._refuse_goal()
+        if why is not None:
+            return why
+        p = self.p
+        s = self.start
+        start_faces = [k for k in self.faces
+                       if self.robots_free(s[None, :], self.push_pts[k])[0]]
+        if not start_faces:
+            return Refusal("no face of the box has room for the robot behind it at the start")
+        # Node: (pose, face, parent index, kind of the move that reached it)
+        poses: list[np.ndarray] = []
+        faces: list[int] = []
+        parents: list[int] = []
+        kinds: list[str] = []
+        gs: list[float] = []
+        heap: list[tuple[float, int]] = []
+        closed: set[tuple[int, int, int, int]] = set()
+
+        def add(pose, face, parent, kind, g):
+            poses.append(pose)
+            faces.append(face)
+            parents.append(parent)
+            kinds.append(kind)
+            gs.append(g)
+            i = len(poses) - 1
+            heapq.heappush(heap, (g + p.heuristic_weight * self._h(pose), i))
+            return i
+
+        for k in start_faces:
+            add(s.copy(), k, -1, "", 0.0)
+        t0 = time.perf_counter()
+        best: tuple[float, int, list] | None = None
+        expansions = 0
+        while heap:
+            f, i = heapq.heappop(heap)
+            if best is not None and f >= best[0]:
+                break
+            pose, face = poses[i], faces[i]
+            key = self._key(pose, face)
+            if key in closed:
+                continue
+            closed.add(key)
+            expansions += 1
+            shot = self._shot(pose, face)
+            if shot is not None:
+                cost, tail = shot
+                if best is None or gs[i] + cost < best[0]:
+                    best = (gs[i] + cost, i, tail)
+                    continue
+            if expansions > p.max_expansions or time.perf_counter() - t0 > p.time_limit_s:
+                break
+            self._expand(i, pose, face, gs[i], add, closed)
+        if best is None:
+            return Refusal(f"no path found for the box from ({s[0]:.2f}, {s[1]:.2f}) to "
+                           f"({self.goal[0]:.2f}, {self.goal[1]:.2f}) after {expansions} "
+                           "expansions")
+        chain = []
+        i = best[1]
+        while i >= 0:
+            chain.append(i)
+            i = parents[i]
+        chain.reverse()
+        pts = [poses[chain[0]]]
+        seg_faces: list[int] = []
+        seg_kinds: list[str] = []
+        for a, b in zip(chain, chain[1:]):
+            if kinds[b] == "face":
+                continue
+            pts.append(poses[b])
+            seg_faces.append(faces[b])
+            seg_kinds.append(kinds[b])
+        for pose, face, kind in best[2]:
+            pts.append(pose)
+            seg_faces.append(face)
+            seg_kinds.append(kind)
+        return _assemble(pts, seg_faces, seg_kinds)
+
+    def _key(self, pose, face) -> tuple[int, int, int, int]:
+        c = self.p.cell_m
+        h = int(round(wrap_angle(pose[2]) / self.rot_step)) % self.p.heading_bins
+        return (int(math.floor(pose[0] / c)), int(math.floor(pose[1] / c)), h, face)
+
+    def _h(self, pose) -> float:
+        d = math.hypot(self.goal[0] - pose[0], self.goal[1] - pose[1])
+        return d + self.p.rotate_cost_m_per_rad * abs(wrap_angle(self.goal[2] - pose[2]))
+
+    def _rot_cost(self, dth: float) -> float:
+        return self.p.rotate_cost_m_per_rad * abs(dth)
+
+    def _expand(self, i, pose, face, g, add, closed) -> None:
+        p = self.p
+        # Translate: three directions in the face's cone.
+        base = pose[2] + push_angle(face)
+        betas = np.array([0.0, p.crab_rad, -p.crab_rad])
+        dirs = base + betas
+        ends = np.column_stack([pose[0] + p.step_m * np.cos(dirs),
+                                pose[1] + p.step_m * np.sin(dirs), np.full(3, pose[2])])
+        ok = self.translate_free(ends, face)
+        for j in range(3):
+            if ok[j] and self._key(ends[j], face) not in closed:
+                add(ends[j], face, i, TRANSLATE,
+                    g + p.step_m * (1.0 + (p.crab_cost if betas[j] else 0.0)))
+        # Rotate by one heading bin either way (from a long face; a change of face costs).
+        for d in (1, -1):
+            th1 = wrap_angle(pose[2] + d * self.rot_step)
+            k = self.best_rot_face(pose[:2], pose[2], th1, face)
+            if k is None:
+                continue
+            end = np.array([pose[0], pose[1], th1])
+            if self._key(end, k) in closed:
+                continue
+            extra = 0.0 if k == face else p.reposition_cost_m
+            add(end, k, i, ROTATE, g + extra + self._rot_cost(self.rot_step))
+        # Change the pushed face here.
+        for k in self.faces:
+            if k != face and self._key(pose, k) not in closed:
+                if self.robots_free(pose[None, :], self.push_pts[k])[0]:
+                    add(pose.copy(), k, i, "face", g + p.reposition_cost_m)
+
+    def _shot(self, pose, face):
+        """Cost and moves of [rotate] -> translate straight -> [rotate] to the goal, or None."""
+        p = self.p
+        gx, gy, gth = self.goal
+        dist = math.hypot(gx - pose[0], gy - pose[1])
+        if dist < 1e-6:
+            if abs(wrap_angle(gth - pose[2])) < 1e-9:
+                return 0.0, []
+            k = self.best_rot_face(pose[:2], pose[2], gth, face)
+            if k is None:
+                return None
+            cost = self._rot_cost(wrap_angle(gth - pose[2])) + (k != face) * p.reposition_cost_m
+            return cost, [(self.goal.copy(), k, ROTATE)]
+        phi = math.atan2(gy - pose[1], gx - pose[0])
+        options = []
+        for k in self.faces:
+            centre = wrap_angle(phi - push_angle(k))  # the heading that pushes k straight at it
+            cand = [wrap_angle(th) for th in (pose[2], gth)
+                    if abs(wrap_angle(th - centre)) <= p.crab_rad]
+            cand += [wrap_angle(centre + p.crab_rad), wrap_angle(centre - p.crab_rad), centre]
+            for th1 in cand:
+                r1, r2 = wrap_angle(th1 - pose[2]), wrap_angle(gth - th1)
+                crab = abs(wrap_angle(th1 - centre)) > 1e-6
+                cost = (dist * (1.0 + p.crab_cost * crab) + self._rot_cost(r1) + self._rot_cost(r2)
+                        + p.reposition_cost_m * ((k != face) + (abs(r2) > 1e-9 and k % 2 == 0)))
+                options.append((cost, k, th1, r1, r2))
+        options.sort(key=lambda o: o[0])
+        for cost, k, th1, r1, r2 in options[:6]:
+            moves = []
+            if abs(r1) > 1e-9:
+                kr = self.best_rot_face(pose[:2], pose[2], th1, face)
+                if kr is None:
+                    continue
+                moves.append((np.array([pose[0], pose[1], th1]), kr, ROTATE))
+            if not self.line_free(pose[:2], (gx, gy), th1, k):
+                continue
+            moves.append((np.array([gx, gy, th1]), k, TRANSLATE))
+            if abs(r2) > 1e-9:
+                kr = self.best_rot_face((gx, gy), th1, gth, k)
+                if kr is None:
+                    continue
+                moves.append((self.goal.copy(), kr, ROTATE))
+            return cost, moves
+        return None
+
+
+def _assemble(pts, faces, kinds) -> BoxPath:
+    # Merge consecutive segments of one kind and face that continue in the same way.
+    wp = [np.asarray(pts[0], float)]
+    fs: list[int] = []
+    ks: list[str] = []
+    for pose, f, k in zip(pts[1:], faces, kinds):
+        pose = np.asarray(pose, float)
+        if fs and fs[-1] == f and ks[-1] == k and k == ROTATE:
+            a, b = wp[-2], wp[-1]
+            if np.sign(wrap_angle(b[2] - a[2])) == np.sign(wrap_angle(pose[2] - b[2])) and abs(
+                    wrap_angle(pose[2] - a[2])) < 0.9 * math.pi:
+                wp[-1] = pose
+                continue
+        if fs and fs[-1] == f and ks[-1] == k == TRANSLATE:
+            a, b = wp[-2], wp[-1]
+            d1, d2 = b[:2] - a[:2], pose[:2] - b[:2]
+            cross = d1[0] * d2[1] - d1[1] * d2[0]
+            if abs(cross) < 1e-9 * max(1.0, np.dot(d1, d1)) and np.dot(d1, d2) > 0:
+                wp[-1] = pose
+                continue
+        wp.append(pose)
+        fs.append(f)
+        ks.append(k)
+    w = np.array(wp)
+    length = float(sum(math.hypot(*(w[i + 1, :2] - w[i, :2])) for i in range(len(fs))))
+    rot = float(sum(abs(wrap_angle(w[i + 1, 2] - w[i, 2])) for i in range(len(fs))))
+    reps = sum(1 for a, b in zip(fs, fs[1:]) if a != b)
+    return BoxPath(w, tuple(fs), tuple(ks), length, rot, reps)

@@ -1,0 +1,538 @@
+"""Pushing a box to a goal pose: a pure state machine over the box path (robots/box_path.py).
+
+Conventions: map frame (REP-103), SI units, radians; poses ``[x, y, theta]``; times are sim
+seconds passed in by the caller; the command is :class:`robots.behaviour.Command` ``(v, omega)``.
+Nothing here reads a clock, the network or the simulator.
+
+Phases (:attr:`PushStep.phase`, exact strings):
+
+* ``approach``: drive to the staging point in front of the contact point of the first pushed
+  face (round the box, never touching it: a visibility route over the corners of the box grown
+  by the robot's radius), turn to face it, then creep forward until touching. Forward motion
+  stops while the scan (``points_base``) shows something other than the box inside the robot's
+  corridor (:func:`robots.behaviour.forward_clearance`).
+* ``push``: in contact, moving the box along the current segment with feedback from the box
+  pose at every step. Every robot of a team computes its own velocity from the same desired box
+  twist: the velocity of its contact point on the box, plus a correction that keeps it on its
+  contact point and pressing. Translations steer the box's direction inside the face's stable
+  cone by the lateral error; rotations turn it about its centre (a long face pushed beyond the
+  friction torque arm).
+* ``reposition``: the pushed face changes (the path says so, or the robot slid off its contact
+  point, or the box left the cone and was re-planned): back off, go round, dock again.
+* ``wait``: in contact at its contact point with ``go=False``: holding still.
+* ``done``: the box is within the aim (``aim_fraction`` of the job's tolerances) of the target.
+* ``stalled``: pushing, but the box has not moved for ``stall_s`` (too heavy, blocked).
+* ``failed``: no plan (the reason says why), or the box unseen for ``lost_s``.
+
+Usage::
+
+    p = Pusher(PushParams(), robot_radius_m=0.2, plan=floor_plan)
+    why = p.start(PushJob(1.0, 0.5, target=(6, 2, 0)), box_pose, obstacles=[Rect(...)], now=t)
+    step = p.step(t, robot_pose, box_pose, go=True, points_base=scan_points)
+    step.command, step.phase, step.reason
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from protocol.frames import wrap_angle
+
+from .behaviour import STOP, Command, forward_clearance
+from .box_path import (ROTATE, BoxPath, BoxPlanner, PathParams, Rect, Refusal, face_frame,
+                       face_half_length, rect_signed_distance, team_offsets)
+from .floor_plan import FloorPlan
+
+APPROACH, PUSH, REPOSITION, WAIT, DONE, STALLED, FAILED = (
+    "approach", "push", "reposition", "wait", "done", "stalled", "failed")
+PHASES = (APPROACH, PUSH, REPOSITION, WAIT, DONE, STALLED, FAILED)
+
+
+@dataclass(frozen=True)
+class PushJob:
+    """What a task asks: move a ``box_length_m`` x ``box_width_m`` box to ``target`` (map pose)
+    within ``tolerance_m`` and ``tolerance_rad``; this robot is slot ``slot`` of ``team_size``."""
+
+    box_length_m: float
+    box_width_m: float
+    target: tuple[float, float, float]
+    tolerance_m: float = 0.05
+    tolerance_rad: float = math.radians(5.0)
+    slot: int = 0
+    team_size: int = 1
+
+
+@dataclass(frozen=True)
+class PushParams:
+    """Controller tuning (SI units)."""
+
+    push_speed_m_s: float = 0.25
+    min_push_speed_m_s: float = 0.03
+    slow_gain_per_s: float = 0.8  # push speed = gain * distance left (capped)
+    rotate_speed_m_s: float = 0.15  # contact-point speed when turning the box
+    rotate_gain: float = 1.5  # box turn rate (rad/s) per rad of heading error (capped)
+    approach_speed_m_s: float = 0.35
+    dock_speed_m_s: float = 0.08
+    max_turn_rad_s: float = 2.0
+    heading_gain_per_s: float = 4.0
+    standoff_m: float = 0.15  # gap robot-face at the staging point
+    route_margin_m: float = 0.12  # gap robot-box kept while going round it
+    contact_gap_m: float = 0.012  # robot surface within this of the face: touching
+    press_m: float = 0.01  # the contact target lies this far inside the face
+    normal_gain_per_s: float = 2.0
+    tangent_gain_per_s: float = 0.6
+    lateral_gain_per_m: float = 3.0  # direction correction (rad per m of lateral error)
+    cone_rad: float = math.radians(22.0)  # push direction limit about the face normal
+    heading_gain_per_s_team: float = 1.0  # a team's box heading correction
+    aim_fraction: float = 0.6
+    waypoint_tol_m: float = 0.04
+    stall_s: float = 3.0
+    stall_move_m: float = 0.02
+    lost_s: float = 3.0
+    slip_offset_m: float = 0.08  # contact offset error that calls for a re-position
+    replan_lateral_m: float = 0.12
+    replan_heading_rad: float = math.radians(8.0)
+    replan_every_s: float = 1.0
+    safety_m: float = 0.15  # stop driving forward with something this close ahead
+    path: PathParams = field(default_factory=PathParams)
+
+
+@dataclass(frozen=True)
+class PushStep:
+    command: Command
+    phase: str
+    reason: str = ""
+
+
+@dataclass
+class _Contact:
+    """Where this robot should touch the box for the current segment."""
+
+    face: int
+    offset_m: float
+
+
+def _point_segment(q, a, b) -> float:
+    """Distance from point ``q`` to the segment ``a``-``b``."""
+    d = b - a
+    u = 0.0 if float(d @ d) < 1e-12 else float(np.clip((q - a) @ d / (d @ d), 0.0, 1.0))
+    return float(np.linalg.norm(q - (a + u * d)))
+
+
+def _heading_cmd(p: PushParams, robot, vx: float, vy: float, ff_omega: float = 0.0,
+                 turn_in_place_rad: float = math.radians(60.0)) -> Command:
+    """Follow the velocity ``(vx, vy)`` (map) with a differential drive."""
+    speed = math.hypot(vx, vy)
+    if speed < 1e-4:
+        return Command(0.0, 0.0)
+    e = wrap_angle(math.atan2(vy, vx) - robot[2])
+    w = float(np.clip(p.heading_gain_per_s * e + ff_omega, -p.max_turn_rad_s, p.max_turn_rad_s))
+    v = speed * math.cos(e) if abs(e) < turn_in_place_rad else 0.0
+    return Command(max(v, 0.0), w)
+
+
+class Pusher:
+    """One robot's pushing controller; :meth:`start` a job, then :meth:`step` every tick."""
+
+    def __init__(self, params: PushParams, robot_radius_m: float, plan: FloorPlan | None) -> None:
+        self.params = params
+        self.r = float(robot_radius_m)
+        self.floor = plan
+        self.planner = BoxPlanner(plan, robot_radius_m, params.path)
+        self.job: PushJob | None = None
+        self.path: BoxPath | None = None
+        self.obstacles: list[Rect] = []
+        self.phase = FAILED
+        self.reason = "no job"
+        self.seg = 0
+        self.replans = 0
+        self.plan_ms: list[float] = []
+        self._route: list[np.ndarray] = []
+        self._route_box: np.ndarray | None = None
+        self._stage = ""  # approach/reposition sub-stage: back, route, turn, dock
+        self._last_box: np.ndarray | None = None
+        self._box_seen = 0.0
+        self._last_replan = -math.inf
+        self._progress: deque = deque()
+
+    # --- the job -------------------------------------------------------------------------
+
+    def start(self, job: PushJob, box_pose, obstacles=(), now: float = 0.0) -> str | None:
+        """Plan ``job`` from ``box_pose``; None when planned (phase ``approach``), else the
+        reason it cannot (phase ``failed``). ``obstacles``: other boxes, as
+        :class:`robots.box_path.Rect`."""
+        self.job = job
+        self.obstacles = list(obstacles)
+        self.seg = 0
+        self.replans = 0
+        self._box_seen = now
+        self._progress.clear()
+        why = self._plan(np.asarray(box_pose, float), now)
+        if why is not None:
+            return why
+        self._go(APPROACH, "")
+        return None
+
+    def _plan(self, box, now: float, goal=None) -> str | None:
+        """Plan from ``box`` to the target (or to ``goal``, a pose on the way)."""
+        job = self.job
+        assert job is not None
+        self._last_replan = now
+        out = self.planner.plan(box, job.target if goal is None else goal, job.box_length_m,
+                                job.box_width_m, self.obstacles, job.team_size)
+        if isinstance(out, Refusal):
+            self.path = None
+            self._go(FAILED, out.reason)
+            return out.reason
+        self.plan_ms.append(out.plan_ms)
+        self.path = out
+        self.seg = 0
+        self._stage = ""
+        return None
+
+    def _go(self, phase: str, reason: str) -> None:
+        self.phase, self.reason = phase, reason
+        if phase in (APPROACH, REPOSITION):
+            self._stage = ""
+            self._route = []
+        self._progress.clear()
+
+    # --- geometry ------------------------------------------------------------------------
+
+    def _contact(self) -> _Contact:
+        """This robot's face and offset on the current segment."""
+        job, path = self.job, self.path
+        assert job is not None and path is not None
+        face = path.faces[self.seg]
+        if path.kinds[self.seg] == ROTATE:
+            a, b = path.waypoints[self.seg], path.waypoints[self.seg + 1]
+            d = 1 if wrap_angle(b[2] - a[2]) >= 0 else -1
+            hl = face_half_length(face, job.box_length_m, job.box_width_m)
+            off = d * min(self.params.path.pivot_offset_m, hl - 0.05)
+            if job.team_size > 1 and job.slot % 2 == 1:
+                face = (face + 2) % 4
+            return _Contact(face, off)
+        offs = team_offsets(face, job.box_length_m, job.box_width_m, job.team_size)
+        return _Contact(face, offs[min(job.slot, len(offs) - 1)])
+
+    def _points(self, box, c: _Contact, gap: float):
+        """Map (robot centre target, outward normal, tangent, face middle) for ``c``."""
+        job = self.job
+        mid, n, t = face_frame(box, c.face, job.box_length_m, job.box_width_m)
+        return mid + c.offset_m * t + (self.r + gap) * n, n, t, mid
+
+    def _gap(self, robot, box) -> float:
+        """Robot surface to the box outline (m; negative if overlapping)."""
+        job = self.job
+        return float(rect_signed_distance(np.asarray(robot[:2], float), box, job.box_length_m,
+                                          job.box_width_m)) - self.r
+
+    # --- the tick -------------------------------------------------------------------------
+
+    def step(self, now: float, robot_pose, box_pose, go: bool = True,
+             points_base=None) -> PushStep:
+        """One control tick. ``box_pose``: the newest estimate of the box (None: not seen);
+        ``go``: the team may push (with False a robot at its contact point waits);
+        ``points_base``: the newest scan, (N, 2) points in the base frame."""
+        if self.phase in (DONE, FAILED, STALLED) or self.job is None:
+            return PushStep(STOP, self.phase, self.reason)
+        robot = np.asarray(robot_pose, float)
+        if box_pose is None:
+            if self._last_box is None or now - self._box_seen > self.params.lost_s:
+                self._go(FAILED, f"box not seen for {self.params.lost_s:g} s")
+                return PushStep(STOP, self.phase, self.reason)
+            return PushStep(STOP, self.phase, "box not seen")
+        box = np.asarray(box_pose, float)
+        self._last_box, self._box_seen = box, now
+        if self._delivered(box):
+            self._go(DONE, "")
+            return PushStep(STOP, DONE, "")
+        if self.phase in (APPROACH, REPOSITION):
+            cmd = self._approach(now, robot, box, go, points_base)
+        elif self.phase == WAIT:
+            cmd = self._wait(now, robot, box, go)
+        else:
+            cmd = self._push(now, robot, box, go)
+        return PushStep(cmd, self.phase, self.reason)
+
+    def _delivered(self, box) -> bool:
+        job, p = self.job, self.params
+        tx, ty, tth = job.target
+        return (math.hypot(box[0] - tx, box[1] - ty) <= p.aim_fraction * job.tolerance_m
+                and abs(wrap_angle(box[2] - tth)) <= p.aim_fraction * job.tolerance_rad)
+
+    # --- approach and reposition ----------------------------------------------------------------
+
+    def _approach(self, now, robot, box, go, points_base) -> Command:
+        p = self.params
+        c = self._contact()
+        stage_pt, n, _, _ = self._points(box, c, p.standoff_m)
+        gap = self._gap(robot, box)
+        if self._stage == "":
+            self._stage = "back" if gap < p.route_margin_m - 0.02 else "route"
+        if self._stage == "back":
+            # Near the face being docked to already? Then slide straight to docking.
+            contact_pt, _, _, _ = self._points(box, c, 0.0)
+            if np.linalg.norm(robot[:2] - contact_pt) < 0.05:
+                self._stage = "dock"
+            elif gap >= p.route_margin_m - 0.02:
+                self._stage = "route"
+            else:
+                return Command(-0.12, 0.0)
+        if self._stage == "route":
+            if (not self._route or self._route_box is None
+                    or np.linalg.norm(box[:2] - self._route_box[:2]) > 0.05):
+                self._route = self._plan_route(robot[:2], stage_pt, box)
+                self._route_box = box.copy()
+            else:
+                self._route[-1] = stage_pt
+            while len(self._route) > 1 and np.linalg.norm(self._route[0] - robot[:2]) < 0.1:
+                self._route.pop(0)
+            target = self._route[0]
+            d = np.linalg.norm(target - robot[:2])
+            if len(self._route) == 1 and d < p.waypoint_tol_m:
+                self._stage = "turn"
+            else:
+                speed = min(p.approach_speed_m_s, max(0.05, 1.2 * d))
+                v = (target - robot[:2]) / max(d, 1e-9) * speed
+                cmd = _heading_cmd(p, robot, v[0], v[1])
+                return self._safe(cmd, robot, box, points_base)
+        if self._stage == "turn":
+            e = wrap_angle(math.atan2(-n[1], -n[0]) - robot[2])
+            if abs(e) < math.radians(3.0):
+                self._stage = "dock"
+            else:
+                w = float(np.clip(p.heading_gain_per_s * e, -p.max_turn_rad_s, p.max_turn_rad_s))
+                if abs(w) < 0.15:
+                    w = math.copysign(0.15, e)
+                return Command(0.0, w)
+        # dock: creep onto the contact point.
+        if gap <= p.contact_gap_m:
+            if not go:
+                self._go(WAIT, "")
+                return STOP
+            self._go(PUSH, "")
+            return self._push(now, robot, box, go)
+        target, n, t, _ = self._points(box, c, -p.press_m)
+        err = target - robot[:2]
+        v = (-n * p.dock_speed_m_s + p.tangent_gain_per_s * float(err @ t) * t)
+        return _heading_cmd(p, robot, v[0], v[1])
+
+    def _safe(self, cmd: Command, robot, box, points_base) -> Command:
+        """No forward motion while something other than the box is in the corridor."""
+        if points_base is None or cmd.v_m_s <= 0.0 or len(points_base) == 0:
+            return cmd
+        pts = np.asarray(points_base, float)
+        c, s = math.cos(robot[2]), math.sin(robot[2])
+        xy = np.column_stack([robot[0] + c * pts[:, 0] - s * pts[:, 1],
+                              robot[1] + s * pts[:, 0] + c * pts[:, 1]])
+        job = self.job
+        keep = rect_signed_distance(xy, box, job.box_length_m, job.box_width_m) > 0.06
+        clear = forward_clearance(pts[keep], self.r + 0.03)
+        if clear - self.r < self.params.safety_m:
+            return Command(0.0, cmd.omega_rad_s)
+        return cmd
+
+    def _plan_route(self, start, goal, box, clear: float | None = None) -> list[np.ndarray]:
+        """Shortest route from ``start`` to ``goal`` (map points) round the box and the other
+        boxes near the way: a visibility graph over the corners of the boxes grown by the
+        robot's radius and more, whose edges keep ``clear`` from every box (``route_margin_m``
+        less 5 cm by default: backing off leaves that much) and the robot's radius from the
+        walls. Without any route: straight to ``goal``."""
+        job, p = self.job, self.params
+        if clear is None:
+            clear = self.r + p.route_margin_m - 0.05
+        start, goal = np.asarray(start, float), np.asarray(goal, float)
+        rects = [Rect(tuple(box), job.box_length_m, job.box_width_m)]
+        span = float(np.linalg.norm(goal - start))
+        for o in self.obstacles:
+            if _point_segment(np.asarray(o.pose[:2]), start, goal) < 0.5 * span + 1.0:
+                rects.append(o)
+        grow = self.r + p.route_margin_m + 0.08
+        nodes = [start, goal]
+        for o in rects:
+            c, s_ = math.cos(o.pose[2]), math.sin(o.pose[2])
+            hx, hy = 0.5 * o.length_m + grow, 0.5 * o.width_m + grow
+            for x, y in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy)):
+                q = np.array([o.pose[0] + c * x - s_ * y, o.pose[1] + s_ * x + c * y])
+                if self._free(q[None, :], rects, clear).all():
+                    nodes.append(q)
+
+        def ok(a, b) -> bool:
+            k = max(3, int(np.linalg.norm(b - a) / 0.05) + 1)
+            u = np.linspace(0.0, 1.0, k)[1:-1, None]
+            return bool(self._free(a + u * (b - a), rects, clear).all())
+
+        n = len(nodes)
+        dist = [math.inf] * n
+        prev = [-1] * n
+        dist[0] = 0.0
+        done = [False] * n
+        for _ in range(n):
+            i = min((j for j in range(n) if not done[j]), key=lambda j: dist[j], default=None)
+            if i is None or dist[i] == math.inf or i == 1:
+                break
+            done[i] = True
+            for j in range(n):
+                if not done[j]:
+                    d = dist[i] + float(np.linalg.norm(nodes[j] - nodes[i]))
+                    if d < dist[j] and ok(nodes[i], nodes[j]):
+                        dist[j], prev[j] = d, i
+        if dist[1] == math.inf:
+            if clear > self.r:  # squeezed (near a wall?): try again with less room
+                return self._plan_route(start, goal, box, clear - 0.06)
+            return [goal]
+        out, i = [], 1
+        while i > 0:
+            out.append(nodes[i])
+            i = prev[i]
+        return out[::-1]
+
+    def _free(self, pts: np.ndarray, rects, clear: float) -> np.ndarray:
+        """Which robot centres ``pts`` (N, 2) keep ``clear`` from every rectangle and the
+        robot's radius (plus 3 cm) from the walls, inside the floor plan."""
+        ok = np.ones(len(pts), bool)
+        for o in rects:
+            ok &= rect_signed_distance(pts, o.pose, o.length_m, o.width_m) >= clear - 1e-6
+        if self.floor is not None and ok.any():
+            ok &= (np.abs(self.floor.nearest(pts).distance) >= self.r + 0.03) & self.floor.inside(pts)
+        return ok
+
+    # --- wait and push ------------------------------------------------------------------------
+
+    def _wait(self, now, robot, box, go) -> Command:
+        if go:
+            self._go(PUSH, "")
+            return self._push(now, robot, box, go)
+        if self._gap(robot, box) > self.params.contact_gap_m + 0.03:
+            self._go(REPOSITION, "lost contact while waiting")
+        return STOP
+
+    def _push(self, now, robot, box, go) -> Command:
+        p, job, path = self.params, self.job, self.path
+        if not go:
+            self._go(WAIT, "")
+            return STOP
+        a, b = path.waypoints[self.seg], path.waypoints[self.seg + 1]
+        last = self.seg == len(path) - 1
+        c = self._contact()
+        target, n, t, mid = self._points(box, c, -p.press_m)
+        centre = box[:2]
+        # Slid off the contact point, or lost contact: go round and dock again.
+        rel = robot[:2] - mid
+        off_err = float(rel @ t) - c.offset_m
+        if abs(off_err) > p.slip_offset_m:
+            return self._replan_or_reposition(now, box, f"slid {off_err:+.2f} m along face {c.face}")
+        if self._gap(robot, box) > p.standoff_m:
+            return self._replan_or_reposition(now, box, "lost contact")
+        if path.kinds[self.seg] == ROTATE:
+            err = wrap_angle(b[2] - box[2])
+            tol = (p.aim_fraction * job.tolerance_rad * 0.8 if last else math.radians(2.0))
+            if abs(err) <= tol or np.sign(err) != np.sign(wrap_angle(b[2] - a[2])) and abs(err) < 0.2:
+                return self._next(now, box)
+            omega = float(np.clip(p.rotate_gain * err, -1.0, 1.0))
+            arm = max(abs(c.offset_m), 0.1)
+            omega = float(np.clip(omega, -p.rotate_speed_m_s / arm, p.rotate_speed_m_s / arm))
+            if abs(omega) * arm < p.min_push_speed_m_s:
+                omega = math.copysign(p.min_push_speed_m_s / arm, err)
+            v_box = np.zeros(2)
+        else:
+            d = b[:2] - a[:2]
+            seg_len = float(np.linalg.norm(d))
+            u = d / max(seg_len, 1e-9)
+            rel_b = centre - a[:2]
+            s = float(rel_b @ u)
+            lat = float(u[0] * rel_b[1] - u[1] * rel_b[0])
+            left = seg_len - s
+            herr = wrap_angle(b[2] - box[2])
+            if abs(lat) > p.replan_lateral_m or (job.team_size == 1
+                                                 and abs(herr) > p.replan_heading_rad):
+                return self._replan_or_reposition(now, box, "box off its path")
+            if last:
+                goal_d = float(np.linalg.norm(np.asarray(job.target[:2]) - centre))
+                if goal_d <= p.aim_fraction * job.tolerance_m or left <= 0.0:
+                    return self._next(now, box)
+            elif left <= 0.01:
+                return self._next(now, box)
+            speed = float(np.clip(p.slow_gain_per_s * left, p.min_push_speed_m_s,
+                                  p.push_speed_m_s))
+            phi = math.atan2(u[1], u[0]) - math.atan(p.lateral_gain_per_m * lat)
+            if last and left < 0.3:  # aim at the goal itself on the way in
+                g = np.asarray(job.target[:2]) - centre
+                phi = math.atan2(g[1], g[0])
+            push_dir = math.atan2(-n[1], -n[0])
+            phi = push_dir + float(np.clip(wrap_angle(phi - push_dir), -p.cone_rad, p.cone_rad))
+            v_box = speed * np.array([math.cos(phi), math.sin(phi)])
+            omega = (p.heading_gain_per_s_team * herr) if job.team_size > 1 else 0.0
+        # This robot's velocity: its contact point's, plus keeping on it and pressing.
+        r = robot[:2] - centre
+        v = v_box + omega * np.array([-r[1], r[0]])
+        err = target - robot[:2]
+        v = v + p.normal_gain_per_s * float(err @ n) * n + p.tangent_gain_per_s * float(err @ t) * t
+        if path.kinds[self.seg] != ROTATE:
+            push_dir = math.atan2(-n[1], -n[0])
+            ang = wrap_angle(math.atan2(v[1], v[0]) - push_dir)
+            if abs(ang) > p.cone_rad:
+                sp = float(np.linalg.norm(v))
+                ang = math.copysign(p.cone_rad, ang)
+                v = sp * np.array([math.cos(push_dir + ang), math.sin(push_dir + ang)])
+        self._watch_stall(now, box)
+        if self.phase == STALLED:
+            return STOP
+        return _heading_cmd(p, robot, v[0], v[1], ff_omega=omega)
+
+    def _watch_stall(self, now, box) -> None:
+        p = self.params
+        q = self._progress
+        q.append((now, box.copy()))
+        while q and now - q[0][0] > p.stall_s:
+            q.popleft()
+        if not q or now - q[0][0] < p.stall_s - 0.1:
+            return
+        old = q[0][1]
+        moved = (float(np.linalg.norm(box[:2] - old[:2]))
+                 + 0.3 * abs(wrap_angle(box[2] - old[2])))
+        if moved < p.stall_move_m:
+            self._go(STALLED, f"pushing for {p.stall_s:g} s, the box moved {moved:.3f} m: "
+                              "too heavy or blocked")
+
+    def _next(self, now, box) -> Command:
+        """The segment is done: the next one (same face: keep pushing; else re-position)."""
+        path = self.path
+        if self.seg + 1 >= len(path):
+            # The end of the path but not inside the aim: in place, only the heading is left to
+            # correct (turn about the centre); else plan the rest from here.
+            job = self.job
+            if (math.hypot(box[0] - job.target[0], box[1] - job.target[1])
+                    <= self.params.aim_fraction * job.tolerance_m):
+                return self._replan_or_reposition(now, box, "heading correction", force=True,
+                                                  goal=(box[0], box[1], job.target[2]))
+            return self._replan_or_reposition(now, box, "short of the goal", force=True)
+        old = self._contact()
+        self.seg += 1
+        new = self._contact()
+        self._progress.clear()
+        if new.face != old.face or abs(new.offset_m - old.offset_m) > 0.05:
+            self._go(REPOSITION, f"to face {new.face}")
+        return STOP
+
+    def _replan_or_reposition(self, now, box, why: str, force: bool = False,
+                              goal=None) -> Command:
+        if not force and now - self._last_replan < self.params.replan_every_s:
+            self._go(REPOSITION, why)
+            return STOP
+        self.replans += 1
+        old = self._contact() if self.path is not None else None
+        if self._plan(box, now, goal) is not None:
+            return STOP
+        new = self._contact()
+        if old is not None and new.face == old.face and abs(new.offset_m - old.offset_m) < 0.05 \
+                and self.phase == PUSH:
+            self.reason = f"re-planned: {why}"
+            return STOP
+        self._go(REPOSITION, f"re-planned: {why}")
+        return STOP
