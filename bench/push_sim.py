@@ -17,8 +17,9 @@ Cases (``--case``):
 
 Per run: delivered (truth within 5 cm and 5 deg when the pusher says ``done``, else at the
 end), sim time to ``done``, robot-robot contacts (a pair closer than touching + 5 mm, counted
-once per touch), the planning times (ms, every plan and re-plan) and the pushing force (the
-robot-box contact impulses over the physics step, N: mean while pushing and max).
+once per touch), the planning times (ms, every plan and re-plan) and the pushing force (each
+robot's box contact impulses over the physics step, N: mean over the steps in contact, and max,
+which includes the knocks of docking).
 
 Example::
 
@@ -41,7 +42,7 @@ from protocol.frames import compose, wrap_angle
 from robots.box_path import Rect, rect_signed_distance
 from robots.floor_plan import FloorPlan
 from robots.kinematics import wheel_speeds
-from robots.pusher import DONE, FAILED, STALLED, WAIT, PushJob, PushParams, Pusher
+from robots.pusher import DONE, FAILED, PUSH, STALLED, WAIT, PushJob, PushParams, Pusher
 from world_sim import scenario as scn
 from world_sim.pacing import DEFAULT_LAG_S, CommandQueue
 from world_sim.sensors.laser import true_ranges
@@ -147,19 +148,21 @@ def draw_tasks(sc: scn.Scenario, rng: np.random.Generator, n_boxes: int = 3) -> 
     return tasks
 
 
-def _arbiter_force(world: World) -> float:
-    """Sum of the robot-box contact impulses of the last step over the step (N)."""
+def _arbiter_forces(world: World) -> dict[str, float]:
+    """Per robot: its contact impulses with boxes over the last step, over the step (N)."""
     boxes = {id(b) for b in world.boxes.values()}
-    acc = [0.0]
+    out = {}
+    for rid, rb in world.robots.items():
+        acc = [0.0]
 
-    def visit(arb) -> None:
-        a, b = arb.bodies
-        if id(a) in boxes or id(b) in boxes:
-            acc[0] += abs(arb.total_impulse)
+        def visit(arb, acc=acc) -> None:
+            a, b = arb.bodies
+            if id(a) in boxes or id(b) in boxes:
+                acc[0] += abs(arb.total_impulse)
 
-    for rb in world.robots.values():
         rb.body.each_arbiter(visit)
-    return acc[0] / world.step_s
+        out[rid] = acc[0] / world.step_s
+    return out
 
 
 def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float = 240.0,
@@ -176,6 +179,7 @@ def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float =
     est: dict[str, np.ndarray] = {}
     scans: dict[str, np.ndarray] = {}
     team_boxes = {t.box_id for t in tasks if t.team_size > 1}
+    first: dict[str, np.ndarray] = {}
     for t in tasks:
         b = boxes[t.box_id]
         obstacles = [Rect(tuple(o.pose), o.length_m, o.width_m) for o in sc.boxes
@@ -183,7 +187,8 @@ def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float =
         obstacles += [Rect(tuple(o.target), boxes[o.box_id].length_m, boxes[o.box_id].width_m)
                       for o in tasks if o.box_id != t.box_id]
         p = Pusher(params, sc.robot(t.robot_id).radius_m, plan)
-        pose0 = np.asarray(b.pose) + _noise(rng)
+        # A team starts from one estimate (the dispatcher's map), so its members plan alike.
+        pose0 = first.setdefault(t.box_id, np.asarray(b.pose) + _noise(rng))
         why = p.start(PushJob(b.length_m, b.width_m, t.target, slot=t.slot,
                               team_size=t.team_size), pose0, obstacles, now=0.0)
         pushers[t.robot_id] = p
@@ -212,8 +217,11 @@ def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float =
                                        rr[ok] * np.sin(a[ok])])
                 scans[t.robot_id] = pts[np.hypot(pts[:, 0], pts[:, 1]) > cfg.radius_m + 0.02]
         if steps % CONTROL_EVERY == 0:
-            go_team = {bid: all(pushers[t.robot_id].phase in (WAIT, "push")
-                                for t in tasks if t.box_id == bid) for bid in team_boxes}
+            go_team = {}
+            for bid in team_boxes:
+                team = [pushers[t.robot_id] for t in tasks if t.box_id == bid]
+                go_team[bid] = (all(p.phase in (WAIT, PUSH) for p in team)
+                                and len({p.segment for p in team}) == 1)
             for t in tasks:
                 p = pushers[t.robot_id]
                 res = results[t.robot_id]
@@ -231,9 +239,9 @@ def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float =
             world.command(rid, left, right)
         world.step()
         steps += 1
-        f = _arbiter_force(world)
-        if f > 1.0:
-            forces.append(f)
+        for f in _arbiter_forces(world).values():
+            if f > 1.0:  # in contact
+                forces.append(f)
         ids = list(world.robots)
         for i in range(len(ids)):
             for j in range(i + 1, len(ids)):

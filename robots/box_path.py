@@ -114,7 +114,8 @@ class PathParams:
     team_turn_radius_m: float = math.inf  # arcs for a team (inf: none)
     box_clearance_m: float = 0.05
     robot_clearance_m: float = 0.05
-    contact_gap_m: float = 0.02  # robot surface to face when planning room for it
+    contact_gap_m: float = 0.15  # robot surface to face where room for it is checked (the
+    # pusher's staging point, from which it docks)
     reposition_cost_m: float = 1.5
     rotate_cost_m_per_rad: float = 0.6
     crab_cost: float = 0.1  # extra cost per metre off the face normal
@@ -549,7 +550,10 @@ class _Search:
                         + p.reposition_cost_m * ((k != face) + (abs(r2) > 1e-9 and k % 2 == 0)))
                 options.append((cost, k, th1, r1, r2))
         options.sort(key=lambda o: o[0])
+        legs = self._legs(pose, face)
         for cost, k, th1, r1, r2 in options[:6]:
+            if legs is not None and legs[0] <= cost:
+                return legs
             moves = []
             if abs(r1) > 1e-9:
                 kr = self.best_rot_face(pose[:2], pose[2], th1, face)
@@ -565,7 +569,50 @@ class _Search:
                     continue
                 moves.append((self.goal.copy(), kr, ROTATE))
             return cost, moves
-        return None
+        return legs
+
+    def _legs(self, pose, face):
+        """Cost and moves of two translations along the box axes at the present heading (no
+        turn to line a face up with the goal), then the turn to the goal heading: the way to
+        correct a small residual, or None."""
+        p = self.p
+        gx, gy, gth = self.goal
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        ex = c * (gx - pose[0]) + s * (gy - pose[1])
+        ey = -s * (gx - pose[0]) + c * (gy - pose[1])
+        if math.hypot(ex, ey) > 2.0 * p.step_m:
+            return None
+        best = None
+        for order in ((0, 1), (1, 0)):
+            moves, cost, cur, at, ok = [], 0.0, face, np.array(pose, float), True
+            for axis in order:
+                e = ex if axis == 0 else ey
+                if abs(e) < 1e-3:
+                    continue
+                k = (2 if e > 0 else 0) if axis == 0 else (3 if e > 0 else 1)
+                if k not in self.faces:
+                    ok = False
+                    break
+                step = np.array([c, s]) * e if axis == 0 else np.array([-s, c]) * e
+                end = np.array([at[0] + step[0], at[1] + step[1], pose[2]])
+                if not self.line_free(at[:2], end[:2], pose[2], k):
+                    ok = False
+                    break
+                cost += abs(e) + (k != cur) * p.reposition_cost_m
+                moves.append((end, k, TRANSLATE))
+                cur, at = k, end
+            if not ok or not moves:
+                continue
+            r2 = wrap_angle(gth - pose[2])
+            if abs(r2) > 1e-9:
+                kr = self.best_rot_face(at[:2], pose[2], gth, cur)
+                if kr is None:
+                    continue
+                cost += self._rot_cost(r2) + (kr != cur) * p.reposition_cost_m
+                moves.append((np.array([at[0], at[1], gth]), kr, ROTATE))
+            if best is None or cost < best[0]:
+                best = (cost, moves)
+        return best
 
 
 def _assemble(pts, faces, kinds) -> BoxPath:

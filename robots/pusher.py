@@ -87,8 +87,9 @@ class PushParams:
     tangent_gain_per_s: float = 0.6
     lateral_gain_per_m: float = 3.0  # direction correction (rad per m of lateral error)
     cone_rad: float = math.radians(22.0)  # push direction limit about the face normal
-    heading_gain_per_s_team: float = 1.0  # a team's box heading correction
+    heading_gain_per_s_team: float = 0.5  # a team's box heading correction
     aim_fraction: float = 0.6
+    final_stop_m: float = 0.012  # the last translation stops this close to its end
     waypoint_tol_m: float = 0.04
     stall_s: float = 3.0
     stall_move_m: float = 0.02
@@ -98,6 +99,8 @@ class PushParams:
     replan_heading_rad: float = math.radians(8.0)
     replan_every_s: float = 1.0
     safety_m: float = 0.15  # stop driving forward with something this close ahead
+    blocked_s: float = 2.0  # blocked this long: route round what the scan shows
+    give_up_s: float = 30.0  # blocked this long: failed
     path: PathParams = field(default_factory=PathParams)
 
 
@@ -158,6 +161,17 @@ class Pusher:
         self._box_seen = 0.0
         self._last_replan = -math.inf
         self._progress: deque = deque()
+        self._blocked_since: float | None = None
+        self._rerouted = -math.inf
+        self._scan_xy: np.ndarray | None = None  # scan points the route keeps off (map)
+
+    @property
+    def segment(self) -> tuple[int, str, int] | None:
+        """``(index, kind, face)`` of the current path segment (a team pushes together only
+        while its members agree on it), None without a path."""
+        if self.path is None or self.seg >= len(self.path):
+            return None
+        return self.seg, self.path.kinds[self.seg], self.path.faces[self.seg]
 
     # --- the job -------------------------------------------------------------------------
 
@@ -199,6 +213,8 @@ class Pusher:
         if phase in (APPROACH, REPOSITION):
             self._stage = ""
             self._route = []
+            self._scan_xy = None
+            self._blocked_since = None
         self._progress.clear()
 
     # --- geometry ------------------------------------------------------------------------
@@ -213,8 +229,14 @@ class Pusher:
             d = 1 if wrap_angle(b[2] - a[2]) >= 0 else -1
             hl = face_half_length(face, job.box_length_m, job.box_width_m)
             off = d * min(self.params.path.pivot_offset_m, hl - 0.05)
-            if job.team_size > 1 and job.slot % 2 == 1:
-                face = (face + 2) % 4
+            if job.team_size > 1:
+                # A team turns the box with a couple: the slot on the side the turn needs stays
+                # on this face and slides out to the pivot offset, the other goes round its own
+                # end of the box to the opposite face (neither passes the other).
+                mine = team_offsets(face, job.box_length_m, job.box_width_m,
+                                    job.team_size)[min(job.slot, job.team_size - 1)]
+                if mine * d < 0:
+                    face = (face + 2) % 4
             return _Contact(face, off)
         offs = team_offsets(face, job.box_length_m, job.box_width_m, job.team_size)
         return _Contact(face, offs[min(job.slot, len(offs) - 1)])
@@ -248,7 +270,7 @@ class Pusher:
             return PushStep(STOP, self.phase, "box not seen")
         box = np.asarray(box_pose, float)
         self._last_box, self._box_seen = box, now
-        if self._delivered(box):
+        if self.phase != PUSH and self._delivered(box):
             self._go(DONE, "")
             return PushStep(STOP, DONE, "")
         if self.phase in (APPROACH, REPOSITION):
@@ -300,7 +322,7 @@ class Pusher:
                 speed = min(p.approach_speed_m_s, max(0.05, 1.2 * d))
                 v = (target - robot[:2]) / max(d, 1e-9) * speed
                 cmd = _heading_cmd(p, robot, v[0], v[1])
-                return self._safe(cmd, robot, box, points_base)
+                return self._safe(now, cmd, robot, box, points_base)
         if self._stage == "turn":
             e = wrap_angle(math.atan2(-n[1], -n[0]) - robot[2])
             if abs(e) < math.radians(3.0):
@@ -322,20 +344,35 @@ class Pusher:
         v = (-n * p.dock_speed_m_s + p.tangent_gain_per_s * float(err @ t) * t)
         return _heading_cmd(p, robot, v[0], v[1])
 
-    def _safe(self, cmd: Command, robot, box, points_base) -> Command:
-        """No forward motion while something other than the box is in the corridor."""
+    def _safe(self, now, cmd: Command, robot, box, points_base) -> Command:
+        """No forward motion while something other than the box is within ``safety_m`` of
+        the robot's corridor, or the box itself within 5 cm. Blocked for ``blocked_s``: the
+        route is planned again round what the scan shows; for ``give_up_s``: failed."""
         if points_base is None or cmd.v_m_s <= 0.0 or len(points_base) == 0:
+            self._blocked_since = None
             return cmd
         pts = np.asarray(points_base, float)
         c, s = math.cos(robot[2]), math.sin(robot[2])
         xy = np.column_stack([robot[0] + c * pts[:, 0] - s * pts[:, 1],
                               robot[1] + s * pts[:, 0] + c * pts[:, 1]])
-        job = self.job
-        keep = rect_signed_distance(xy, box, job.box_length_m, job.box_width_m) > 0.06
-        clear = forward_clearance(pts[keep], self.r + 0.03)
-        if clear - self.r < self.params.safety_m:
-            return Command(0.0, cmd.omega_rad_s)
-        return cmd
+        job, p = self.job, self.params
+        on_box = rect_signed_distance(xy, box, job.box_length_m, job.box_width_m) <= 0.06
+        other = forward_clearance(pts[~on_box], self.r + 0.03) - self.r
+        mine = forward_clearance(pts[on_box], self.r) - self.r
+        if other >= p.safety_m and mine >= 0.05:
+            self._blocked_since = None
+            return cmd
+        if self._blocked_since is None:
+            self._blocked_since = now
+        waited = now - self._blocked_since
+        if waited > p.give_up_s:
+            self._go(FAILED, f"the way to the box has been blocked for {p.give_up_s:g} s")
+            return STOP
+        if waited > p.blocked_s and now - self._rerouted > p.blocked_s:
+            self._rerouted = now
+            self._scan_xy = xy[~on_box]
+            self._route = []
+        return Command(0.0, cmd.omega_rad_s)
 
     def _plan_route(self, start, goal, box, clear: float | None = None) -> list[np.ndarray]:
         """Shortest route from ``start`` to ``goal`` (map points) round the box and the other
@@ -352,9 +389,9 @@ class Pusher:
         for o in self.obstacles:
             if _point_segment(np.asarray(o.pose[:2]), start, goal) < 0.5 * span + 1.0:
                 rects.append(o)
-        grow = self.r + p.route_margin_m + 0.08
         nodes = [start, goal]
-        for o in rects:
+        for o, grow in ((o, g) for o in rects for g in (self.r + p.route_margin_m + 0.08,
+                                                         self.r + p.route_margin_m - 0.02)):
             c, s_ = math.cos(o.pose[2]), math.sin(o.pose[2])
             hx, hy = 0.5 * o.length_m + grow, 0.5 * o.width_m + grow
             for x, y in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy)):
@@ -398,6 +435,9 @@ class Pusher:
         ok = np.ones(len(pts), bool)
         for o in rects:
             ok &= rect_signed_distance(pts, o.pose, o.length_m, o.width_m) >= clear - 1e-6
+        if self._scan_xy is not None and len(self._scan_xy) and ok.any():
+            d = np.linalg.norm(pts[:, None, :] - self._scan_xy[None, :, :], axis=-1).min(axis=1)
+            ok &= d >= self.r + 0.08
         if self.floor is not None and ok.any():
             ok &= (np.abs(self.floor.nearest(pts).distance) >= self.r + 0.03) & self.floor.inside(pts)
         return ok
@@ -408,9 +448,32 @@ class Pusher:
         if go:
             self._go(PUSH, "")
             return self._push(now, robot, box, go)
+        if self._seg_done(box):  # a teammate finished the segment
+            cmd = self._next(now, box)
+            if self.phase == PUSH:
+                self._go(WAIT, "")
+            return cmd
         if self._gap(robot, box) > self.params.contact_gap_m + 0.03:
             self._go(REPOSITION, "lost contact while waiting")
         return STOP
+
+    def _seg_done(self, box) -> bool:
+        """Whether the box, as seen now, has finished the current segment."""
+        p, job, path = self.params, self.job, self.path
+        a, b = path.waypoints[self.seg], path.waypoints[self.seg + 1]
+        if path.kinds[self.seg] == ROTATE:
+            err = wrap_angle(b[2] - box[2])
+            tol = (p.aim_fraction * job.tolerance_rad * 0.8 if self.seg == len(path) - 1
+                   else math.radians(2.0))
+            return abs(err) <= tol or (np.sign(err) != np.sign(wrap_angle(b[2] - a[2]))
+                                       and abs(err) < 0.2)
+        d = b[:2] - a[:2]
+        u = d / max(float(np.linalg.norm(d)), 1e-9)
+        left = float(np.linalg.norm(d)) - float((box[:2] - a[:2]) @ u)
+        final = path.kinds[self.seg + 1:].count(ROTATE) == len(path) - self.seg - 1
+        if final:
+            return float(np.linalg.norm(b[:2] - box[:2])) <= p.final_stop_m or left <= 0.0
+        return left <= 0.01
 
     def _push(self, now, robot, box, go) -> Command:
         p, job, path = self.params, self.job, self.path
@@ -431,8 +494,7 @@ class Pusher:
             return self._replan_or_reposition(now, box, "lost contact")
         if path.kinds[self.seg] == ROTATE:
             err = wrap_angle(b[2] - box[2])
-            tol = (p.aim_fraction * job.tolerance_rad * 0.8 if last else math.radians(2.0))
-            if abs(err) <= tol or np.sign(err) != np.sign(wrap_angle(b[2] - a[2])) and abs(err) < 0.2:
+            if self._seg_done(box):
                 return self._next(now, box)
             omega = float(np.clip(p.rotate_gain * err, -1.0, 1.0))
             arm = max(abs(c.offset_m), 0.1)
@@ -452,17 +514,15 @@ class Pusher:
             if abs(lat) > p.replan_lateral_m or (job.team_size == 1
                                                  and abs(herr) > p.replan_heading_rad):
                 return self._replan_or_reposition(now, box, "box off its path")
-            if last:
-                goal_d = float(np.linalg.norm(np.asarray(job.target[:2]) - centre))
-                if goal_d <= p.aim_fraction * job.tolerance_m or left <= 0.0:
-                    return self._next(now, box)
-            elif left <= 0.01:
+            # The last translation stops on the goal point (well inside the aim: the turn
+            # that may follow moves the centre a little too).
+            if self._seg_done(box):
                 return self._next(now, box)
             speed = float(np.clip(p.slow_gain_per_s * left, p.min_push_speed_m_s,
                                   p.push_speed_m_s))
             phi = math.atan2(u[1], u[0]) - math.atan(p.lateral_gain_per_m * lat)
-            if last and left < 0.3:  # aim at the goal itself on the way in
-                g = np.asarray(job.target[:2]) - centre
+            if left < 0.3:  # aim at the segment's end itself on the way in
+                g = b[:2] - centre
                 phi = math.atan2(g[1], g[0])
             push_dir = math.atan2(-n[1], -n[0])
             phi = push_dir + float(np.clip(wrap_angle(phi - push_dir), -p.cone_rad, p.cone_rad))
@@ -504,6 +564,9 @@ class Pusher:
         """The segment is done: the next one (same face: keep pushing; else re-position)."""
         path = self.path
         if self.seg + 1 >= len(path):
+            if self._delivered(box):
+                self._go(DONE, "")
+                return STOP
             # The end of the path but not inside the aim: in place, only the heading is left to
             # correct (turn about the centre); else plan the rest from here.
             job = self.job
