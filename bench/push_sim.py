@@ -166,7 +166,11 @@ def _arbiter_forces(world: World) -> dict[str, float]:
 
 
 def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float = 240.0,
-             params: PushParams | None = None, case: str = "") -> RunResult:
+             params: PushParams | None = None, case: str = "",
+             go_after_s: float = 0.0) -> RunResult:
+    """Run ``tasks`` in a world of ``sc`` for up to ``duration_s`` sim seconds (until every
+    task is done, failed or stalled). A team gets ``go`` once all its members wait or push on
+    the same segment, and not before ``go_after_s``."""
     params = params or PushParams()
     world = World(sc)
     rng = np.random.default_rng([seed, 99])
@@ -220,7 +224,7 @@ def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float =
             go_team = {}
             for bid in team_boxes:
                 team = [pushers[t.robot_id] for t in tasks if t.box_id == bid]
-                go_team[bid] = (all(p.phase in (WAIT, PUSH) for p in team)
+                go_team[bid] = (now >= go_after_s and all(p.phase in (WAIT, PUSH) for p in team)
                                 and len({p.segment for p in team}) == 1)
             for t in tasks:
                 p = pushers[t.robot_id]

@@ -51,12 +51,17 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from protocol.frames import wrap_angle
-
 from .floor_plan import FloorPlan
 
 HALF_PI = 0.5 * math.pi
+TWO_PI = 2.0 * math.pi
+FIELD_CLIP_M = 1.5  # the distance field saturates here (m)
 TRANSLATE, ROTATE = "translate", "rotate"
+
+
+def wrap_angle(a: float) -> float:
+    """A scalar angle wrapped to [-pi, pi] (protocol.frames.wrap_angle, fast for scalars)."""
+    return math.remainder(float(a), TWO_PI)
 
 
 def push_angle(face: int) -> float:
@@ -123,6 +128,8 @@ class PathParams:
     sample_m: float = 0.05
     heuristic_weight: float = 1.5
     max_expansions: int = 4000
+    polish_expansions: int = 20  # after the first path found, look this much further
+    shot_every: int = 2  # try the straight shot from every n-th node expanded (and the first)
     time_limit_s: float = 0.25
 
 
@@ -224,7 +231,7 @@ class BoxPlanner:
             return None
         if self._walls is None:
             p, fp = self.params, self.floor
-            g = fp.distance_grid(p.field_cell_m, margin_m=0.3, clip_m=1.0)
+            g = fp.distance_grid(p.field_cell_m, margin_m=0.3, clip_m=FIELD_CLIP_M)
             h, w = g.values.shape
             xs = g.x0 + (np.arange(w) + 0.5) * g.cell_m
             ys = g.y0 + (np.arange(h) + 0.5) * g.cell_m
@@ -244,12 +251,13 @@ class BoxPlanner:
             lo, hi = pts.min(axis=0) - 3.0, pts.max(axis=0) + 3.0
             c = self.params.field_cell_m
             w, h = (int(math.ceil(v)) for v in (hi - lo) / c)
-            f = _Field(float(lo[0]), float(lo[1]), c, np.ones((h, w)), outside=1.0)
+            f = _Field(float(lo[0]), float(lo[1]), c, np.full((h, w), FIELD_CLIP_M),
+                       outside=FIELD_CLIP_M)
         else:
             f = walls.copy() if obstacles else walls
         h, w = f.values.shape
         for o in obstacles:
-            reach = 0.5 * math.hypot(o.length_m, o.width_m) + 1.0
+            reach = 0.5 * math.hypot(o.length_m, o.width_m) + FIELD_CLIP_M
             i0 = max(0, int((o.pose[0] - reach - f.x0) / f.cell))
             i1 = min(w, int((o.pose[0] + reach - f.x0) / f.cell) + 1)
             j0 = max(0, int((o.pose[1] - reach - f.y0) / f.cell))
@@ -314,6 +322,13 @@ class _Search:
         self.pivot_offset = po
         self.rot_pts = {  # (face, direction) -> robot centre(s)
             (k, d): self._rotate_points(k, d) for k in self.rot_faces for d in (1, -1)}
+        # Centre clearances beyond which a pose is free whatever the samples say.
+        half_diag = 0.5 * math.hypot(length_m, width_m)
+        box_reach = half_diag + self.box_thresh
+        self.reach_push = {k: max(box_reach, float(np.hypot(*self.push_pts[k].T).max())
+                                  + self.robot_thresh) for k in range(4)}
+        self.reach_rot = max(box_reach, max(float(np.hypot(*v.T).max())
+                                            for v in self.rot_pts.values()) + self.robot_thresh)
 
     # --- geometry ---------------------------------------------------------------------------
 
@@ -351,12 +366,21 @@ class _Search:
         d = self.field.lookup(self._to_map(poses, self.samples))
         return d.min(axis=1) >= self.box_thresh
 
+    def _wide_open(self, poses: np.ndarray, reach: float) -> np.ndarray:
+        """Per pose: nothing within ``reach`` of the centre (a quick pass before the samples)."""
+        return self.field.lookup(poses[:, :2]) >= reach
+
     def robots_free(self, poses: np.ndarray, pts: np.ndarray) -> np.ndarray:
         d = self.field.lookup(self._to_map(poses, pts))
         return d.min(axis=1) >= self.robot_thresh
 
     def translate_free(self, poses: np.ndarray, face: int) -> np.ndarray:
-        return self.box_free(poses) & self.robots_free(poses, self.push_pts[face])
+        ok = self._wide_open(poses, self.reach_push[face])
+        rest = ~ok
+        if rest.any():
+            q = poses[rest]
+            ok[rest] = self.box_free(q) & self.robots_free(q, self.push_pts[face])
+        return ok
 
     def rotation_free(self, xy, th0: float, th1: float, face: int) -> bool:
         d = wrap_angle(th1 - th0)
@@ -364,6 +388,8 @@ class _Search:
         ths = th0 + np.linspace(0.0, d, n)
         poses = np.column_stack([np.full(n, xy[0]), np.full(n, xy[1]), ths])
         direction = 1 if d >= 0 else -1
+        if self._wide_open(poses[:1], self.reach_rot)[0]:
+            return True
         return bool(np.all(self.box_free(poses))
                     and np.all(self.robots_free(poses, self.rot_pts[(face, direction)])))
 
@@ -373,7 +399,12 @@ class _Search:
         u = np.linspace(0.0, 1.0, n)
         poses = np.column_stack([a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1]),
                                  np.full(n, th)])
-        return bool(np.all(self.translate_free(poses, face)))
+        coarse = poses[::4]  # most lines that fail, fail here already
+        if not np.all(self.translate_free(coarse, face)):
+            return False
+        rest = np.ones(n, bool)
+        rest[::4] = False
+        return bool(np.all(self.translate_free(poses[rest], face))) if rest.any() else True
 
     def best_rot_face(self, xy, th0: float, th1: float, prefer: int) -> int | None:
         """A long face from which the box can be turned from ``th0`` to ``th1`` at ``xy``."""
@@ -436,10 +467,10 @@ class _Search:
             add(s.copy(), k, -1, "", 0.0)
         t0 = time.perf_counter()
         best: tuple[float, int, list] | None = None
-        expansions = 0
+        expansions = best_at = 0
         while heap:
             f, i = heapq.heappop(heap)
-            if best is not None and f >= best[0]:
+            if best is not None and (f >= best[0] or expansions >= best_at + p.polish_expansions):
                 break
             pose, face = poses[i], faces[i]
             key = self._key(pose, face)
@@ -447,10 +478,13 @@ class _Search:
                 continue
             closed.add(key)
             expansions += 1
-            shot = self._shot(pose, face)
+            try_shot = parents[i] < 0 or expansions % p.shot_every == 0
+            shot = self._shot(pose, face) if try_shot else None
             if shot is not None:
                 cost, tail = shot
                 if best is None or gs[i] + cost < best[0]:
+                    if best is None:
+                        best_at = expansions
                     best = (gs[i] + cost, i, tail)
                     continue
             if expansions > p.max_expansions or time.perf_counter() - t0 > p.time_limit_s:
@@ -554,14 +588,14 @@ class _Search:
         for cost, k, th1, r1, r2 in options[:6]:
             if legs is not None and legs[0] <= cost:
                 return legs
+            if not self.line_free(pose[:2], (gx, gy), th1, k):
+                continue
             moves = []
             if abs(r1) > 1e-9:
                 kr = self.best_rot_face(pose[:2], pose[2], th1, face)
                 if kr is None:
                     continue
                 moves.append((np.array([pose[0], pose[1], th1]), kr, ROTATE))
-            if not self.line_free(pose[:2], (gx, gy), th1, k):
-                continue
             moves.append((np.array([gx, gy, th1]), k, TRANSLATE))
             if abs(r2) > 1e-9:
                 kr = self.best_rot_face((gx, gy), th1, gth, k)
