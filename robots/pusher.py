@@ -98,7 +98,8 @@ class PushParams:
     replan_lateral_m: float = 0.12
     replan_heading_rad: float = math.radians(8.0)
     replan_every_s: float = 1.0
-    safety_m: float = 0.15  # stop driving forward with something this close ahead
+    safety_m: float = 0.2  # stop driving forward with something this close ahead (stopping
+    # from 0.35 m/s takes about 11 cm with the command lag and a 0.1 s old scan)
     blocked_s: float = 2.0  # blocked this long: route round what the scan shows
     give_up_s: float = 30.0  # blocked this long: failed
     path: PathParams = field(default_factory=PathParams)
@@ -322,7 +323,7 @@ class Pusher:
                 speed = min(p.approach_speed_m_s, max(0.05, 1.2 * d))
                 v = (target - robot[:2]) / max(d, 1e-9) * speed
                 cmd = _heading_cmd(p, robot, v[0], v[1])
-                return self._safe(now, cmd, robot, box, points_base)
+                return self._safe(now, cmd, robot, box, points_base, float(d))
         if self._stage == "turn":
             e = wrap_angle(math.atan2(-n[1], -n[0]) - robot[2])
             if abs(e) < math.radians(3.0):
@@ -344,9 +345,10 @@ class Pusher:
         v = (-n * p.dock_speed_m_s + p.tangent_gain_per_s * float(err @ t) * t)
         return _heading_cmd(p, robot, v[0], v[1])
 
-    def _safe(self, now, cmd: Command, robot, box, points_base) -> Command:
-        """No forward motion while something other than the box is within ``safety_m`` of
-        the robot's corridor, or the box itself within 5 cm. Blocked for ``blocked_s``: the
+    def _safe(self, now, cmd: Command, robot, box, points_base, ahead_m: float) -> Command:
+        """No forward motion while something other than the box is within ``safety_m`` in
+        the robot's corridor and nearer than the waypoint ``ahead_m`` away (plus 5 cm), or the
+        box itself within 5 cm. Blocked for ``blocked_s``: the
         route is planned again round what the scan shows; for ``give_up_s``: failed."""
         if points_base is None or cmd.v_m_s <= 0.0 or len(points_base) == 0:
             self._blocked_since = None
@@ -359,7 +361,7 @@ class Pusher:
         on_box = rect_signed_distance(xy, box, job.box_length_m, job.box_width_m) <= 0.06
         other = forward_clearance(pts[~on_box], self.r + 0.03) - self.r
         mine = forward_clearance(pts[on_box], self.r) - self.r
-        if other >= p.safety_m and mine >= 0.05:
+        if (other >= p.safety_m or other > ahead_m + 0.05) and mine >= 0.05:
             self._blocked_since = None
             return cmd
         if self._blocked_since is None:

@@ -1,0 +1,103 @@
+"""The pushing controller: its phases, and pushes simulated in the world (bench/push_sim.py:
+the world's physics, wheel commands through the fleet's lag, the box pose as a noisy 10 Hz
+estimate). The runs are deterministic (seeded); the thresholds are the task's own: the truth
+within 5 cm and 5 deg, within 240 sim s."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bench import push_sim
+from robots import pusher as pm
+from robots.box_path import Rect
+from robots.pusher import PushJob, PushParams, Pusher
+from world_sim import scenario
+
+TOL_M, TOL_DEG, BUDGET_S = 0.05, 5.0, 240.0
+
+
+def test_phases_are_the_documented_strings():
+    assert pm.PHASES == ("approach", "push", "reposition", "wait", "done", "stalled", "failed")
+
+
+def test_start_plans_or_says_why_not():
+    p = Pusher(PushParams(), 0.2, None)
+    assert p.start(PushJob(1.0, 0.5, (3.0, 0.0, 0.0)), (0.0, 0.0, 0.0)) is None
+    assert p.phase == "approach"
+    why = p.start(PushJob(1.0, 0.5, (3.0, 0.0, 0.0)), (0.0, 0.0, 0.0),
+                  obstacles=[Rect((3.0, 0.2, 0.0), 1.0, 0.5)])
+    assert why and "overlaps" in why
+    step = p.step(0.0, (-2.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert step.phase == "failed" and step.command.v_m_s == 0.0 and why in step.reason
+
+
+def test_approach_stops_for_something_unplanned_ahead():
+    p = Pusher(PushParams(), 0.2, None)
+    assert p.start(PushJob(1.0, 0.5, (3.0, 0.0, 0.0)), (0.0, 0.0, 0.0)) is None
+    free = p.step(0.0, (-3.0, 0.0, 0.0), (0.0, 0.0, 0.0), points_base=np.zeros((0, 2)))
+    assert free.phase == "approach" and free.command.v_m_s > 0.0
+    blocked = p.step(0.02, (-3.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                     points_base=np.array([[0.35, 0.0], [0.4, 0.05]]))  # 15 cm off
+    assert blocked.phase == "approach" and blocked.command.v_m_s == 0.0
+
+
+def test_a_box_already_at_its_target_is_done():
+    p = Pusher(PushParams(), 0.2, None)
+    p.start(PushJob(1.0, 0.5, (3.0, 0.0, 0.0)), (3.01, 0.0, 0.01))
+    assert p.step(0.0, (0.0, 0.0, 0.0), (3.01, 0.0, 0.01)).phase == "done"
+
+
+def _assert_delivered(res: push_sim.RunResult):
+    for t in res.tasks:
+        assert t.phase == "done", (t.robot_id, t.phase, t.reason)
+        assert t.error_m <= TOL_M and t.error_deg <= TOL_DEG, t
+        assert t.time_s <= BUDGET_S
+    assert res.robot_contacts == 0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_one_robot_delivers_a_box_in_the_default_world(seed):
+    sc = scenario.load(scenario.DEFAULT_SCENARIO)
+    tasks = push_sim.draw_tasks(sc, np.random.default_rng(seed), n_boxes=1)
+    res = push_sim.run_case(sc, tasks, seed, BUDGET_S)
+    _assert_delivered(res)
+    # Goals are 2-4 m away with up to 90 deg to turn.
+    b = sc.boxes[sc.box_ids.index(tasks[0].box_id)]
+    assert 2.0 <= math.dist(b.pose[:2], tasks[0].target[:2]) <= 4.0
+
+
+def test_three_robots_push_three_boxes_at_once_without_touching():
+    sc = scenario.load(scenario.DEFAULT_SCENARIO)
+    tasks = push_sim.draw_tasks(sc, np.random.default_rng(5), n_boxes=3)
+    assert len(tasks) == 3
+    _assert_delivered(push_sim.run_case(sc, tasks, 5, BUDGET_S))
+
+
+def test_two_robots_deliver_the_heavy_box():
+    res = push_sim.heavy_run(0, BUDGET_S)
+    assert len(res.tasks) == 2
+    _assert_delivered(res)
+    # Each robot pushes with at most its traction, 0.8 * 10 kg * g, about 78 N; the box needs 98 N.
+    assert res.force_mean_n < 78.5
+
+
+def test_one_robot_stalls_on_the_heavy_box():
+    sc = push_sim.heavy_scenario(0)
+    goal = (4.0, 6.5, 0.0)  # straight along +y: a push on face 3
+    res = push_sim.run_case(sc, [push_sim.Task("r1", "h1", goal)], 0, 90.0)
+    t = res.tasks[0]
+    assert t.phase == "stalled" and "too heavy or blocked" in t.reason
+    assert t.time_s < 90.0 and not t.delivered
+
+
+def test_a_team_without_go_waits_at_its_contact_points():
+    sc = push_sim.heavy_scenario(1)
+    goal = (4.0, 6.5, 0.0)
+    tasks = [push_sim.Task("r1", "h1", goal, 0, 2), push_sim.Task("r2", "h1", goal, 1, 2)]
+    res = push_sim.run_case(sc, tasks, 1, 45.0, go_after_s=math.inf)
+    assert [t.phase for t in res.tasks] == ["wait", "wait"]
+    assert all(t.error_m == pytest.approx(2.5, abs=0.01) for t in res.tasks)  # never pushed
+    assert res.robot_contacts == 0
