@@ -34,11 +34,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from protocol import keys
+from protocol import messages as m
+from protocol.frames import wrap_angle
 from protocol.messages import DEFAULT_FACE_COLOURS
 from protocol.schema import (DocumentError, FieldError, Float, Int, List, Nested, Record, Spec,
                              Str, Vector, fld, read_toml, record_from_doc)
 
-from .scene import LABEL_COLOURS_BGR, NO_LABEL, Box, Robot, Wall, arena_walls, polygon_walls
+from .scene import (LABEL_COLOURS_BGR, NO_LABEL, Box, Robot, Wall, arena_walls, box_corners,
+                    polygon_walls)
 from .sensors.camera import CameraSpec
 from .sensors.encoders import EncoderSpec
 from .sensors.laser import LaserSpec
@@ -147,6 +151,34 @@ class BoxConfig(Record):
                    faces=self.faces, label_diameter_m=self.label_diameter_m)
 
 
+@dataclass(frozen=True, eq=False, kw_only=True)
+class GoalConfig(Record):
+    """A goal the scenario sets: move box ``box_id`` (a scenario box) to ``pose`` (map), within
+    ``tolerance_m`` of its centre and ``tolerance_deg`` of its heading. A file names the box
+    ``box`` and the goal ``id`` (default ``g-<box>``). :func:`goal_message` makes the wire Goal."""
+
+    DOC_KEYS = {"id": "goal_id", "box": "box_id"}
+
+    goal_id: str = fld(Str(name=True, max_len=64), "", "goal id, a key chunk (default g-<box>)")
+    box_id: str = fld(_ID, doc="the scenario box to move")
+    pose: tuple[float, float, float] = fld(Vector(3), doc="target pose of the box centre, map "
+                                                          "[x, y, theta]")
+    tolerance_m: float = fld(Float(0.0, 10.0, lo_open=True), 0.05,
+                             "delivered when the centre is this close (m)")
+    tolerance_deg: float = fld(Float(0.0, 180.0, lo_open=True), 5.0,
+                               "... and the heading this close (degrees)")
+
+    def _check(self) -> None:
+        if not self.goal_id:
+            gid = f"g-{self.box_id}"
+            try:
+                keys.check_name(gid, "goal id")
+            except keys.KeyError_:
+                raise FieldError("goal_id", f"the default id {gid!r} is longer than 64 "
+                                 "characters; give the goal an id") from None
+            object.__setattr__(self, "goal_id", gid)
+
+
 _WHEELS = ("wheel_radius_m", "wheel_separation_m", "ticks_per_rev")
 
 
@@ -196,6 +228,8 @@ class Scenario(Record):
     obstacles: tuple[Obstacle, ...] = fld(List(Nested(Obstacle)), (), "static polygons")
     boxes: tuple[BoxConfig, ...] = fld(List(Nested(BoxConfig)), (), "boxes")
     robots: tuple[RobotConfig, ...] = fld(List(Nested(RobotConfig)), (), "robots")
+    goals: tuple[GoalConfig, ...] = fld(List(Nested(GoalConfig)), (),
+                                        "boxes to move: one goal per box at most")
     clock_rate_hz: float = fld(_POS, 10.0, "clock publication rate")
     truth_rate_hz: float = fld(_POS, 50.0, "truth publication rate")
     source: str = ""  # the file it was read from (not a key)
@@ -215,6 +249,7 @@ class Scenario(Record):
                     raise FieldError(f"robots[{i}].{part}.rate_hz", f"{rate} Hz is faster than "
                                      f"the physics step ({1 / self.step_s:g} Hz)")
         _check_inside(self)
+        _check_goals(self)
 
     @property
     def robot_ids(self) -> tuple[str, ...]:
@@ -223,6 +258,22 @@ class Scenario(Record):
     @property
     def box_ids(self) -> tuple[str, ...]:
         return tuple(b.box_id for b in self.boxes)
+
+    @property
+    def goal_ids(self) -> tuple[str, ...]:
+        return tuple(g.goal_id for g in self.goals)
+
+    def box(self, box_id: str) -> BoxConfig:
+        for b in self.boxes:
+            if b.box_id == box_id:
+                return b
+        raise KeyError(f"no box {box_id!r} in scenario {self.name!r}; boxes: {self.box_ids}")
+
+    def goal(self, goal_id: str) -> GoalConfig:
+        for g in self.goals:
+            if g.goal_id == goal_id:
+                return g
+        raise KeyError(f"no goal {goal_id!r} in scenario {self.name!r}; goals: {self.goal_ids}")
 
     def robot(self, robot_id: str) -> RobotConfig:
         for r in self.robots:
@@ -258,6 +309,51 @@ def _check_inside(sc: Scenario) -> None:
         if not (x0 + margin < x < x1 - margin and y0 + margin < y < y1 - margin):
             raise FieldError(field, f"({x}, {y}) is outside the arena "
                                     f"[{x0}, {x1}] x [{y0}, {y1}]")
+
+
+def _check_goals(sc: Scenario) -> None:
+    """Each goal names a scenario box, no box twice, no id twice, and puts the box's whole
+    footprint inside the arena."""
+    x0, y0 = sc.arena.origin
+    x1, y1 = x0 + sc.arena.width_m, y0 + sc.arena.depth_m
+    boxes = {b.box_id: b for b in sc.boxes}
+    by_box: dict[str, int] = {}
+    by_id: dict[str, int] = {}
+    for i, g in enumerate(sc.goals):
+        b = boxes.get(g.box_id)
+        if b is None:
+            raise FieldError(f"goals[{i}].box", f"no box {g.box_id!r} in the scenario; boxes: "
+                             f"{', '.join(boxes) or 'none'}")
+        if g.box_id in by_box:
+            raise FieldError(f"goals[{i}].box", f"box {g.box_id!r} already has a goal "
+                             f"(goals[{by_box[g.box_id]}]); one goal per box")
+        if g.goal_id in by_id:
+            raise FieldError(f"goals[{i}].id", f"duplicate id {g.goal_id!r} "
+                             f"(also goals[{by_id[g.goal_id]}])")
+        by_box[g.box_id], by_id[g.goal_id] = i, i
+        x, y, _ = g.pose
+        corners = box_corners(g.pose, b.length_m, b.width_m)
+        if not (x0 < corners[:, 0].min() and corners[:, 0].max() < x1
+                and y0 < corners[:, 1].min() and corners[:, 1].max() < y1):
+            raise FieldError(f"goals[{i}].pose", f"box {g.box_id!r} ({b.length_m:g} x "
+                             f"{b.width_m:g} m) at ({x}, {y}) would reach outside the arena "
+                             f"[{x0}, {x1}] x [{y0}, {y1}]")
+
+
+NEAR_RADIUS_M = 0.5  # how far from its start the map box of a scenario goal may be
+
+
+def goal_message(goal: GoalConfig, scenario: Scenario, stamp: float = 0.0, seq: int = 0,
+                 source: str = "launcher", near_radius_m: float = NEAR_RADIUS_M) -> m.Goal:
+    """The wire :class:`protocol.messages.Goal` for a scenario goal. The map's box ids are not
+    the scenario's, so the box is named by where it starts: ``near`` its start (x, y), within
+    ``near_radius_m``; the target heading is wrapped to (-pi, pi]."""
+    start = scenario.box(goal.box_id).pose
+    x, y, theta = goal.pose
+    return m.Goal(stamp=stamp, seq=seq, source=source, goal_id=goal.goal_id,
+                  near=(start[0], start[1]), near_radius_m=near_radius_m,
+                  pose=m.Pose2D(x=x, y=y, theta=wrap_angle(theta)),
+                  tolerance_m=goal.tolerance_m, tolerance_deg=goal.tolerance_deg)
 
 
 # --- reading ---------------------------------------------------------------------------------
