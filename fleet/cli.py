@@ -16,6 +16,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "fleet": ("fleet.launch", "run the whole fleet locally: router, world, coordinator, robots"),
     "watch": ("fleet.watch", "print decoded boxpush messages live"),
     "map": ("fleet.mapquery", "ask the coordinator for the shared box map once"),
+    "goal": ("fleet.goal_cli", "ask the fleet to move a box (put), see the goals (list), "
+                               "withdraw one (cancel)"),
     "world": ("world_sim.node", "run the pymunk world: sensors, ground truth and clock over Zenoh"),
     "robot": ("robots.cli", "run one robot: odometry, blob tracking, laser box fit, behaviour"),
     "coordinator": ("coordinator.node", "fuse every robot's box observations into the shared map"),
