@@ -128,12 +128,24 @@ def rect_distance(pose_a, size_a, pose_b, size_b) -> float:
     return outline_distance(box_corners(pose_a, *size_a), box_corners(pose_b, *size_b))
 
 
+def _aabb_distance(p: Point, box: tuple[float, float, float, float]) -> float:
+    """Distance from ``p`` to an axis-aligned rectangle ``(x0, y0, x1, y1)`` (0 inside)."""
+    x0, y0, x1, y1 = box
+    return math.hypot(max(x0 - p[0], 0.0, p[0] - x1), max(y0 - p[1], 0.0, p[1] - y1))
+
+
 @dataclass(frozen=True)
 class Obstacles:
     """The arena walls and obstacle outlines of a scenario, as named groups of segments:
-    ``wall`` (the four arena walls) and ``obstacle[i]`` (``Scenario.obstacles[i]``)."""
+    ``wall`` (the four arena walls) and ``obstacle[i]`` (``Scenario.obstacles[i]``).
 
+    A ``cutoff`` (m) lets :meth:`disc_gaps` and :meth:`box_gaps` skip the exact distance to an
+    obstacle whose bounding box is already farther than that: they then report that lower bound
+    (exactness is needed only near contact)."""
+
+    arena: tuple[float, float, float, float]  # x0, y0, x1, y1
     groups: tuple[tuple[str, tuple[Segment, ...], tuple[Point, ...]], ...]
+    bounds: tuple[tuple[float, float, float, float], ...]  # of each group's points
 
     @classmethod
     def of(cls, scenario) -> "Obstacles":
@@ -146,13 +158,34 @@ class Obstacles:
             pts = tuple((float(x), float(y)) for x, y in ob.points)
             groups.append((f"obstacle[{i}]", tuple(polygon_edges(pts)),
                            pts if len(pts) > 2 else ()))
-        return cls(tuple(groups))
+        bounds = tuple((min(p[0] for s in segs for p in s), min(p[1] for s in segs for p in s),
+                        max(p[0] for s in segs for p in s), max(p[1] for s in segs for p in s))
+                       for _, segs, _ in groups)
+        return cls((x0, y0, x1, y1), tuple(groups), bounds)
 
-    def disc_gaps(self, centre: Point, radius_m: float) -> dict[str, float]:
+    def _inside_arena(self, points) -> float | None:
+        """The smallest distance of ``points`` to the arena's walls if all are inside, else
+        None."""
+        x0, y0, x1, y1 = self.arena
+        d = min(min(x - x0, x1 - x, y - y0, y1 - y) for x, y in points)
+        return d if d >= 0.0 else None
+
+    def disc_gaps(self, centre: Point, radius_m: float,
+                  cutoff: float | None = None) -> dict[str, float]:
         """Per group, the gap between a disc and the group's walls (negative: overlapping; a
         centre inside an obstacle outline is -radius)."""
         out = {}
-        for name, segs, solid in self.groups:
+        for k, (name, segs, solid) in enumerate(self.groups):
+            if k == 0:
+                d = self._inside_arena((centre,))
+                if d is not None:
+                    out[name] = d - radius_m - WALL_RADIUS_M
+                    continue
+            elif cutoff is not None:
+                lb = _aabb_distance(centre, self.bounds[k]) - radius_m - WALL_RADIUS_M
+                if lb > cutoff:
+                    out[name] = lb
+                    continue
             if solid and inside_polygon(centre, solid):
                 out[name] = -radius_m
                 continue
@@ -160,16 +193,30 @@ class Obstacles:
             out[name] = d - radius_m - WALL_RADIUS_M
         return out
 
-    def box_gaps(self, pose, length_m: float, width_m: float) -> dict[str, float]:
-        """Per group, the gap between a box footprint and the group's walls (0 overlapping)."""
+    def box_gaps(self, pose, length_m: float, width_m: float,
+                 cutoff: float | None = None) -> dict[str, float]:
+        """Per group, the gap between a box footprint and the group's walls (``-WALL_RADIUS_M``
+        overlapping)."""
         corners = box_corners(pose, length_m, width_m)
-        edges = polygon_edges(corners)
+        half_diag = math.hypot(length_m, width_m) / 2
+        edges = None
         out = {}
-        for name, segs, solid in self.groups:
+        for k, (name, segs, solid) in enumerate(self.groups):
+            if k == 0:
+                d = self._inside_arena(corners)  # a convex box is nearest a wall at a corner
+                if d is not None:
+                    out[name] = d - WALL_RADIUS_M
+                    continue
+            elif cutoff is not None:
+                lb = _aabb_distance((pose[0], pose[1]), self.bounds[k]) - half_diag - WALL_RADIUS_M
+                if lb > cutoff:
+                    out[name] = lb
+                    continue
             if (solid and any(inside_polygon(p, solid) for p in corners)) or any(
                     inside_polygon(a, corners) for a, _ in segs):
                 out[name] = -WALL_RADIUS_M
                 continue
+            edges = edges or polygon_edges(corners)
             d = min(segment_distance(p1, p2, q1, q2) for p1, p2 in edges for q1, q2 in segs)
             out[name] = d - WALL_RADIUS_M
         return out
@@ -223,10 +270,12 @@ class ContactCounter:
                 pb = robots[b]
                 yield (("robot_robot", a, b),
                        math.hypot(pa[0] - pb[0], pa[1] - pb[1]) - radius[a] - radius[b])
-            for name, gap in self.obstacles.disc_gaps((pa[0], pa[1]), radius[a]).items():
+            for name, gap in self.obstacles.disc_gaps((pa[0], pa[1]), radius[a],
+                                                      cutoff=self.release_m).items():
                 yield ("robot_wall", a, name), gap
         for bid in sorted(boxes):
-            for name, gap in self.obstacles.box_gaps(boxes[bid], *size[bid]).items():
+            for name, gap in self.obstacles.box_gaps(boxes[bid], *size[bid],
+                                                     cutoff=self.release_m).items():
                 yield ("box_obstacle", bid, name), gap
 
     def update_poses(self, robots: Mapping[str, tuple], boxes: Mapping[str, tuple] | None = None,
@@ -259,6 +308,12 @@ class ContactCounter:
                 self.events.append(c)
                 onsets.append(c)
         return onsets
+
+    def update_world(self, world) -> list[Contact]:
+        """Step with a world_sim World's true poses now (``world.time``); the onsets."""
+        robots = {rid: world.robot_pose(rid) for rid in world.robots}
+        boxes = {b.box_id: world.box_pose(b.box_id) for b in world.scenario.boxes}
+        return self.update_poses(robots, boxes, world.time)
 
     def by_body(self) -> dict[str, dict[str, int]]:
         """The onsets per robot or box id, by kind (a robot-robot contact counts for both)."""

@@ -163,3 +163,32 @@ def test_bad_use_is_refused():
         ContactCounter(WORLD, touch_m=0.02, release_m=0.01)
     with pytest.raises(KeyError, match="r9"):
         ContactCounter(WORLD).update_poses({"r9": (1.0, 1.0, 0.0)})
+
+
+def test_the_cutoff_changes_no_gap_near_contact():
+    import random
+    obs = Obstacles.of(WORLD)
+    rng = random.Random(3)
+    for _ in range(300):
+        x, y, t = rng.uniform(0.5, 9.5), rng.uniform(0.5, 7.5), rng.uniform(-3, 3)
+        for exact, fast in ((obs.disc_gaps((x, y), 0.2), obs.disc_gaps((x, y), 0.2, cutoff=0.05)),
+                            (obs.box_gaps((x, y, t), 1.0, 0.5),
+                             obs.box_gaps((x, y, t), 1.0, 0.5, cutoff=0.05))):
+            for name, gap in exact.items():
+                if gap <= 0.05:
+                    assert fast[name] == pytest.approx(gap), (x, y, t, name)
+                else:
+                    assert 0.05 < fast[name] <= gap + 1e-12, (x, y, t, name)
+
+
+def test_a_world_steps_the_counter():
+    from world_sim.world import World
+    world = World(WORLD)
+    c = ContactCounter(WORLD)
+    for _ in range(5):
+        world.step()
+        assert c.update_world(world) == []
+    world.teleport("r1", (0.2 + W + 0.002, 4.0, 0.0))  # free, but on the x = 0 wall
+    world.step()
+    assert [(e.kind, e.a, e.b) for e in c.update_world(world)] == [("robot_wall", "r1", "wall")]
+    assert c.events[0].stamp == pytest.approx(world.time)
