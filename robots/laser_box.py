@@ -161,13 +161,16 @@ class _Inliers(NamedTuple):
 
 
 def fit_box(view: ScanView, shape: BoxShape, window_rad=None, face: str | None = None, *,
-            face_bearing_rad: float | None = None,
+            face_bearing_rad: float | None = None, seed=None,
             config: FitConfig = DEFAULT_CONFIG) -> BoxFit | None:
     """Fit ``shape`` to the scan ``view`` (method ``'rect-ml'``).
 
     ``window_rad = (lo, hi)``: the bearing window (laser frame) where the camera sees the box
     (None: the whole scan). ``face``: the label colour the camera sees at ``face_bearing_rad``
-    (default: the window centre), or None. Returns None when no box-like outline is there.
+    (default: the window centre), or None. ``seed``: a pose (laser frame) to start from instead
+    of the outline's hypotheses (a box tracked from scan to scan: one face seen alone cannot
+    tell a long face from a short one, the prediction can). Returns None when no box-like
+    outline is there.
     """
     face_index = None if face is None else shape.face_index(face)
     outline = find_outline(view, shape, window_rad, config)
@@ -178,7 +181,10 @@ def fit_box(view: ScanView, shape: BoxShape, window_rad=None, face: str | None =
     if bearing is None:
         bearing = (0.5 * sum(window_rad) if window_rad is not None
                    else float(view.angles[(i0 + i1) // 2]))
-    pose, colour_used = choose_seed(seed_poses(outline, shape), shape, face_index, bearing)
+    if seed is not None:
+        pose, colour_used = np.asarray(seed, float), False
+    else:
+        pose, colour_used = choose_seed(seed_poses(outline, shape), shape, face_index, bearing)
     if not colour_used:
         face = None  # the camera's face is not in the laser's outline: heading modulo pi only
     problem = _Problem(view, shape, config)

@@ -1,0 +1,150 @@
+"""The box a robot pushes, as the robot itself sees it: a Kalman filter over the box pose
+``[x, y, theta]`` (map), predicted with process noise that grows while the box moves, corrected
+by the robot's own laser fit of the known-size box at every scan.
+
+The prior is the map's pose of the box (the task's ``box_pose``, later map updates while no fit
+agrees). A scan is fitted (robots/laser_box.py, the kind's shape, no face colour) in the bearing
+window where the box should be, starting from the prediction (pushed on one face, the laser
+sees that face alone, and a rectangle fitted to one face cannot tell its long side from its
+short one: the prediction can); a fit's heading is known only modulo pi, so it is put on the
+branch nearer the estimate. The fit, composed with the robot's pose at the scan's stamp
+(robots/localisation.py), corrects the estimate when it lies within ``max_jump_m`` and
+``max_turn_rad`` of the prediction and inside the chi-square gate of the predicted covariance
+plus its own; a fit outside is counted and dropped (a wall or a team mate taken for the box). Each accepted fit is also a :class:`protocol.messages.BoxObservation`
+for the map, so the coordinator follows the moving box.
+
+Process noise (``q_xy_m2_s``, ``q_theta_rad2_s``) is the motion a pushed box may make unseen per
+second; at rest it is the coordinator's slow drift. Nothing here imports zenoh.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from protocol import frames as F
+from protocol import messages as m
+
+from .config import BoxType
+from .laser_box import fit_box
+from .localisation import box_in_base, box_in_map
+from .scan_outline import ScanView
+
+CHI2_3_999 = 16.27  # chi-square, 3 dof, 99.9 %
+
+
+@dataclass(frozen=True)
+class TrackParams:
+    q_xy_m2_s: float = 0.02  # a pushed box moves up to ~0.3 m/s; fits come at 10 Hz
+    q_theta_rad2_s: float = 0.05
+    min_points: int = 8
+    max_residual_m: float = 0.03
+    gate_chi2: float = CHI2_3_999
+    window_margin_rad: float = 0.15
+    max_jump_m: float = 0.15  # between the prediction and a fit
+    max_turn_rad: float = math.radians(25.0)
+
+
+@dataclass(frozen=True)
+class Fitted:
+    """An accepted fit: the estimate after it and the observation it makes for the map."""
+
+    pose: np.ndarray
+    covariance: np.ndarray
+    observation: m.BoxObservation
+
+
+class PushTracker:
+    """``reset(prior, P, stamp)``, ``prior(pose, P, stamp)``, ``scan(scan, at) -> Fitted | None``."""
+
+    def __init__(self, kind: BoxType, sigma_r: float, params: TrackParams = TrackParams()) -> None:
+        self.kind = kind
+        self.sigma_r = sigma_r
+        self.params = params
+        self.x = np.zeros(3)
+        self.P = np.eye(3)
+        self.stamp = 0.0
+        self.fits = 0
+        self.gated = 0
+        self.last_fit_s = -math.inf
+
+    def reset(self, pose, P, stamp: float) -> None:
+        self.x = F.as_pose(pose) if not isinstance(pose, np.ndarray) else pose.astype(float)
+        self.P = F.symmetrize(np.asarray(P, float).reshape(3, 3))
+        self.stamp = float(stamp)
+
+    @property
+    def pose(self) -> np.ndarray:
+        return self.x.copy()
+
+    def predict(self, stamp: float) -> None:
+        dt = stamp - self.stamp
+        if dt <= 0.0:
+            return
+        p = self.params
+        self.P = self.P + np.diag([p.q_xy_m2_s, p.q_xy_m2_s, p.q_theta_rad2_s]) * dt
+        self.stamp = float(stamp)
+
+    def prior(self, pose, P, stamp: float) -> None:
+        """A map update of the box: taken when the robot's own fits have not agreed lately."""
+        if stamp - self.last_fit_s > 1.0:
+            self.reset(np.asarray(pose, float), P, max(stamp, self.stamp))
+
+    def window(self, scan: m.Scan, robot_pose) -> tuple[float, float] | None:
+        """Bearings (laser frame) spanned by the predicted box's corners, with a margin."""
+        laser = F.compose(robot_pose, scan.mount.as_array())
+        k = self.kind
+        hx, hy = 0.5 * k.length_m, 0.5 * k.width_m
+        corners = F.transform_points(self.x, [[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
+        local = F.transform_points(F.inverse(laser), corners)
+        b = np.arctan2(local[:, 1], local[:, 0])
+        centre = math.atan2(*F.transform_points(F.inverse(laser), [self.x[:2]])[0][::-1])
+        rel = np.array([F.wrap_angle(v - centre) for v in b])
+        lo, hi = centre + rel.min(), centre + rel.max()
+        if hi - lo > 2.0 * math.pi - 0.1:
+            return None
+        margin = self.params.window_margin_rad
+        return (max(lo - margin, scan.angle_min_rad), min(hi + margin, scan.angle_max_rad))
+
+    def scan(self, scan: m.Scan, at: tuple[np.ndarray, np.ndarray]) -> Fitted | None:
+        """Fit the box in ``scan``, taken with the robot at ``at`` (pose, covariance)."""
+        self.predict(scan.stamp)
+        pose, P_robot = at
+        window = self.window(scan, pose)
+        if window is None or window[1] <= window[0]:
+            return None
+        laser = F.compose(pose, scan.mount.as_array())
+        fit = fit_box(ScanView.from_scan(scan, self.sigma_r), self.kind.shape, window, None,
+                      seed=F.relative(laser, self.x))
+        p = self.params
+        if (fit is None or fit.n_points < p.min_points
+                or fit.residual_m > max(p.max_residual_m, 3.0 * self.sigma_r)):
+            return None
+        mount = scan.mount.as_array()
+        z, R = box_in_map(pose, P_robot, mount, fit.pose, fit.covariance)
+        e = F.pose_error(z, self.x)
+        if abs(e[2]) > math.pi / 2:  # the same rectangle turned half a turn
+            z = z.copy()
+            z[2] = F.wrap_angle(z[2] + math.pi)
+            e[2] = F.wrap_angle(e[2] + math.pi)
+        S = self.P + R
+        if (math.hypot(e[0], e[1]) > p.max_jump_m or abs(e[2]) > p.max_turn_rad
+                or float(e @ np.linalg.solve(S, e)) > p.gate_chi2):
+            self.gated += 1
+            return None
+        K = self.P @ np.linalg.inv(S)
+        self.x = self.x + K @ e
+        self.x[2] = F.wrap_angle(self.x[2])
+        self.P = F.symmetrize((np.eye(3) - K) @ self.P)
+        self.fits += 1
+        self.last_fit_s = scan.stamp
+        rel, P_rel = box_in_base(mount, fit.pose, fit.covariance)
+        obs = m.BoxObservation(
+            pose=m.PoseCov.from_arrays(z, R), relative=m.PoseCov.from_arrays(rel, P_rel),
+            robot_pose=m.PoseCov.from_arrays(pose, P_robot), face="", n_faces=fit.n_faces,
+            n_points=int(fit.n_points), residual_m=float(fit.residual_m), method=fit.method,
+            size=m.BoxSize(box_type=self.kind.name, length_m=self.kind.length_m,
+                           width_m=self.kind.width_m))
+        return Fitted(self.pose, self.P.copy(), obs)

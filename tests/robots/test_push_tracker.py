@@ -1,0 +1,84 @@
+"""The pushed box as the pushing robot sees it (robots/push_tracker.py), in the pymunk world."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fleet.robot_config import describe
+from robots.push_tracker import PushTracker
+from world_sim import scenario
+from world_sim.sampler import Sampler
+from world_sim.world import World
+
+
+@pytest.fixture(scope="module")
+def sc():
+    return scenario.load(scenario.DEFAULT_SCENARIO)
+
+
+def push_and_track(sc, prior_error, speed=0.15, seconds=3.0):
+    """r1 pushes b1 (at (3, 2), heading 0) on its -x face; the tracker starts from the truth
+    plus ``prior_error``; returns the (estimate - truth) errors per scan and the tracker."""
+    w = World(sc)
+    w.teleport("r1", (2.29, 2.0, 0.0))
+    s = Sampler(w)
+    tr = PushTracker(describe(sc, "r1").boxes[0], sigma_r=0.01)
+    tr.reset(np.array(w.box_pose("b1")) + prior_error, np.diag([0.05, 0.05, 0.05]) ** 2, 0.0)
+    errors = []
+    while w.time < seconds:
+        w.command("r1", speed, speed)
+        w.step()
+        for scan in s.sample(lambda rid: False).scans:
+            if scan.robot_id != "r1":
+                continue
+            fitted = tr.scan(scan, (np.array(w.robot_pose("r1")), np.eye(3) * 1e-8))
+            if fitted is not None:
+                e = fitted.pose - np.array(w.box_pose("b1"))
+                e[2] = math.remainder(e[2], 2 * math.pi)
+                errors.append(e)
+    return np.array(errors), tr
+
+
+def test_a_box_in_contact_is_tracked_to_millimetres_while_it_moves(sc):
+    errors, tr = push_and_track(sc, np.array([0.03, -0.04, math.radians(3)]))
+    assert tr.fits >= 25  # nearly every scan of 3 s at 10 Hz
+    late = errors[5:]
+    assert np.abs(late[:, :2]).max() < 0.005
+    assert np.degrees(np.abs(late[:, 2])).max() < 1.0
+
+
+@pytest.mark.parametrize("off", [(0.0, 0.6, 0.0), (0.3, 0.0, 0.0), (0.0, 0.0, 0.6)])
+def test_a_box_far_from_the_estimate_is_not_taken_for_it(sc, off):
+    # The laser's box is not where the tracker believes: no fit is fused, the estimate stays.
+    _, tr = push_and_track(sc, np.array(off), seconds=1.0)
+    assert tr.fits == 0
+    np.testing.assert_allclose(tr.pose, np.array([3.0, 2.0, 0.0]) + off, atol=1e-9)
+
+
+def test_the_heading_branch_follows_the_estimate(sc):
+    # A fit knows the heading modulo pi only: an estimate turned by 178 deg stays on its branch.
+    errors, _ = push_and_track(sc, np.array([0.0, 0.0, math.radians(178)]), seconds=1.0)
+    assert len(errors) and np.all(np.abs(np.abs(errors[:, 2]) - math.pi) < math.radians(5))
+
+
+def test_an_observation_for_the_map_carries_the_kind_and_no_face(sc):
+    w = World(sc)
+    w.teleport("r1", (2.29, 2.0, 0.0))
+    s = Sampler(w)
+    kind = describe(sc, "r1").boxes[0]
+    tr = PushTracker(kind, sigma_r=0.01)
+    tr.reset(np.array(w.box_pose("b1")), np.diag([0.02, 0.02, 0.02]) ** 2, 0.0)
+    fitted = None
+    while fitted is None and w.time < 1.0:
+        w.step()
+        for scan in s.sample(lambda rid: False).scans:
+            if scan.robot_id == "r1":
+                fitted = tr.scan(scan, (np.array(w.robot_pose("r1")), np.eye(3) * 1e-6))
+    assert fitted is not None
+    o = fitted.observation
+    assert o.face == "" and o.size.box_type == kind.name
+    assert np.hypot(o.pose.x - 3.0, o.pose.y - 2.0) < 0.01
+    assert np.all(np.linalg.eigvalsh(o.pose.covariance) > 0)
