@@ -22,17 +22,23 @@ import sys
 from pathlib import Path
 
 from protocol.errors import SetupError
-from robots.config import NO_LABEL, BoxType, Laser, Outline, RobotDescription, Wheels, dumps
+from robots.config import (GRAVITY_M_S2, NO_LABEL, BoxType, Laser, Outline, RobotDescription,
+                           Wheels, dumps)
 
 
 def catalogue(sc) -> tuple[BoxType, ...]:
     """One catalogue entry per distinct (length, width, label size, faces) of the scenario's
-    boxes, named after its size (``1x0.5``, ``1x0.5-2`` for a second layout of that size)."""
+    boxes, named after its size (``1x0.5``, ``1x0.5-2`` for a second layout of that size). Its
+    mass and floor friction are the largest of the boxes of that entry (a robot cannot tell
+    boxes that look alike apart: it plans for the heaviest)."""
     out: dict[tuple, BoxType] = {}
     for b in sc.boxes:
         faces = tuple("none" if f in NO_LABEL else f for f in b.faces)
         key = (b.length_m, b.width_m, b.label_diameter_m, faces)
         if key in out:
+            k = out[key]
+            out[key] = k.replace(mass_kg=max(k.mass_kg, b.mass_kg),
+                                 floor_friction=max(k.floor_friction, b.floor_friction))
             continue
         length, width = b.length_m, b.width_m  # the long side is x (the scenario checks it)
         base = f"{length:g}x{width:g}".replace(".", "_")
@@ -40,7 +46,8 @@ def catalogue(sc) -> tuple[BoxType, ...]:
         while any(t.name == name for t in out.values()):
             name, k = f"{base}-{k}", k + 1
         out[key] = BoxType(name=name, length_m=length, width_m=width,
-                           label_diameter_m=b.label_diameter_m, faces=faces)
+                           label_diameter_m=b.label_diameter_m, faces=faces,
+                           mass_kg=b.mass_kg, floor_friction=b.floor_friction)
     return tuple(out.values()) or (BoxType(name="standard"),)
 
 
@@ -62,6 +69,7 @@ def describe(sc, robot_id: str, **belief: float) -> RobotDescription:
     e = r.encoders
     desc = RobotDescription(
         id=robot_id, start_pose=tuple(r.start_pose), radius_m=r.radius_m,
+        push_force_n=round(r.traction * r.mass_kg * GRAVITY_M_S2, 3),
         max_wheel_speed_m_s=r.max_wheel_speed_m_s,
         seed=sc.seed * 1000 + sc.robot_ids.index(robot_id),
         wheels=Wheels(radius_m=e.wheel_radius_m, separation_m=e.wheel_separation_m,

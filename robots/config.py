@@ -57,6 +57,7 @@ from protocol.schema import (Bool, DocumentError, FieldError, Float, Int, List, 
 
 NO_LABEL = ("", "none")
 POSITIVE = Float(lo=0.0, lo_open=True)
+GRAVITY_M_S2 = 9.81
 FRACTION = Float(lo=0.0, hi=0.49)
 
 
@@ -120,6 +121,14 @@ class BoxType(Record):
     label_diameter_m: float = fld(POSITIVE, 0.2, doc="diameter of the round face labels")
     faces: tuple = fld(List(Str(max_len=32), max_len=4), DEFAULT_FACE_COLOURS,
                        doc="label colour of faces +x, +y, -x, -y ('none': no label)")
+    mass_kg: float = fld(Float(lo=0.0), 0.0, doc="mass (0: not known)")
+    floor_friction: float = fld(Float(lo=0.0, hi=5.0), 0.5,
+                                doc="Coulomb coefficient between this kind and the floor")
+
+    @property
+    def load_n(self) -> float:
+        """The force that slides one on the floor (N; 0 when its mass is not known)."""
+        return self.mass_kg * self.floor_friction * GRAVITY_M_S2
 
     def _check(self) -> None:
         if len(self.faces) != 4:
@@ -152,6 +161,9 @@ class RobotDescription(Record):
     start_pose: tuple = fld(Vector(3), doc="start pose in map (m, m, rad)")
     start_sigma: tuple = fld(Vector(3), (1e-3, 1e-3, 1e-3), doc="1-sigma of the start pose")
     radius_m: float = fld(POSITIVE, 0.2, doc="footprint radius")
+    push_force_n: float = fld(Float(lo=0.0), 0.0,
+                              doc="the most force its wheels push with before they slip "
+                                  "(traction x weight; 0: not known)")
     max_wheel_speed_m_s: float = fld(Float(lo=0.0, hi=20.0, lo_open=True), 0.5,
                                      doc="wheel speed limit")
     camera_calibration: str = fld(Str(max_len=4096), "",
@@ -254,16 +266,18 @@ class RobotConfig:
     pose_period_s: float = 0.1
     cmd_period_s: float = 0.04
     status_period_s: float = 1.0
+    task_period_s: float = 0.5
     measure: MeasureParams = field(default_factory=MeasureParams)  # the measurer's checks
     behaviour: BehaviourParams = field(default_factory=BehaviourParams)
     floor_plan: tuple[Outline, ...] = ()  # none: dead reckoning
+    push_force_n: float = 0.0  # its traction (N; 0: not known)
     seed: int = 0
 
     def __post_init__(self) -> None:
         if len(self.start_pose) != 3 or not all(math.isfinite(v) for v in self.start_pose):
             raise ValueError(f"start_pose must be three finite numbers, got {self.start_pose!r}")
         for name in ("max_wheel_speed_m_s", "laser_sigma_m", "sensor_timeout_s",
-                     "pose_period_s", "cmd_period_s", "status_period_s"):
+                     "pose_period_s", "cmd_period_s", "status_period_s", "task_period_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be > 0, got {v!r}")
@@ -286,5 +300,5 @@ def core_config(desc: RobotDescription, seed: int | None = None) -> RobotConfig:
         measure=MeasureParams(laser_bias_sigma_m=desc.laser.bias_sigma_m,
                               estimate_sizes=desc.estimate_unknown_sizes),
         behaviour=BehaviourParams(robot_radius_m=desc.radius_m),
-        floor_plan=tuple(desc.floor_plan),
+        floor_plan=tuple(desc.floor_plan), push_force_n=desc.push_force_n,
         seed=desc.seed if seed is None else seed)

@@ -14,6 +14,9 @@ status). It wires parts that each do one thing, passed in (or built from the con
 - the :class:`~robots.behaviour.Behaviour`: search, centre, measure, move on;
 - a :class:`~robots.measurer.BoxMeasurer`: the catalogue entry, the laser fits, their checks,
   the observation in the map frame;
+- a :class:`~robots.tasking.TaskRunner`: the dispatcher's task (push a box to a goal), the
+  pusher and the robot's own track of the pushed box; while a job runs it drives the robot
+  instead of the behaviour, and its progress goes out on ``robots/<id>/task``;
 - wheel kinematics (robots/kinematics.py) for the commands.
 
 Time is the simulation time carried by the messages: a wheel command is stamped with ``now``
@@ -45,8 +48,10 @@ from .kinematics import wheel_speeds
 from .localiser import Localiser, LocalisationState
 from .measurer import BoxMeasurer, Measured, Refused, Target
 from .odometer import Odometer
+from .pusher import Pusher, PushParams
 from .range_noise import RangeNoise
 from .scan_match import ScanPoints
+from .tasking import TaskRunner
 
 LOOK_AROUND = Command(0.0, 0.4)  # what a lost robot does: turn slowly where it stands
 
@@ -67,7 +72,8 @@ class RobotCore:
                  gate: SampleGate | None = None, odometer: Odometer | None = None,
                  measurer: BoxMeasurer | None = None,
                  behaviour: Behaviour | None = None,
-                 localiser: Localiser | None = None) -> None:
+                 localiser: Localiser | None = None,
+                 tasks: TaskRunner | None = None) -> None:
         c = self.cfg = config
         self.detector = detector
         self.counters: Counter[str] = Counter()
@@ -83,6 +89,10 @@ class RobotCore:
                                                 counters=self.counters,
                                                 noise=self.measurer.noise)
         self.behaviour = behaviour or Behaviour(c.behaviour, np.random.default_rng(c.seed))
+        self.tasks = tasks or TaskRunner(
+            c.robot_id, c.boxes, c.push_force_n,
+            lambda: Pusher(PushParams(), c.behaviour.robot_radius_m, plan),
+            lambda: self.measurer.noise.sigma_m)
         self._label_m: dict[str, float] = {}  # per colour, the largest label it is printed on
         for k in c.boxes:
             for colour in k.label_colours:
@@ -96,7 +106,8 @@ class RobotCore:
         self._fx = 0.0
         self._blob_theta: float | None = None
         self._rejects = 0
-        self._next = {"pose": 0.0, "cmd": 0.0, "status": 0.0}
+        self._next = {"pose": 0.0, "cmd": 0.0, "status": 0.0, "task": 0.0}
+        self._phase = ""
         self._cmd = STOP
         self.faults: list[str] = []
         self.decode_errors = 0  # counted by the transport edge, reported in the status
@@ -138,7 +149,8 @@ class RobotCore:
             self.localiser.reset()
             self.measurer.reset()
             self._pending_scan = None
-            self._next = {"pose": 0.0, "cmd": 0.0, "status": 0.0}
+            self._next = {"pose": 0.0, "cmd": 0.0, "status": 0.0, "task": 0.0}
+            self.tasks.stand_down()
             self.behaviour = Behaviour(self.cfg.behaviour, self.behaviour.rng)
             self.behaviour.since = msg.stamp
         return verdict is not Admit.DROP
@@ -202,7 +214,42 @@ class RobotCore:
         a = msg.angles
         pts = np.column_stack([r * np.cos(a), r * np.sin(a)])
         self._points_base = F.transform_points(msg.mount.as_array(), pts)
+        if self.tasks.active:
+            return self._track_pushed(msg)
         return self._measure(msg)
+
+    def on_task(self, msg: m.Task) -> list[m.Message]:
+        """The dispatcher's task for this robot (another robot's is counted and ignored)."""
+        if msg.robot_id != self.cfg.robot_id:
+            self.counters["tasks_not_mine"] += 1
+            return []
+        self.counters["tasks"] += 1
+        self.tasks.on_task(msg, self.now)
+        if not self.tasks.active:
+            self.behaviour.sensors_back(self.now)
+        self._next["task"] = 0.0  # say at once what it does about it
+        return []
+
+    def on_map_box(self, msg: m.FusedBox) -> list[m.Message]:
+        """A box of the shared map: an obstacle for the pushed box's path, or the pushed box."""
+        self.tasks.on_map_box(msg)
+        return []
+
+    def _track_pushed(self, scan: m.Scan) -> list[m.Message]:
+        """The pushed box fitted in this scan, published for the map."""
+        if not self.localiser.confident:
+            return []
+        at = self.pose_at(scan.stamp)
+        if at is None:
+            return []
+        obs = self.tasks.on_scan(scan, at)
+        if obs is None:
+            self.counters["pushed_box_unfitted"] += 1
+            return []
+        self.counters["pushed_box_fits"] += 1
+        return [m.BoxObservations(stamp=scan.stamp, seq=self._next_seq("boxes"),
+                                  source=self.cfg.robot_id, robot_id=self.cfg.robot_id,
+                                  observations=[obs])]
 
     def on_camera(self, msg: m.CameraFrame) -> list[m.Message]:
         if not self._take("camera", msg):
@@ -245,8 +292,17 @@ class RobotCore:
         else:
             self.behaviour.sensors_back(now)
         blob_theta, self._blob_theta = self._blob_theta, None
-        cmd = self.behaviour.step(now, self.pose, self._blobs, blob_theta, self._points_base)
-        if not faults and self.localiser.holding:
+        job = None
+        if self.tasks.task is not None and not faults and not self.localiser.holding:
+            job = self.tasks.step(now, self.pose, self._points_base)
+        if job is not None:
+            cmd = job
+        else:
+            cmd = self.behaviour.step(now, self.pose, self._blobs, blob_theta,
+                                      self._points_base)
+        if faults:
+            cmd = STOP if self.tasks.task is not None else cmd
+        elif self.localiser.holding:
             cmd = LOOK_AROUND  # turn on the spot: other headings show other walls
         if self.behaviour.state is State.MEASURE and self.measurer.target is None:
             self.measurer.begin(Target(self.behaviour.target_colour, self._target_blob_size(),
@@ -262,6 +318,10 @@ class RobotCore:
         if now >= self._next["status"]:
             self._next["status"] = now + self.cfg.status_period_s
             out.append(self.status_message())
+        if now >= self._next["task"] or self.tasks.phase != self._phase:
+            self._next["task"] = now + self.cfg.task_period_s
+            self._phase = self.tasks.phase
+            out.append(self.progress_message())
         return out
 
     def _target_blob_size(self) -> float:
@@ -342,6 +402,10 @@ class RobotCore:
                            robot_id=self.cfg.robot_id, pose=m.PoseCov.from_arrays(self.pose, self.P),
                            linear_m_s=float(v), angular_rad_s=float(w),
                            localisation=self.localiser.state.value)
+
+    def progress_message(self) -> m.TaskProgress:
+        ready = not self.faults and (self.localiser.plan is None or self.localiser.confident)
+        return self.tasks.progress(self.now, self._next_seq("task"), ready)
 
     def status_message(self, extra_faults: tuple[str, ...] = ()) -> m.RobotStatus:
         counters = dict(self.counters)

@@ -3,7 +3,8 @@
 One subscriber on ``world/robots/<id>/*`` decodes and hands samples to one worker thread
 (encoders, scans and the robot's ticks through one queue, in the order the world sent them;
 camera frames through a latest-value slot, since a stale frame is worth nothing); the worker
-runs :class:`robots.core.RobotCore` and publishes what it returns. A liveliness token
+runs :class:`robots.core.RobotCore` and publishes what it returns. The dispatcher's task
+(``tasks/<id>``) and the map's boxes (``map/boxes/*``) reach the worker through the same queue. A liveliness token
 ``boxpush/<fleet>/alive/robot/<id>`` tells the coordinator the robot is there.
 
 Pacing (world_sim/pacing.py): once the worker has handled a tick, and so every sample the world
@@ -55,6 +56,7 @@ class RobotNode:
         self._done = 0.0  # the newest clock stamp fully handled
         self._cmd_seq = -1
         self._last_ack = -1.0  # wall time
+        self._phase = ""
         block = {"congestion_control": zenoh.CongestionControl.BLOCK}
         self.pubs = {
             "cmd": MessagePublisher(session, keys.cmd(fleet, robot_id), m.WheelCommand, **block),
@@ -63,6 +65,8 @@ class RobotNode:
                                       **block),
             "status": MessagePublisher(session, keys.status(fleet, robot_id), m.RobotStatus),
             "ack": MessagePublisher(session, keys.ack(fleet, robot_id), m.SensorAck, **block),
+            "task": MessagePublisher(session, keys.robot(fleet, robot_id, "task"),
+                                     m.TaskProgress),
         }
         # One subscriber for all of this robot's world topics: it keeps the world's order
         # (samples of a step, then the step's tick), which separate subscribers would not.
@@ -70,6 +74,12 @@ class RobotNode:
             subscribe(session, keys.world_robot_all(fleet, robot_id),
                       {"encoders": m.Encoders, "scan": m.Scan, "camera": m.CameraFrame,
                        "tick": m.Clock}, self._on_world, self.errors),
+            # The dispatcher's task and the shared map go through the worker's queue too.
+            subscribe(session, keys.task(fleet, robot_id), m.Task,
+                      lambda msg, _k: self._enqueue("task", msg), self.errors),
+            subscribe(session, keys.all_map_boxes(fleet), m.FusedBox,
+                      lambda msg, _k: self._enqueue("map_box", msg), self.errors,
+                      on_delete=lambda k: self._enqueue("map_gone", keys.parse(k).ident)),
         ]
         self.token = session.liveliness().declare_token(keys.alive(fleet, "robot", robot_id))
         self._ack()  # here, and paced or not, before the first sample
@@ -115,6 +125,12 @@ class RobotNode:
                         for o in msg.observations))
                 case m.RobotStatus():
                     self.pubs["status"].put(msg)
+                case m.TaskProgress():
+                    if msg.phase != self._phase:
+                        self._phase = msg.phase
+                        log.info("task %s %s: %s%s", msg.goal_id or "-", msg.box_id or "-",
+                                 msg.phase, f" ({msg.reason})" if msg.reason else "")
+                    self.pubs["task"].put(msg)
 
     def _handle(self, kind: str, msg: m.Message | None) -> None:
         if kind == "clock":
@@ -137,6 +153,12 @@ class RobotNode:
             self._publish(self.core.on_encoders(msg))
         elif kind == "scan" and self.core is not None:
             self._publish(self.core.on_scan(msg))
+        elif kind == "task" and self.core is not None:
+            self._publish(self.core.on_task(msg))
+        elif kind == "map_box" and self.core is not None:
+            self._publish(self.core.on_map_box(msg))
+        elif kind == "map_gone" and self.core is not None:
+            self.core.tasks.on_map_removed(msg)
 
     def run(self, stop: Shutdown) -> None:
         last_data = time.monotonic()

@@ -1,0 +1,165 @@
+"""A robot's task: the dispatcher's :class:`protocol.messages.Task` in, the pusher and the tracker
+of the pushed box driven, the robot's :class:`protocol.messages.TaskProgress` out.
+
+* ``on_task``: a task for a new goal (or box) starts the job: the box pose from the task (the map)
+  seeds the :class:`~robots.push_tracker.PushTracker`, the other boxes of the map are the
+  obstacles of the box's path, and the :class:`~robots.pusher.Pusher` plans (a refusal is the
+  phase ``failed`` with its reason). The same goal again updates ``go`` only; an empty
+  ``goal_id`` stands the robot down.
+* ``on_map_box``: the map's boxes (obstacles; the pushed box's map pose is the tracker's prior
+  while the robot's own fits do not agree).
+* ``on_scan``: the robot's own laser fit of the pushed box at the scan's stamp corrects the
+  tracker; an accepted fit is returned as an observation for the map.
+* ``step``: the command of this control tick, or None when no job runs (the robot explores).
+
+The pusher is made by a factory passed in; nothing here imports zenoh or the simulator.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from protocol import messages as m
+
+from .behaviour import STOP, Command
+from .box_path import Rect
+from .config import BoxType
+from .push_tracker import PushTracker, TrackParams
+from .pusher import PushJob
+
+
+class TaskRunner:
+    def __init__(self, robot_id: str, catalogue: tuple[BoxType, ...], push_force_n: float,
+                 make_pusher: Callable[[], object], sigma_r: Callable[[], float],
+                 track: TrackParams = TrackParams()) -> None:
+        self.robot_id = robot_id
+        self.catalogue = tuple(catalogue)
+        self.push_force_n = float(push_force_n)
+        self.make_pusher = make_pusher
+        self.sigma_r = sigma_r
+        self.track_params = track
+        self.task: m.Task | None = None
+        self.pusher = None
+        self.tracker: PushTracker | None = None
+        self.phase = "idle"
+        self.reason = ""
+        self.map_boxes: dict[str, m.FusedBox] = {}
+        self.tasks_refused = 0
+
+    @property
+    def active(self) -> bool:
+        return self.task is not None and self.phase not in ("idle", "failed", "done")
+
+    @property
+    def box_loads_n(self) -> dict[str, float]:
+        return {k.name: round(k.load_n, 3) for k in self.catalogue if k.load_n > 0.0}
+
+    def kind_of(self, size: m.BoxSize) -> BoxType | None:
+        """The catalogue entry of a task's box: by name, else by size."""
+        for k in self.catalogue:
+            if k.name == size.box_type:
+                return k
+        for k in self.catalogue:
+            if abs(k.length_m - size.length_m) < 0.02 and abs(k.width_m - size.width_m) < 0.02:
+                return k
+        return None
+
+    # --- inputs -----------------------------------------------------------------------------
+
+    def on_task(self, task: m.Task, now: float) -> None:
+        if task.robot_id != self.robot_id:
+            self.tasks_refused += 1
+            return
+        if not task.goal_id:
+            self.stand_down()
+            return
+        same = (self.task is not None and self.task.goal_id == task.goal_id
+                and self.task.box_id == task.box_id and self.task.slot == task.slot
+                and self.task.team == task.team and self.phase != "failed")
+        self.task = task
+        if same:
+            return
+        kind = self.kind_of(task.box_size)
+        if kind is None:
+            self._fail(f"box {task.box_id} is of no kind this robot knows "
+                       f"({task.box_size.box_type or 'unsized'})")
+            return
+        self.tracker = PushTracker(kind, self.sigma_r(), self.track_params)
+        bp = task.box_pose
+        self.tracker.reset(np.array([bp.x, bp.y, bp.theta]), np.diag([0.05, 0.05, 0.05]) ** 2,
+                           now)
+        job = PushJob(box_length_m=kind.length_m, box_width_m=kind.width_m,
+                      target=(task.target.x, task.target.y, task.target.theta),
+                      tolerance_m=task.tolerance_m,
+                      tolerance_rad=math.radians(task.tolerance_deg),
+                      slot=task.slot, team_size=max(1, len(task.team)))
+        self.pusher = self.make_pusher()
+        why = self.pusher.start(job, self.tracker.pose, self._obstacles(task.box_id), now)
+        if why:
+            self._fail(why)
+            return
+        self.phase, self.reason = "approach", ""
+
+    def on_map_box(self, box: m.FusedBox) -> None:
+        self.map_boxes[box.box_id] = box
+        if self.tracker is not None and self.task is not None and box.box_id == self.task.box_id:
+            self.tracker.prior(box.pose.as_array(), box.pose.covariance, box.stamp)
+
+    def on_map_removed(self, box_id: str) -> None:
+        self.map_boxes.pop(box_id, None)
+
+    def on_scan(self, scan: m.Scan, at) -> m.BoxObservation | None:
+        """The pushed box fitted in ``scan`` (robot at ``at``), as an observation, or None."""
+        if not self.active or self.tracker is None:
+            return None
+        fitted = self.tracker.scan(scan, at)
+        return None if fitted is None else fitted.observation
+
+    def stand_down(self) -> None:
+        self.task, self.pusher, self.tracker = None, None, None
+        self.phase, self.reason = "idle", ""
+
+    def _fail(self, why: str) -> None:
+        self.pusher = None
+        self.phase, self.reason = "failed", why
+
+    def _obstacles(self, box_id: str) -> list[Rect]:
+        """The map's other confirmed boxes; an unsized one as the largest kind."""
+        big = max(self.catalogue, key=lambda k: k.length_m * k.width_m)
+        out = []
+        for b in self.map_boxes.values():
+            if b.box_id == box_id or b.state == "tentative":
+                continue
+            length = b.size.length_m or big.length_m
+            width = b.size.width_m or big.width_m
+            out.append(Rect((b.pose.x, b.pose.y, b.pose.theta), length, width))
+        return out
+
+    # --- the control tick -------------------------------------------------------------------
+
+    def step(self, now: float, pose, points_base) -> Command | None:
+        """This tick's command for the job, None when no job runs."""
+        if self.pusher is None or self.task is None:
+            return None
+        if self.phase in ("done", "failed"):
+            return STOP
+        self.tracker.predict(now)
+        out = self.pusher.step(now, np.asarray(pose, float), self.tracker.pose,
+                               go=self.task.go, points_base=points_base)
+        self.phase, self.reason = out.phase, out.reason
+        return out.command
+
+    def progress(self, stamp: float, seq: int, ready: bool) -> m.TaskProgress:
+        t = self.task
+        seen = self.tracker is not None and self.active
+        bp = self.tracker.pose if seen else np.zeros(3)
+        return m.TaskProgress(
+            stamp=stamp, seq=seq, source=self.robot_id, robot_id=self.robot_id,
+            goal_id=t.goal_id if t else "", box_id=t.box_id if t else "", phase=self.phase,
+            reason=self.reason[:512], box_seen=seen,
+            box_pose=m.Pose2D(x=float(bp[0]), y=float(bp[1]), theta=float(bp[2])),
+            push_force_n=self.push_force_n, box_loads_n=self.box_loads_n,
+            ready=ready and self.task is None)
