@@ -40,6 +40,7 @@ class DispatchParams:
     """Every threshold of the dispatcher (sim seconds, metres, newtons)."""
 
     unknown_grace_s: float = 20.0  # a box the map does not know (or lost) fails the goal after this
+    find_grace_s: float = 120.0  # ... named by where it is: the robots may not have found it yet
     margin: float = 0.8  # a team pushes with at most margin x the sum of its members' forces
     max_team: int = 6  # largest team: a box that needs more fails; a stall grows a team to it
     silence_s: float = 3.0  # a robot without TaskProgress this long is not alive
@@ -300,8 +301,9 @@ class Dispatcher:
                     box, best = b, d
             missing = f"no box within {msg.near_radius_m:g} m of ({x:g}, {y:g})"
         if box is None:
-            if self.now_s - g.received_s >= p.unknown_grace_s:
-                self._fail(g, missing)
+            grace = p.find_grace_s if msg.near else p.unknown_grace_s
+            if self.now_s - g.received_s >= grace:
+                self._fail(g, f"{missing} after {grace:g} s")
             else:
                 g.reason = missing
             return False
@@ -502,13 +504,22 @@ class Dispatcher:
         The members of a team dissolved in this tick (``reserved``) may rejoin their goal
         without reporting ready first (they are standing down from it)."""
         waiting = [g for g in self._sorted_goals()
-                   if g.active and g.box_id and not g.team and g.box_id in self.map]
+                   if g.active and g.box_id and not g.team and g.box_id in self.map
+                   and self._heading_ready(g)]
         try:
             if waiting:
                 self._assign_to(waiting)
         finally:
             for g in self.goals.values():
                 g.reserved = ()
+
+    def _heading_ready(self, g: _Goal) -> bool:
+        """A goal that asks for a heading waits until the map knows the box's (a label seen:
+        otherwise the box could be delivered half a turn wrong)."""
+        if g.goal.tolerance_deg >= 90.0 or self.map[g.box_id].heading_known:
+            return True
+        g.reason = f"waiting for the map to know the heading of {g.box_id} (a label seen)"
+        return False
 
     def _assign_to(self, waiting: list[_Goal]) -> None:
         p = self.params

@@ -103,7 +103,8 @@ def test_unknown_box_waits_then_fails_after_the_grace():
     w.step(dt=1.0, n=18)
     assert w.status["g1"].state == "pending"
     w.step(dt=1.0, n=2)
-    assert w.status["g1"].state == "failed" and w.status["g1"].reason == "no box 'm9' in the map"
+    assert w.status["g1"].state == "failed"
+    assert w.status["g1"].reason == "no box 'm9' in the map after 20 s"
 
 
 def test_box_arriving_in_the_map_within_the_grace_is_used():
@@ -123,9 +124,11 @@ def test_near_takes_the_nearest_confirmed_box_and_refuses_when_none():
     w.goal(goal("g2", near=(3.0, 5.0), x=8.0))
     w.step()
     assert w.status["g1"].box_id == "m2"
+    w.step(dt=1.0, n=100)  # a box named by where it is may not be found yet: 120 s of grace
+    assert w.status["g2"].state == "pending"
     w.step(dt=1.0, n=20)
     assert w.status["g2"].state == "failed"
-    assert w.status["g2"].reason == "no box within 0.5 m of (3, 5)"
+    assert w.status["g2"].reason == "no box within 0.5 m of (3, 5) after 120 s"
 
 
 def test_a_target_overlapping_another_box_fails_at_once():
