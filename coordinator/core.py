@@ -60,6 +60,7 @@ def measurements_from(batch: msgs.BoxObservations, min_var=(1e-8, 1e-8, 1e-10)) 
 
 
 PUSH_HOLD_S = 2.0  # sim s a box counts as pushed after a robot last said so
+PUSHING = ("push", "reposition", "wait")  # the phases of a robot at a box it moves
 
 
 class Coordinator:
@@ -80,7 +81,8 @@ class Coordinator:
         self.pushed: dict[str, float] = {}  # box id -> sim time a robot last said it pushes it
 
     def pushing(self, box_id: str, stamp_s: float) -> None:
-        """A robot says it pushes box ``box_id`` at ``stamp_s``: the box is on the move from then
+        """A robot says it works at box ``box_id`` at ``stamp_s`` (its phase is one of
+        :data:`PUSHING`): the box is on the move from then
         until ``PUSH_HOLD_S`` after the last such word (tracked with the pushed process noise,
         under its own id, rather than re-identified when it has moved)."""
         self.pushed[box_id] = max(self.pushed.get(box_id, -math.inf), float(stamp_s))

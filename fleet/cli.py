@@ -39,6 +39,8 @@ BENCHES: dict[str, tuple[str, str]] = {
     "fleet": ("bench.fleet", "real processes: robots held at realtime factor 1, sim speed at 0"),
     "localise": ("bench.localise", "how well each robot knows where it is: pose error, NEES, "
                                    "jumps, kidnap recovery, time per scan"),
+    "push": ("bench.push", "goals delivered within tolerance, time to deliver, contacts, "
+                           "planning cost per tick, pushing force"),
 }
 
 

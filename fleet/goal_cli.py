@@ -6,11 +6,14 @@
     boxpush goal put g2 --box t3 --pose 7 4.5 --tolerance-m 0.1    # map box t3
     boxpush goal list [--json]                                     # every goal's GoalStatus
     boxpush goal cancel g1
+    boxpush goal load scenarios/push.toml                          # a scenario's [[goals]]
 
 ``put`` puts a ``Goal`` on ``goals/<ID>`` (docs/protocol.md, Goals): the box by its map id
 (``--box``) or by a point it is near now (``--near X Y``, within ``--near-radius-m``), exactly one
 of the two; the target ``--pose X Y`` (map, m) with ``--heading-deg`` (default 0;
-``--tolerance-deg 180`` accepts any heading). ``cancel`` puts a Goal with ``cancel`` set. Both
+``--tolerance-deg 180`` accepts any heading). ``cancel`` puts a Goal with ``cancel`` set. ``load SCENARIO`` puts every ``[[goals]]`` of a
+scenario file, each naming its box by where the scenario starts it (what ``boxpush fleet`` and
+the compose service ``goals`` do at start). All three
 wait up to ``--timeout`` seconds for a subscriber (the coordinator's dispatcher) and put the goal
 anyway; they exit 0 when one was there, 1 when nobody was listening. ``list`` gets
 ``goals/*/status`` and prints one row per goal (id, state, box, robots, errors, reason); it exits
@@ -107,7 +110,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                             description="Put a Goal with cancel set on goals/ID.")
     cancel.add_argument("goal_id", metavar="ID", type=_name("goal id"), help="goal id")
 
-    for p in (put, ls, cancel):
+    load = sub.add_parser("load", formatter_class=fmt, help="put a scenario's [[goals]]",
+                          description="Put every [[goals]] entry of a scenario file, the box "
+                                      "named by where the scenario starts it.")
+    load.add_argument("scenario", metavar="SCENARIO", help="scenario TOML file")
+
+    for p in (put, ls, cancel, load):
         p.add_argument("--timeout", type=_seconds, default=3.0, metavar="S",
                        help="seconds to wait for the dispatcher")
         add_zenoh_arguments(p)
@@ -155,6 +163,18 @@ def put_goal(session: zenoh.Session, fleet: str, goal: m.Goal, timeout_s: float)
         return matched
     finally:
         pub.undeclare()
+
+
+def put_goals(session: zenoh.Session, fleet: str, scenario, timeout_s: float = 30.0) -> int:
+    """Put every goal of ``scenario`` (a Scenario); each waits up to ``timeout_s`` for the
+    dispatcher to subscribe. The number put while a subscriber was there."""
+    from world_sim.scenario import goal_message
+
+    heard = 0
+    for i, g in enumerate(scenario.goals):
+        heard += put_goal(session, fleet, goal_message(g, scenario, 0.0, time.time_ns() // 1000
+                                                        + i, SOURCE), timeout_s)
+    return heard
 
 
 def query_goals(session: zenoh.Session, fleet: str, timeout_s: float,
@@ -213,6 +233,26 @@ def goal_table(statuses: list[m.GoalStatus]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.action == "load":
+        from world_sim.scenario import load
+
+        try:
+            sc = load(args.scenario)
+        except (OSError, ValueError) as e:
+            raise SetupError(f"scenario {args.scenario}: {e}") from None
+        if not sc.goals:
+            print(f"{args.scenario} has no [[goals]]: nothing put")
+            return 0
+        with open_session(config_from_args(args)) as session:
+            heard = put_goals(session, args.fleet, sc, args.timeout)
+        print(f"put {len(sc.goals)} goals of {args.scenario}: "
+              + ", ".join(g.goal_id for g in sc.goals))
+        if heard < len(sc.goals):
+            print(f"nobody subscribed to {keys.all_goals(args.fleet)} for "
+                  f"{len(sc.goals) - heard} of them (waited {args.timeout:g} s each): is the "
+                  "coordinator running?", file=sys.stderr)
+            return 1
+        return 0
     if args.action in ("put", "cancel"):
         goal = goal_from_args(args)
         key = keys.goal(args.fleet, goal.goal_id)

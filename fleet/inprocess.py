@@ -9,6 +9,15 @@ another robot) are counted from the true poses, so accuracy and safety can be ju
 same code path. Every published robot pose is scored against the true pose at its stamp
 (fleet.pose_accuracy; with ``keep_poses``, kept over time too).
 
+With goals (the scenario's ``[[goals]]``, or ``goals=`` given) and a coordinator, the
+coordinator's dispatcher (coordinator/dispatch.py) runs beside its core: at every map tick it
+sees the map and sends tasks to the robots' cores, which also get the map's boxes; every
+TaskProgress and RobotPose a core returns goes to the dispatcher, and a robot's word that it
+pushes a box marks that box as moving in the map. Contacts between robots, of robots with walls
+and of boxes with walls or obstacles are counted from the truth every
+``CONTACT_EVERY_STEPS`` steps (fleet/contacts.py); each goal's status is kept
+(``InProcessRun.goal_status``) and scored against the truth (``InProcessRun.goal_report()``).
+
 Tests may kidnap robots: ``teleports`` (world_sim/teleport.py) are applied at the first step at
 or after their time, before that step's samples, as the world node applies them; one the world
 refuses then (its pose not free) is recorded, not raised.
@@ -24,7 +33,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from coordinator.core import assemble, fused_box
+from coordinator.core import PUSHING, assemble, fused_box
+from coordinator.dispatch import Dispatcher
 from protocol import messages as m
 from robots import label_calibration
 from robots.blob import BlobDetector
@@ -32,10 +42,13 @@ from robots.config import core_config
 from robots.core import RobotCore
 from world_sim.pacing import DEFAULT_LAG_S, CommandQueue
 from world_sim.sampler import Sampler
+from world_sim.scenario import goal_message
 from world_sim.teleport import Teleport, TeleportQueue
 from world_sim.world import World
 
+from .contacts import ContactCounter
 from .evaluate import nearest, pose_error_nees, position_error_m
+from .goal_report import Target, goal_results
 from .pose_accuracy import PoseAccuracy
 from .robot_config import describe
 
@@ -77,6 +90,17 @@ class InProcessRun:
     map: m.BoxMap | None = None
     pose_accuracy: PoseAccuracy = field(default_factory=PoseAccuracy)
     teleports: list[TeleportDone] = field(default_factory=list)
+    goals: tuple = ()  # the scenario goals (GoalConfig) the run pursued
+    goal_status: dict[str, m.GoalStatus] = field(default_factory=dict)
+    box_trails: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)
+    contact_counter: ContactCounter | None = None
+    dispatcher: Dispatcher | None = None
+
+    def goal_report(self) -> dict:
+        """``{"goals": [...], "delivered_fraction": f}`` against the truth now (fleet/goal_report)."""
+        delivered = {g: s.delivered_s for g, s in self.goal_status.items()
+                     if s.state == "delivered"}
+        return goal_results([Target.of(g) for g in self.goals], self.truth(), delivered)
 
     def truth(self) -> m.Truth:
         """Where every box of the world is now (for scoring the map)."""
@@ -180,10 +204,30 @@ def replay(batches, steps: int, step_s: float, coord=None) -> m.BoxMap | None:
     return feed.map
 
 
+CONTACT_EVERY_STEPS = 2  # 50 Hz: a touch lasts longer than that
+
+
+def _dispatch(res: InProcessRun, bm: m.BoxMap, now: float) -> None:
+    """One map tick of the dispatcher: the map in; tasks to the robots, the map's boxes to
+    every robot; each goal's status kept."""
+    d = res.dispatcher
+    d.boxes(bm.boxes, now)
+    tasks, statuses = d.tick(now)
+    for st in statuses:
+        res.goal_status[st.goal_id] = st
+    for core in res.cores.values():
+        for b in bm.boxes:
+            core.on_map_box(b)
+    for t in tasks:
+        core = res.cores.get(t.robot_id)
+        if core is not None:
+            core.on_task(t)
+
+
 def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetector | None = None,
         contact_gap_m: float = 0.005, coordinator=False,
         pace_lag_s: float = DEFAULT_LAG_S, beliefs=None, teleports=(), instrument=None,
-        keep_poses: bool = False) -> InProcessRun:
+        keep_poses: bool = False, goals=None, stop_when=None) -> InProcessRun:
     """Run the closed loop for ``duration_s`` of sim time. With ``coordinator`` (``True``: the
     core ``assemble()`` makes; or a core to feed), the coordinator's core fuses the observations
     as they come (``InProcessRun.map``). Each robot runs with its own configuration:
@@ -195,7 +239,9 @@ def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetect
     y, theta))`` tuples (an unknown robot or a bad pose raises ValueError before the run);
     ``instrument(cores)`` is called with the robots' cores once built, before the first step
     (a benchmark wraps their methods there); ``keep_poses`` keeps every scored pose
-    (``InProcessRun.pose_accuracy.tracks``)."""
+    (``InProcessRun.pose_accuracy.tracks``). ``goals``: scenario goals to pursue (None: the
+    scenario's own; they need a coordinator). ``stop_when(res)``, called at every map tick,
+    ends the run early when it returns True (e.g. every goal delivered)."""
     world = World(scenario)
     sampler = Sampler(world)
     commands = CommandQueue(pace_lag_s, world.step_s)
@@ -211,9 +257,18 @@ def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetect
     if coordinator is True:
         coordinator = assemble()
     feed = None if coordinator is False or coordinator is None else MapFeed(coordinator)
+    goals = tuple(scenario.goals if goals is None else goals)
+    if goals and feed is None:
+        raise ValueError("goals need the coordinator: pass coordinator=True")
     res = InProcessRun(world, cores, contacts={rid: 0 for rid in ids},
                        min_clearance_m={rid: math.inf for rid in ids},
-                       pose_accuracy=PoseAccuracy(keep=keep_poses))
+                       pose_accuracy=PoseAccuracy(keep=keep_poses), goals=goals,
+                       contact_counter=ContactCounter(scenario))
+    if goals:
+        res.dispatcher = Dispatcher(source="coordinator")
+        for i, g in enumerate(goals):
+            res.dispatcher.goal(goal_message(g, scenario, 0.0, i, "launcher"), 0.0)
+    map_seen = None
     touching = {rid: False for rid in ids}
     while world.time < duration_s:
         for rid, (left, right) in commands.due(world.time).items():
@@ -234,10 +289,16 @@ def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetect
             if core is None:
                 continue
             for out in getattr(core, method)(msg):
+                if isinstance(out, m.TaskProgress) and res.dispatcher is not None:
+                    if out.phase in PUSHING and out.box_id:
+                        feed.coord.pushing(out.box_id, out.stamp)
+                    res.dispatcher.progress(out)
                 if isinstance(out, m.WheelCommand):
                     commands.push(out.robot_id, out.stamp, out.seq, out.left_m_s, out.right_m_s,
                                   world.time)
                 elif isinstance(out, m.RobotPose):  # stamped now: the truth is the world's
+                    if res.dispatcher is not None:
+                        res.dispatcher.robot_pose(out)
                     res.pose_accuracy.add_truth(world.time, out.robot_id,
                                                 world.robot_pose(out.robot_id))
                     res.pose_accuracy.add_estimate(out.stamp, out.robot_id, out.pose.as_array(),
@@ -253,6 +314,18 @@ def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetect
         if feed is not None:
             feed.clock(world.time, world.steps)
             res.map = feed.map
+            if res.dispatcher is not None and res.map is not map_seen:
+                map_seen = res.map
+                _dispatch(res, res.map, world.time)
+                if stop_when is not None and stop_when(res):
+                    break
+        if world.steps % CONTACT_EVERY_STEPS == 0:
+            res.contact_counter.update_poses(
+                {rid: world.robot_pose(rid) for rid in world.robots},
+                {bid: world.box_pose(bid) for bid in world.boxes}, world.time)
+            if goals and world.steps % 50 == 0:
+                for g in goals:
+                    res.box_trails.setdefault(g.box_id, []).append(world.box_pose(g.box_id))
         if world.steps % 10 == 0:
             for rid, gap in clearances(world).items():
                 if rid not in cores:

@@ -30,6 +30,7 @@ from pathlib import Path
 from protocol.errors import SetupError
 from protocol.session import Shutdown, add_zenoh_arguments, config_from_args, open_session
 
+from .goal_cli import put_goals
 from .observer import Observer
 
 log = logging.getLogger("boxpush.fleet")
@@ -56,6 +57,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--attach", action="store_true",
                         help="start nothing; watch the system at --connect")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument("--no-goals", action="store_true",
+                        help="do not put the scenario's [[goals]] (robots only map)")
     parser.add_argument("--robot-configs", metavar="DIR",
                         help="the robots' own configuration files, DIR/<id>.toml; those missing "
                              "are written there from the scenario (`boxpush robot-config`). "
@@ -185,6 +188,11 @@ def run(args: argparse.Namespace) -> int:
         except (OSError, ValueError) as e:
             raise SetupError(f"scenario {args.scenario}: {e}") from None
         robot_ids = [r.robot_id for r in scenario.robots]
+    elif Path(args.scenario).is_file():  # attached: the scenario, if here, scores goals
+        try:
+            scenario = load(args.scenario)
+        except (OSError, ValueError) as e:
+            print(f"fleet: scenario {args.scenario} not used: {e}", file=sys.stderr)
     if args.png:
         folder = Path(args.png).resolve().parent
         if not folder.is_dir() or not os.access(folder, os.W_OK):
@@ -220,7 +228,7 @@ def run(args: argparse.Namespace) -> int:
     crashed: list[dict] = []
     try:
         with open_session(config_from_args(args)) as session:
-            obs = Observer(session, args.fleet)
+            obs = Observer(session, args.fleet, scenario=scenario)
             if children is not None:
                 # The world starts after the observer subscribed (so the report counts every
                 # observation), steps once the coordinator and every robot are up (so a run
@@ -233,6 +241,8 @@ def run(args: argparse.Namespace) -> int:
                 children.start("world", "world", "--scenario", args.scenario,
                                "--realtime-factor", str(args.realtime_factor), *awaited, *until,
                                *common)
+                if scenario.goals and not args.no_goals:
+                    put_goals(session, args.fleet, scenario, timeout_s=60.0)
                 if not args.quiet:
                     print(f"fleet: {len(robot_ids)} robots on {endpoint}; logs in {log_dir}",
                           file=sys.stderr, flush=True)

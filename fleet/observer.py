@@ -2,7 +2,9 @@
 
 Per robot it keeps the last published pose (``last_pose``, for the picture), its pose error
 against the truth (fleet/pose_accuracy.py) and its localisation states over the run
-(fleet/localisation_log.py).
+(fleet/localisation_log.py). Given the scenario, it also counts contacts from the truth
+(fleet/contacts.py), keeps the boxes' true trails, and scores each goal's status
+(``goals/*/status``) against the truth (fleet/goal_report.py).
 
 Used by ``boxpush fleet`` (progress and report), and by tests and benchmarks that need the same
 view. Callbacks only store the newest values under a lock; the caller reads them.
@@ -22,7 +24,9 @@ from protocol import messages as m
 from protocol.session import ErrorCounter, subscribe
 from protocol.stats import nees_band
 
-from .evaluate import MapScore, score_map
+from .contacts import ContactCounter
+from .evaluate import MapScore, nearest, score_map
+from .goal_report import Target, goal_results, goal_table
 from .localisation_log import RESTART_S, LocalisationLog
 from .mapquery import query_map
 from .pose_accuracy import PoseAccuracy
@@ -32,8 +36,10 @@ MAX_TRACK_POINTS = 5000
 
 
 class Observer:
-    def __init__(self, session: zenoh.Session, fleet: str, keep_poses: bool = False) -> None:
-        """``keep_poses``: keep every scored pose over time (``pose_accuracy.tracks``)."""
+    def __init__(self, session: zenoh.Session, fleet: str, keep_poses: bool = False,
+                 scenario=None) -> None:
+        """``keep_poses``: keep every scored pose over time (``pose_accuracy.tracks``);
+        ``scenario``: the world's, for contacts and goals (None: neither is reported)."""
         self.session = session
         self.fleet = fleet
         self.lock = threading.Lock()
@@ -52,6 +58,10 @@ class Observer:
         self.clock: m.Clock | None = None
         self.alive: set[str] = set()
         self.gone: set[str] = set()
+        self.scenario = scenario
+        self.contacts = ContactCounter(scenario) if scenario is not None else None
+        self.goal_status: dict[str, m.GoalStatus] = {}
+        self.box_trails: dict[str, list[tuple[float, float, float]]] = defaultdict(list)
         self._subs = [
             subscribe(session, keys.clock(fleet), m.Clock, self._on_clock, self.errors),
             subscribe(session, keys.truth(fleet), m.Truth, self._on_truth, self.errors),
@@ -64,6 +74,8 @@ class Observer:
                       self.errors),
             session.liveliness().declare_subscriber(keys.all_alive(fleet, "robot"),
                                                     self._on_alive, history=True),
+            subscribe(session, keys.all_goal_status(fleet), m.GoalStatus, self._on_goal,
+                      self.errors),
         ]
 
     # --- callbacks ----------------------------------------------------------------------
@@ -77,6 +89,18 @@ class Observer:
         with self.lock:
             self.truth = msg
             self.sim_time = max(self.sim_time, msg.stamp)
+            if self.contacts is not None:
+                try:
+                    self.contacts.update(msg)
+                except KeyError as e:  # a truth of another scenario: no contacts counted
+                    self.errors.add("truth", e)
+                    self.contacts = None
+            for b in msg.boxes:
+                trail = self.box_trails[b.box_id]
+                if len(trail) < MAX_TRACK_POINTS and (
+                        not trail or math.hypot(trail[-1][0] - b.pose.x,
+                                                trail[-1][1] - b.pose.y) > 0.02):
+                    trail.append((b.pose.x, b.pose.y, b.pose.theta))
             for r in msg.robots:
                 self.pose_accuracy.add_truth(msg.stamp, r.robot_id, r.pose.as_array())
                 path = self.true_paths[r.robot_id]
@@ -109,6 +133,12 @@ class Observer:
             self.status[msg.robot_id] = msg
             self.max_lag_s[msg.robot_id] = max(self.max_lag_s[msg.robot_id], msg.lag_s)
 
+    def _on_goal(self, msg: m.GoalStatus, _key: str) -> None:
+        with self.lock:
+            last = self.goal_status.get(msg.goal_id)
+            if last is None or msg.stamp >= last.stamp:
+                self.goal_status[msg.goal_id] = msg
+
     def _on_alive(self, sample: zenoh.Sample) -> None:
         try:
             ident = keys.parse(str(sample.key_expr)).ident
@@ -136,9 +166,37 @@ class Observer:
                 return None
             return score_map(self.map.boxes, self.truth)
 
+    def goal_report(self) -> dict:
+        """``goals`` and ``delivered_fraction`` against the truth now: the scenario's goals by
+        their boxes, any other goal by the true box nearest its map box (fleet/goal_report)."""
+        with self.lock:
+            truth, statuses = self.truth, dict(self.goal_status)
+            boxes = {b.box_id: b for b in self.map.boxes} if self.map else {}
+        if truth is None:
+            return {"goals": [], "delivered_fraction": None}
+        targets = [Target.of(g) for g in (self.scenario.goals if self.scenario else ())]
+        mine = {t.goal_id for t in targets}
+        true_xy = [(b.pose.x, b.pose.y) for b in truth.boxes]
+        for gid, st in sorted(statuses.items()):
+            if gid in mine or st.box_id not in boxes or not true_xy:
+                continue
+            mb = boxes[st.box_id]
+            k = nearest((mb.pose.x, mb.pose.y), true_xy)
+            targets.append(Target(gid, truth.boxes[k].box_id,
+                                  (st.pose.x, st.pose.y, st.pose.theta), st.tolerance_m,
+                                  st.tolerance_deg))
+        delivered = {g: s.delivered_s for g, s in statuses.items() if s.state == "delivered"}
+        out = goal_results(targets, truth, delivered)
+        for row in out["goals"]:
+            st = statuses.get(row["goal_id"])
+            row["state"] = st.state if st else "unknown"
+            row["reason"] = st.reason if st else ""
+        return out
+
     def progress_line(self) -> str:
         sc = self.score()
         with self.lock:
+            goals = list(self.goal_status.values())
             n_boxes = len(self.map.boxes) if self.map else 0
             conf = sum(b.state == "confirmed" for b in self.map.boxes) if self.map else 0
             alive = len(self.alive)
@@ -156,6 +214,8 @@ class Observer:
         line = (f"t={t:7.1f} s  x{factor:.1f}  robots alive {alive}  boxes {n_boxes} "
                 f"({conf} confirmed)  map error {err}  pose error max {pose}  "
                 + "".join(f"{s} {n}  " for s, n in unsettled.items())
+                + (f"goals {sum(g.state == 'delivered' for g in goals)}/{len(goals)} "
+                   "delivered  " if goals else "")
                 + f"lag {behind}  [{states}]")
         if stalled:
             line += f"  STALLED: {','.join(stalled)}"
@@ -187,6 +247,7 @@ class Observer:
                 "decode_errors": self.errors.snapshot(),
                 "stalled": list(self.clock.stalled) if self.clock else [],
                 "measured_factor": round(self.clock.measured_factor, 3) if self.clock else None,
+                "contacts": self.contacts.summary() if self.contacts is not None else None,
             }
         out.update(sc.as_dict() if sc else {"boxes": [], "rmse_m": None, "mean_nees": None,
                                             "unmatched_boxes": [], "missed_truth": []})
@@ -194,6 +255,7 @@ class Observer:
         if n:
             lo, hi = nees_band(n)
             out["nees_band_95"] = [round(lo, 3), round(hi, 3)]
+        out.update(self.goal_report())
         return out
 
     @staticmethod
@@ -226,6 +288,12 @@ class Observer:
                                  for r, v in rep["robots"].items() if v.get("localisation")))
         lines.append("most sim time a robot was behind the clock: " + ", ".join(
             f"{r}={v.get('max_lag_s', 0.0):.2f} s" for r, v in rep["robots"].items()))
+        if rep.get("goals"):
+            lines.append(goal_table(rep))
+        if rep.get("contacts"):
+            c = rep["contacts"]
+            lines.append(f"contacts (from the truth): robot-robot {c['robot_robot']}, "
+                         f"robot-wall {c['robot_wall']}, box-obstacle {c['box_obstacle']}")
         if rep.get("stalled"):
             lines.append(f"stalled (no longer paced): {', '.join(rep['stalled'])}")
         if rep.get("settled") is False:

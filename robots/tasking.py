@@ -31,6 +31,9 @@ from .push_tracker import PushTracker, TrackParams
 from .pusher import PushJob
 
 
+REPORT_AT_REST_S = 1.0  # sim s between the map reports of a box the robot does not move
+
+
 class TaskRunner:
     def __init__(self, robot_id: str, catalogue: tuple[BoxType, ...], push_force_n: float,
                  make_pusher: Callable[[], object], sigma_r: Callable[[], float],
@@ -48,6 +51,7 @@ class TaskRunner:
         self.reason = ""
         self.map_boxes: dict[str, m.FusedBox] = {}
         self.tasks_refused = 0
+        self._reported_s = -math.inf
 
     @property
     def active(self) -> bool:
@@ -112,11 +116,19 @@ class TaskRunner:
         self.map_boxes.pop(box_id, None)
 
     def on_scan(self, scan: m.Scan, at) -> m.BoxObservation | None:
-        """The pushed box fitted in ``scan`` (robot at ``at``), as an observation, or None."""
+        """The pushed box fitted in ``scan`` (robot at ``at``), as an observation for the map,
+        or None. Every fit corrects the robot's own estimate; the map gets one per scan while
+        the box moves (phase ``push``), one per ``REPORT_AT_REST_S`` otherwise (consecutive fits
+        of a box at rest share their errors: more would make the map overconfident)."""
         if not self.active or self.tracker is None:
             return None
         fitted = self.tracker.scan(scan, at)
-        return None if fitted is None else fitted.observation
+        if fitted is None:
+            return None
+        if self.phase != "push" and scan.stamp - self._reported_s < REPORT_AT_REST_S:
+            return None
+        self._reported_s = scan.stamp
+        return fitted.observation
 
     def stand_down(self) -> None:
         self.task, self.pusher, self.tracker = None, None, None
