@@ -88,6 +88,7 @@ class _Goal:
     needs_floor: int = 0  # raised by stalls
     reserved: tuple[str, ...] = ()  # members of a team just dissolved: first in line for it
     missing_since: float | None = None  # the resolved box left the map at
+    last_xy: tuple[float, float] | None = None  # where the map last had it
     delivered_s: float = 0.0
     ended_s: float = 0.0
     error_m: float = 0.0
@@ -319,6 +320,24 @@ class Dispatcher:
         self.events.append(f"{msg.goal_id}: box {box.box_id}")
         return True
 
+    def _successor(self, g: _Goal) -> msgs.FusedBox | None:
+        """The map box that took the place of a goal's box that left the map (the map merged
+        two tracks of it and kept the other id): the confirmed box nearest where it last was,
+        within ``near_radius_m``, with no goal of its own. The goal (and its team's
+        task) follows it."""
+        if g.last_xy is None:
+            return None
+        x, y = g.last_xy
+        best, best_d = None, g.goal.near_radius_m
+        for b in sorted(self.map.values(), key=lambda b: b.box_id):
+            d = math.hypot(b.pose.x - x, b.pose.y - y)
+            if b.state == "confirmed" and d <= best_d and self._goal_on(b.box_id, g) is None:
+                best, best_d = b, d
+        if best is not None:
+            self.events.append(f"{g.goal.goal_id}: box {g.box_id} is now {best.box_id}")
+            g.box_id = best.box_id
+        return best
+
     def _goal_on(self, box_id: str, me: _Goal) -> str | None:
         for o in self._sorted_goals():
             if o is not me and o.active and o.box_id == box_id:
@@ -355,6 +374,8 @@ class Dispatcher:
             return
         box = self.map.get(g.box_id)
         if box is None:
+            box = self._successor(g)
+        if box is None:
             if g.missing_since is None:
                 g.missing_since = self.now_s
             if g.team:
@@ -365,6 +386,7 @@ class Dispatcher:
                 self._fail(g, g.reason)
             return
         g.missing_since = None
+        g.last_xy = (box.pose.x, box.pose.y)
         g.error_m, g.heading_error_deg = self._errors(g, box)
         g.needs = self._needs(g, box)
         if g.needs > p.max_team:

@@ -80,9 +80,10 @@ class TaskRunner:
         if not task.goal_id:
             self.stand_down()
             return
+        # The same goal, slot and team: the job goes on (the map may have renamed the box).
         same = (self.task is not None and self.task.goal_id == task.goal_id
-                and self.task.box_id == task.box_id and self.task.slot == task.slot
-                and self.task.team == task.team and self.phase != "failed")
+                and self.task.slot == task.slot and self.task.team == task.team
+                and self.phase != "failed")
         self.task = task
         if same:
             return

@@ -511,3 +511,25 @@ def test_rotated_footprints_overlap_only_when_they_do():
     # the same beside m2's thin side, 0.4 m off its axis: clear (half-diagonal 0.25 + 0.1)
     w.goal(goal("g2", box_id="m1", x=3.0, y=3.4, th=math.pi / 4))
     assert w.d.statuses()[1].state == "pending"
+
+
+def test_a_box_the_map_renamed_keeps_its_goal_and_team():
+    # The map merged two tracks of the pushed box and kept the other id: the goal follows it.
+    w = World({"r1": (0, 0)}, [box("m1", 1, 0)])
+    w.goal(goal("g1", box_id="m1"))
+    w.step()
+    assert w.status["g1"].state == "assigned" and w.tasks["r1"].box_id == "m1"
+    w.map = [box("m7", 1.1, 0.05)]
+    w.step()
+    assert w.status["g1"].box_id == "m7" and w.status["g1"].state != "failed"
+    assert w.tasks["r1"].goal_id == "g1" and w.tasks["r1"].box_id == "m7"
+
+
+def test_a_goal_with_a_heading_waits_for_the_map_to_know_the_boxs_heading():
+    w = World({"r1": (0, 0)}, [box("m1", 1, 0, known=False)])
+    w.goal(goal("g1", box_id="m1"))
+    w.step(n=3)
+    assert w.status["g1"].state == "pending" and "heading" in w.status["g1"].reason
+    w.map = [box("m1", 1, 0)]
+    w.step()
+    assert w.status["g1"].state == "assigned"
