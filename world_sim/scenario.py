@@ -356,6 +356,14 @@ def goal_message(goal: GoalConfig, scenario: Scenario, stamp: float = 0.0, seq: 
                   tolerance_m=goal.tolerance_m, tolerance_deg=goal.tolerance_deg)
 
 
+def goal_messages(scenario: Scenario, stamp: float = 0.0, source: str = "launcher",
+                  first_seq: int = 0) -> list[m.Goal]:
+    """:func:`goal_message` for every goal of ``scenario``, in order, numbered from
+    ``first_seq``."""
+    return [goal_message(g, scenario, stamp, first_seq + i, source)
+            for i, g in enumerate(scenario.goals)]
+
+
 # --- reading ---------------------------------------------------------------------------------
 
 

@@ -107,6 +107,15 @@ def test_goal_message_names_the_box_by_its_start():
     assert codec.decode(codec.encode(msg), m.Goal) == msg
 
 
+def test_goal_messages_for_a_whole_scenario():
+    sc = scenario.load(SCENARIO_DIR / "push.toml")
+    msgs = scenario.goal_messages(sc, stamp=2.0, source="fleet", first_seq=10)
+    assert [g.goal_id for g in msgs] == list(sc.goal_ids) == ["g-b1", "g-b2", "g-b3", "g-b4"]
+    assert [g.seq for g in msgs] == [10, 11, 12, 13]
+    assert [g.near for g in msgs] == [sc.box(g.box_id).pose[:2] for g in sc.goals]
+    assert msgs[3].tolerance_m == 0.1 and msgs[3].tolerance_deg == 10.0
+
+
 # --- the shipped goal scenarios --------------------------------------------------------------
 
 GOAL_SCENARIOS = ("push.toml", "heavy.toml", "dense_push.toml")
