@@ -68,6 +68,7 @@ class PushTracker:
         self.stamp = 0.0
         self.fits = 0
         self.gated = 0
+        self.degenerate = 0
         self.last_fit_s = -math.inf
 
     def reset(self, pose, P, stamp: float) -> None:
@@ -122,8 +123,12 @@ class PushTracker:
         if (fit is None or fit.n_points < p.min_points
                 or fit.residual_m > max(p.max_residual_m, 3.0 * self.sigma_r)):
             return None
+        C = fit.covariance
+        if not (np.isfinite(C).all() and np.linalg.eigvalsh(F.symmetrize(C)).min() > 0.0):
+            self.degenerate += 1  # a fit the beams do not pin down (e.g. a face end-on)
+            return None
         mount = scan.mount.as_array()
-        z, R = box_in_map(pose, P_robot, mount, fit.pose, fit.covariance)
+        z, R = box_in_map(pose, P_robot, mount, fit.pose, F.symmetrize(C))
         e = F.pose_error(z, self.x)
         if abs(e[2]) > math.pi / 2:  # the same rectangle turned half a turn
             z = z.copy()
