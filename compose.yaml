@@ -102,6 +102,15 @@ services:
     <<: *robot
     command: ["robot", "/etc/boxpush/robots/r3.toml"]
 
+  goals:
+    <<: *boxpush
+    # Puts the scenario's [[goals]] (if any) once the coordinator is up, then exits: the
+    # coordinator keeps them (and resumes them after a restart, from its state volume).
+    command: ["goal", "load", "${BOXPUSH_SCENARIO:-scenarios/default.toml}", "--timeout", "60"]
+    depends_on:
+      coordinator:
+        condition: service_healthy
+
   fleet:
     <<: *boxpush
     # Connects to the running system and prints its progress (sim time, robots alive, boxes in
@@ -110,6 +119,8 @@ services:
     depends_on:
       coordinator:
         condition: service_healthy
+      goals:
+        condition: service_completed_successfully
       world:
         condition: service_started
       robot-r1:

@@ -38,13 +38,14 @@ COMPOSE_FILE = REPO / "compose.yaml"
 FLEET = "default"
 ROBOTS = ("r1", "r2", "r3")
 SERVICES = {"router", "world", "coordinator", "robot-r1", "robot-r2", "robot-r3", "fleet"}
-ONE_SHOT = {"robot-configs"}  # writes the robots' configuration files, then exits 0
+ONE_SHOT = {"robot-configs", "goals"}  # write the robots' files / put the goals, exit 0
 UP_TIMEOUT_S = 600.0  # a cold build downloads the dependencies once
 CONVERGE_TIMEOUT_S = 240.0
 POS_TOL_M = 0.15
 HEADING_TOL_RAD = math.radians(10.0)
 MIN_BOXES = 2
 STOP_GRACE_S = 10
+PUSH_TIMEOUT_S = 420.0  # realtime factor 1: the four goals take about 100 sim s
 CACHE_TAG = "boxpush-compose-test:cache"  # keeps the dependency layers between runs
 
 
@@ -85,12 +86,13 @@ def _require_docker(engine: bool = True) -> None:
 class Compose:
     """One compose project of this repository's compose.yaml, on its own router port."""
 
-    def __init__(self, project: str, router_port: int) -> None:
+    def __init__(self, project: str, router_port: int, **settings: str) -> None:
         self.project = project
         self.router_port = router_port
         env = {k: v for k, v in os.environ.items()
                if not k.startswith(("BOXPUSH_", "COMPOSE_", "ZENOH_"))}
         env["BOXPUSH_ROUTER_PORT"] = str(router_port)
+        env.update(settings)
         self.env = env
 
     def argv(self, *args: str) -> list[str]:
@@ -151,6 +153,18 @@ def _keep_build_cache(images: list[str]) -> None:
 def compose():
     _require_docker()
     c = Compose(f"boxpush-test-{uuid.uuid4().hex[:8]}", free_port())
+    try:
+        yield c
+    finally:
+        c.down()
+
+
+@pytest.fixture
+def compose_push():
+    """The compose project with BOXPUSH_SCENARIO set to the pushing scenario."""
+    _require_docker()
+    c = Compose(f"boxpush-test-{uuid.uuid4().hex[:8]}", free_port(),
+                BOXPUSH_SCENARIO="scenarios/push.toml")
     try:
         yield c
     finally:
@@ -316,3 +330,42 @@ def test_compose_fleet_map_converges_to_truth(compose):
     # 0, not 137: SIGTERM reached every boxpush process and it shut down by itself.
     assert exits == {s: 0 for s in SERVICES | ONE_SHOT}, f"unclean exits {exits}\n{compose.logs()}"
     print(f"docker compose stop took {stop_s:.1f} s")
+
+
+def test_compose_with_a_pushing_scenario_delivers_its_goals(compose_push):
+    """BOXPUSH_SCENARIO=scenarios/push.toml: the goals service puts its four goals, the robots
+    push the boxes there; from the host every goal's status reads delivered and the truth
+    agrees within the tolerances."""
+    c = compose_push
+    up = c.run("up", "-d", "--build", "--wait", "--wait-timeout", "180", "fleet",
+               timeout=UP_TIMEOUT_S)
+    assert up.returncode == 0, f"docker compose up failed:\n{up.stderr[-4000:]}\n{c.logs()}"
+    from fleet.goal_cli import query_goals
+    from world_sim.scenario import load
+
+    sc = load(REPO / "scenarios" / "push.toml")
+    conf = make_config(mode="client", connect=[f"tcp/127.0.0.1:{c.router_port}"],
+                       connect_timeout_s=30.0, env={})
+    view = HostView()
+    statuses: list[m.GoalStatus] = []
+    t0 = time.monotonic()
+    with open_session(conf) as session:
+        sub = subscribe(session, keys.truth(FLEET), m.Truth, view.on_truth, view.errors)
+        while time.monotonic() - t0 < PUSH_TIMEOUT_S:
+            statuses = query_goals(session, FLEET, 3.0)
+            if len(statuses) == len(sc.goals) and all(
+                    s.state in ("delivered", "failed") for s in statuses):
+                break
+            time.sleep(3.0)
+        time.sleep(1.0)
+        sub.undeclare()
+    states = {s.goal_id: (s.state, s.reason) for s in statuses}
+    assert states == {g.goal_id: ("delivered", "") for g in sc.goals}, f"{states}\n{c.logs()}"
+    with view.lock:
+        truth = view.truth
+    from fleet.goal_report import goal_results
+
+    rows = goal_results(sc.goals, truth)["goals"]
+    assert all(r["delivered"] for r in rows), rows
+    print(f"every goal delivered after {time.monotonic() - t0:.0f} s: {rows}")
+
