@@ -96,6 +96,22 @@ def summary(msg: m.Message) -> str:
                     f"at {msg.at_s:.2f} s")
         case m.Clock():
             body = f"rtf target {msg.realtime_factor:g} measured {msg.measured_factor:.2f}"
+        case m.Goal():
+            t = msg.pose
+            which = (msg.box_id or "box near ({:g}, {:g})".format(*msg.near)) if not msg.cancel \
+                else "cancel"
+            body = (f"{msg.goal_id:<8s} {which} -> x={t.x:.3f} y={t.y:.3f} "
+                    f"th={math.degrees(t.theta):.1f} deg")
+        case m.GoalStatus():
+            body = (f"{msg.goal_id:<8s} {msg.state:<9s} box={msg.box_id or '-'} "
+                    f"robots={','.join(msg.robots) or '-'} err={msg.error_m:.3f} m "
+                    f"{msg.heading_error_deg:.1f} deg" + (f" ({msg.reason})" if msg.reason else ""))
+        case m.Task():
+            body = (f"{msg.robot_id:<6s} " + (f"{msg.goal_id} box={msg.box_id} slot {msg.slot} "
+                    f"of {','.join(msg.team)} go={msg.go}" if msg.goal_id else "stand down"))
+        case m.TaskProgress():
+            body = (f"{msg.robot_id:<6s} {msg.phase:<10s} goal={msg.goal_id or '-'} "
+                    f"box={msg.box_id or '-'}" + (f" ({msg.reason})" if msg.reason else ""))
         case _:
             body = ""
     return f"{head} {body}"

@@ -4,7 +4,9 @@ By default every message under ``boxpush/<fleet>/**``, one line each, except cam
 encoder counts, the world's per-step ticks and the robots' acks (name a key expression to see
 those). ``--poses`` shows only robot poses: on a terminal as a compact table redrawn as they
 arrive, otherwise one line each; a robot's line gives its pose, its localisation state and its
-sigmas (position along its most uncertain direction in m, heading in degrees). It ends on Ctrl-C,
+sigmas (position along its most uncertain direction in m, heading in degrees). ``--goals`` shows
+only the goals' statuses (``goals/*/status``: state, box, team, the map's error, the reason), one
+line each. It ends on Ctrl-C,
 after ``--count`` messages, or when its output is closed (``| head``).
 """
 
@@ -34,13 +36,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="one JSON object per message")
     parser.add_argument("--count", type=int, default=0, help="exit after N messages")
     parser.add_argument("--poses", action="store_true", help="only the robot pose table")
+    parser.add_argument("--goals", action="store_true", help="only the goals' statuses")
 
 
 def run(args: argparse.Namespace) -> int:
     stop = Shutdown().install()
     if hasattr(sys.stdout, "reconfigure"):  # a sigma's plus-minus sign on a non-UTF-8 output
         sys.stdout.reconfigure(errors="backslashreplace")
+    if args.poses and args.goals:
+        raise SetupError("--poses and --goals: pick one")
     expr = args.keyexpr or (keys.all_robots(args.fleet, "pose") if args.poses
+                            else keys.all_goal_status(args.fleet) if args.goals
                             else keys.everything(args.fleet))
     default_filter = args.keyexpr is None
     lock = threading.Lock()

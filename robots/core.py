@@ -414,7 +414,8 @@ class RobotCore:
         faults = tuple(self.faults) + tuple(extra_faults)
         return m.RobotStatus(stamp=self.now, seq=self._next_seq("status"),
                              source=self.cfg.robot_id, robot_id=self.cfg.robot_id,
-                             state=self.behaviour.state.value, sensors_ok=not faults,
+                             state=(self.tasks.phase if self.tasks.task is not None
+                                    else self.behaviour.state.value), sensors_ok=not faults,
                              counters=counters, latency_s=lat, faults=faults,
                              lag_s=max(0.0, self.lag_s),
                              laser_sigma_m=self.measurer.noise.sigma_m)
