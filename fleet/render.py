@@ -4,7 +4,9 @@ Truth boxes are drawn with their face colours, fused boxes as black outlines wit
 3-sigma position ellipse, robot paths as estimated (colour) and true (grey), and each robot's
 last published pose as a heading tick and its 95 % position ellipse (chi-square(2) 5.991 on the
 xy covariance, never smaller than :data:`MIN_ELLIPSE_PX`) in the colour of its localisation
-state (:data:`LOCALISATION_COLOURS`). Colours are BGR.
+state (:data:`LOCALISATION_COLOURS`). Each goal's target is a dashed outline of its box there,
+green once delivered, with the goal id; each goal's box leaves its true trail (magenta dots).
+Colours are BGR.
 """
 
 from __future__ import annotations
@@ -80,12 +82,21 @@ class MapView:
     est_paths: dict[str, list[tuple[float, float, float]]]
     true_paths: dict[str, list[tuple[float, float]]]
     poses: dict[str, m.RobotPose]  # each robot's last published pose
+    goals: tuple = ()  # (goal_id, box_id, (x, y, theta), delivered) per scenario goal
+    box_trails: dict[str, list[tuple[float, float, float]]] | None = None
 
     @classmethod
     def of(cls, obs) -> "MapView":
+        sc = getattr(obs, "scenario", None)
         with obs.lock:
+            done = {g for g, s in getattr(obs, "goal_status", {}).items()
+                    if s.state == "delivered"}
+            goals = tuple((g.goal_id, g.box_id, tuple(g.pose), g.goal_id in done)
+                          for g in (sc.goals if sc is not None else ()))
+            trails = {b: list(getattr(obs, "box_trails", {}).get(b, [])) for _, b, _, _ in goals}
             return cls(obs.truth, obs.map, {k: list(v) for k, v in obs.poses.items()},
-                       {k: list(v) for k, v in obs.true_paths.items()}, dict(obs.last_pose))
+                       {k: list(v) for k, v in obs.true_paths.items()}, dict(obs.last_pose),
+                       goals, trails)
 
 
 def _legend(cv: Canvas) -> None:
@@ -95,6 +106,25 @@ def _legend(cv: Canvas) -> None:
     for text, colour in (("robots: heading tick + 95% ellipse,", (0, 0, 0)), *LEGEND):
         cv.text(text, (u, 36), colour, 0.4)
         u += cv2.getTextSize(text + "  ", cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)[0][0]
+
+
+GOAL_OPEN, GOAL_DONE, TRAIL = (0, 120, 220), (0, 170, 0), (200, 0, 200)
+
+
+def draw_goals(cv: Canvas, scenario, view: MapView) -> None:
+    """Each goal's target outline (dashed; green when delivered) and its box's true trail."""
+    sizes = {b.box_id: (b.length_m, b.width_m) for b in scenario.boxes}
+    for gid, bid, pose, done in view.goals:
+        for x, y, _ in (view.box_trails or {}).get(bid, [])[::2]:
+            cv2.circle(cv.img, cv.pt(x, y), 2, TRAIL, -1, cv2.LINE_AA)
+        corners = box_corners(pose, *sizes.get(bid, (1.0, 0.5)))
+        colour = GOAL_DONE if done else GOAL_OPEN
+        for i in range(4):
+            a, b = np.asarray(corners[i]), np.asarray(corners[(i + 1) % 4])
+            for k in range(0, 10, 2):  # a dashed side: five dashes
+                cv.lines([tuple(a + (b - a) * k / 10), tuple(a + (b - a) * (k + 1) / 10)],
+                         colour, 2)
+        cv.text(gid, cv.pt(pose[0] - 0.3, pose[1] - 0.1), colour, 0.4)
 
 
 def draw_map(scenario, view: MapView) -> np.ndarray:
@@ -130,6 +160,7 @@ def draw_map(scenario, view: MapView) -> np.ndarray:
         for b in view.bmap.boxes:
             known = (b.size.length_m, b.size.width_m) if b.size.length_m > 0 else size
             draw_estimate(cv, b, *known)
+    draw_goals(cv, scenario, view)
     _legend(cv)
     return cv.img
 

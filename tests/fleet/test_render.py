@@ -99,3 +99,22 @@ def test_the_fleet_picture_draws_each_robots_last_published_pose(world, observer
     assert has_colour(img, *at(centre_px(world), r, 0.0), LOCALISATION_COLOURS["ambiguous"])
     u, v = render.Canvas(world, PX_PER_M, render.MARGIN_PX).pt(1.0, 1.0)
     assert not has_colour(img, u + int(r), v, LOCALISATION_COLOURS["ambiguous"], reach=3)
+
+
+def test_goals_are_drawn_at_their_targets_green_once_delivered_with_their_boxes_trails():
+    sc = scenario.load(scenario.DEFAULT_SCENARIO.parent / "push.toml")
+    g1, g2 = sc.goals[:2]
+    trail = [(3.0 + 0.1 * k, 2.0, 0.0) for k in range(20)]
+    view = MapView(None, None, {}, {}, {}, goals=((g1.goal_id, g1.box_id, g1.pose, True),
+                                                  (g2.goal_id, g2.box_id, g2.pose, False)),
+                   box_trails={g1.box_id: trail})
+    img = draw_map(sc, view)
+    cv = render.Canvas(sc, PX_PER_M, render.MARGIN_PX)
+    # The first dash of each target's first side, from its first corner.
+    from world_sim.scene import box_corners
+    for g, colour in ((g1, render.GOAL_DONE), (g2, render.GOAL_OPEN)):
+        c = np.asarray(box_corners(g.pose, 1.0, 0.5))
+        u, v = cv.pt(*(c[0] + 0.05 * (c[1] - c[0])))
+        assert has_colour(img, u, v, colour, reach=2), g.goal_id
+    u, v = cv.pt(3.4, 2.0)
+    assert has_colour(img, u, v, render.TRAIL, reach=2)
