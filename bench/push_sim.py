@@ -10,8 +10,11 @@ Cases (``--case``):
 
 * ``single``: the default world; per seed, three of the four boxes (drawn) each get the
   nearest free robot and a goal 2-4 m away with a heading change of up to 90 deg, drawn so
-  that goals stay clear of walls and of every other box's start and goal. All three push at
-  once; the other boxes' start poses and goals are each planner's obstacles.
+  that goals stay clear of walls, robots and every other box's start and goal. All three push
+  at once; the other boxes' start poses and goals, and robots without a task (as squares), are
+  each planner's obstacles.
+* ``dense``: the same in scenarios/dense.toml (14 m x 10 m, pillars and a partition; ``--boxes``
+  boxes, 3 by default, each with the nearest free robot of the eight).
 * ``heavy``: one 20 kg box (98 N to slide, a robot pushes at most 78 N) and two robots, a team
   (slots 0 and 1) started by ``go`` once both wait at their contact points.
 
@@ -33,6 +36,7 @@ import argparse
 import json
 import math
 import sys
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -86,6 +90,8 @@ class RunResult:
     force_mean_n: float
     force_max_n: float
     duration_s: float
+    step_ms: list = field(default_factory=list)
+    contact_log: list = field(default_factory=list)  # (t, robot, robot, phase, phase)
 
 
 def heavy_scenario(seed: int) -> scn.Scenario:
@@ -127,6 +133,7 @@ def draw_tasks(sc: scn.Scenario, rng: np.random.Generator, n_boxes: int = 3) -> 
     pick = sorted(rng.choice(len(boxes), size=min(n_boxes, len(boxes), len(sc.robots)),
                              replace=False))
     taken: list[Rect] = [Rect(tuple(b.pose), b.length_m, b.width_m) for b in boxes]
+    taken += [Rect(tuple(r.start_pose), 2 * r.radius_m, 2 * r.radius_m) for r in sc.robots]
     free = [r.robot_id for r in sc.robots]
     tasks = []
     for k in pick:
@@ -190,6 +197,9 @@ def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float =
                      if o.box_id != t.box_id]
         obstacles += [Rect(tuple(o.target), boxes[o.box_id].length_m, boxes[o.box_id].width_m)
                       for o in tasks if o.box_id != t.box_id]
+        busy = {o.robot_id for o in tasks}  # robots with no task stand still: squares round them
+        obstacles += [Rect(tuple(r.start_pose), 2 * r.radius_m, 2 * r.radius_m)
+                      for r in sc.robots if r.robot_id not in busy]
         p = Pusher(params, sc.robot(t.robot_id).radius_m, plan)
         # A team starts from one estimate (the dispatcher's map), so its members plan alike.
         pose0 = first.setdefault(t.box_id, np.asarray(b.pose) + _noise(rng))
@@ -199,6 +209,8 @@ def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float =
         if why:
             results[t.robot_id].phase, results[t.robot_id].reason = FAILED, why
     contacts = 0
+    step_ms: list[float] = []
+    contact_log: list[tuple] = []
     touching: dict[tuple[str, str], bool] = {}
     forces: list[float] = []
     next_frame = 0.0
@@ -232,8 +244,10 @@ def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float =
                 if res.phase == FAILED and res.reason:
                     continue
                 go = go_team.get(t.box_id, True)
+                t0 = time.perf_counter()
                 st = p.step(now, world.robot_pose(t.robot_id), est[t.robot_id], go=go,
                             points_base=scans.get(t.robot_id))
+                step_ms.append(1e3 * (time.perf_counter() - t0))
                 if st.phase in (DONE, FAILED, STALLED) and not res.phase:
                     res.phase, res.reason, res.time_s = st.phase, st.reason, now
                 left, right = wheel_speeds(st.command.v_m_s, st.command.omega_rad_s,
@@ -255,6 +269,9 @@ def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float =
                 key = (ids[i], ids[j])
                 if near and not touching.get(key, False):
                     contacts += 1
+                    contact_log.append((round(world.time, 2), ids[i], ids[j],
+                                        pushers[ids[i]].phase if ids[i] in pushers else "idle",
+                                        pushers[ids[j]].phase if ids[j] in pushers else "idle"))
                 touching[key] = near
         if all(results[t.robot_id].phase for t in tasks):
             break
@@ -271,7 +288,7 @@ def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float =
         res.plan_ms = [round(v, 2) for v in p.plan_ms]
     return RunResult(case, seed, [results[t.robot_id] for t in tasks], contacts,
                      float(np.mean(forces)) if forces else 0.0,
-                     float(np.max(forces)) if forces else 0.0, world.time)
+                     float(np.max(forces)) if forces else 0.0, world.time, step_ms, contact_log)
 
 
 def _noise(rng) -> np.ndarray:
@@ -279,10 +296,12 @@ def _noise(rng) -> np.ndarray:
                      rng.normal(0, math.radians(0.5))])
 
 
-def single_run(seed: int, duration_s: float = 240.0, n_boxes: int = 3) -> RunResult:
-    sc = scn.load(scn.DEFAULT_SCENARIO)
+def single_run(seed: int, duration_s: float = 240.0, n_boxes: int = 3,
+               world: str = "default") -> RunResult:
+    """``n_boxes`` boxes of the ``world`` scenario, one robot each, pushed at once."""
+    sc = scn.load(scn.DEFAULT_SCENARIO if world == "default" else scn.DENSE_SCENARIO)
     tasks = draw_tasks(sc, np.random.default_rng(seed), n_boxes)
-    return run_case(sc, tasks, seed, duration_s, case="single")
+    return run_case(sc, tasks, seed, duration_s, case="single" if world == "default" else world)
 
 
 def heavy_run(seed: int, duration_s: float = 240.0) -> RunResult:
@@ -310,6 +329,8 @@ def summary(runs: list[RunResult]) -> dict:
         "plan_ms_median": float(np.median(plan)) if plan else None,
         "plan_ms_p95": float(np.percentile(plan, 95)) if plan else None,
         "plan_ms_max": float(np.max(plan)) if plan else None,
+        "step_ms_p95": float(np.percentile([v for r in runs for v in r.step_ms], 95)),
+        "step_ms_max": float(np.max([v for r in runs for v in r.step_ms])),
         "force_mean_n": float(np.mean([r.force_mean_n for r in runs])) if runs else 0.0,
         "force_max_n": float(np.max([r.force_max_n for r in runs])) if runs else 0.0,
     }
@@ -317,7 +338,8 @@ def summary(runs: list[RunResult]) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.push_sim", description=__doc__.split("\n")[0])
-    ap.add_argument("--case", choices=("single", "heavy"), default="single")
+    ap.add_argument("--case", choices=("single", "heavy", "dense"), default="single")
+    ap.add_argument("--boxes", type=int, default=3, help="boxes pushed at once (single, dense)")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--duration", type=float, default=240.0)
@@ -326,7 +348,10 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     runs = []
     for s in range(a.first_seed, a.first_seed + a.seeds):
-        r = single_run(s, a.duration) if a.case == "single" else heavy_run(s, a.duration)
+        if a.case == "heavy":
+            r = heavy_run(s, a.duration)
+        else:
+            r = single_run(s, a.duration, a.boxes, "default" if a.case == "single" else "dense")
         runs.append(r)
         for t in r.tasks:
             print(f"seed {s} {t.robot_id}->{t.box_id} {t.phase:9s} "
@@ -334,6 +359,8 @@ def main(argv=None) -> int:
                   f"{t.error_deg:4.1f} deg t {t.time_s:6.1f} s replans {t.replans} "
                   f"plan ms {max(t.plan_ms) if t.plan_ms else float('nan'):.1f} {t.reason}",
                   flush=True)
+        for c in r.contact_log:
+            print(f"seed {s}: contact at {c[0]:.2f} s: {c[1]} ({c[3]}) - {c[2]} ({c[4]})")
         print(f"seed {s}: robot contacts {r.robot_contacts}, force mean {r.force_mean_n:.1f} N "
               f"max {r.force_max_n:.1f} N, sim {r.duration_s:.1f} s", flush=True)
     s = summary(runs)

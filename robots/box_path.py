@@ -50,12 +50,15 @@ from dataclasses import dataclass
 from typing import Iterable, Sequence
 
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from .floor_plan import FloorPlan
 
 HALF_PI = 0.5 * math.pi
 TWO_PI = 2.0 * math.pi
 FIELD_CLIP_M = 1.5  # the distance field saturates here (m)
+UNREACHABLE_M = 100.0  # heuristic penalty of a pose whose coarse cell cannot reach the goal
 TRANSLATE, ROTATE = "translate", "rotate"
 
 
@@ -129,6 +132,7 @@ class PathParams:
     heuristic_weight: float = 1.5
     max_expansions: int = 4000
     polish_expansions: int = 20  # after the first path found, look this much further
+    heuristic_cell_m: float = 0.12  # the cost-to-go grid (a multiple of field_cell_m)
     shot_every: int = 2  # try the straight shot from every n-th node expanded (and the first)
     time_limit_s: float = 0.25
 
@@ -463,6 +467,7 @@ class _Search:
             heapq.heappush(heap, (g + p.heuristic_weight * self._h(pose), i))
             return i
 
+        self.cost_to_go = None  # built once the start's own shots have failed
         for k in start_faces:
             add(s.copy(), k, -1, "", 0.0)
         t0 = time.perf_counter()
@@ -489,6 +494,13 @@ class _Search:
                     continue
             if expansions > p.max_expansions or time.perf_counter() - t0 > p.time_limit_s:
                 break
+            if self.cost_to_go is None and expansions >= len(start_faces):
+                # Open floor is settled by the start's shots; anything else gets the
+                # wall-aware heuristic, and the open list is re-ranked by it.
+                self.cost_to_go = self._cost_to_go()
+                if self.cost_to_go is not None:
+                    heap = [(gs[j] + p.heuristic_weight * self._h(poses[j]), j) for _, j in heap]
+                    heapq.heapify(heap)
             self._expand(i, pose, face, gs[i], add, closed)
         if best is None:
             return Refusal(f"no path found for the box from ({s[0]:.2f}, {s[1]:.2f}) to "
@@ -522,7 +534,51 @@ class _Search:
 
     def _h(self, pose) -> float:
         d = math.hypot(self.goal[0] - pose[0], self.goal[1] - pose[1])
+        if self.cost_to_go is not None:
+            g = self.cost_to_go
+            i = int((pose[0] - g.x0) / g.cell)
+            j = int((pose[1] - g.y0) / g.cell)
+            h, w = g.values.shape
+            if 0 <= i < w and 0 <= j < h:
+                v = g.values[j, i]
+                d = max(d, v - 1.5 * g.cell) if math.isfinite(v) else d + UNREACHABLE_M
         return d + self.p.rotate_cost_m_per_rad * abs(wrap_angle(self.goal[2] - pose[2]))
+
+    def _cost_to_go(self) -> _Field | None:
+        """Distance (m) from each cell of a coarse grid to the goal over the cells where the
+        box's centre may be (clearance at least half its width: its inscribed circle), inf
+        where the goal cannot be reached: the search's heuristic, aware of walls."""
+        p, f = self.p, self.field
+        k = max(1, int(round(p.heuristic_cell_m / f.cell)))
+        h, w = f.values.shape[0] // k, f.values.shape[1] // k
+        if h * w == 0:
+            return None
+        blocks = f.values[:h * k, :w * k].reshape(h, k, w, k).max(axis=(1, 3))
+        cell = f.cell * k
+        free = blocks >= 0.5 * self.W + p.box_clearance_m - cell * math.sqrt(0.5)
+        gi = int((self.goal[0] - f.x0) / cell)
+        gj = int((self.goal[1] - f.y0) / cell)
+        if not (0 <= gi < w and 0 <= gj < h):
+            return None
+        free[gj, gi] = True
+        idx = -np.ones((h, w), np.int64)
+        idx[free] = np.arange(int(free.sum()))
+        rows, cols, vals = [], [], []
+        J, I = np.nonzero(free)
+        for dj, di in ((0, 1), (1, 0), (1, 1), (1, -1)):
+            J2, I2 = J + dj, I + di
+            ok = (J2 < h) & (I2 >= 0) & (I2 < w)
+            ok[ok] = free[J2[ok], I2[ok]]
+            rows.append(idx[J[ok], I[ok]])
+            cols.append(idx[J2[ok], I2[ok]])
+            vals.append(np.full(int(ok.sum()), cell * math.hypot(di, dj)))
+        n = int(free.sum())
+        r, c, v = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+        graph = csr_matrix((np.r_[v, v], (np.r_[r, c], np.r_[c, r])), shape=(n, n))
+        dist = dijkstra(graph, indices=int(idx[gj, gi]))
+        out = np.full((h, w), np.inf)
+        out[free] = dist
+        return _Field(f.x0, f.y0, cell, out, outside=np.inf)
 
     def _rot_cost(self, dth: float) -> float:
         return self.p.rotate_cost_m_per_rad * abs(dth)

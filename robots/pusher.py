@@ -483,7 +483,6 @@ class Pusher:
             self._go(WAIT, "")
             return STOP
         a, b = path.waypoints[self.seg], path.waypoints[self.seg + 1]
-        last = self.seg == len(path) - 1
         c = self._contact()
         target, n, t, mid = self._points(box, c, -p.press_m)
         centre = box[:2]
