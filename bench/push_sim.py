@@ -10,7 +10,9 @@ Cases (``--case``):
 
 * ``single``: the default world; per seed, three of the four boxes (drawn) each get the
   nearest free robot and a goal 2-4 m away with a heading change of up to 90 deg, drawn so
-  that goals stay clear of walls, robots and every other box's start and goal. All three push
+  that goals stay clear of walls, robots and every other box's start and goal, and that the
+  straight lines from start to goal of boxes pushed at once keep 1.5 m apart (crossing pushes
+  are for a dispatcher to order, not for a pusher to survive). All three push
   at once; the other boxes' start poses and goals, and robots without a task (as squares), are
   each planner's obstacles.
 * ``dense``: the same in scenarios/dense.toml (14 m x 10 m, pillars and a partition; ``--boxes``
@@ -125,6 +127,23 @@ def _goal_ok(pose, L, W, plan: FloorPlan, others, margin=0.35) -> bool:
     return True
 
 
+def _seg_gap(a, b, c, d) -> float:
+    """Distance between the segments a-b and c-d (2D points)."""
+    a, b, c, d = (np.asarray(v, float) for v in (a, b, c, d))
+
+    def pt(p, q, r):
+        e = r - q
+        u = float(np.clip((p - q) @ e / max(e @ e, 1e-12), 0.0, 1.0))
+        return float(np.linalg.norm(p - (q + u * e)))
+
+    def side(o, p, q):
+        return (p[0] - o[0]) * (q[1] - o[1]) - (p[1] - o[1]) * (q[0] - o[0])
+
+    if side(a, b, c) * side(a, b, d) < 0 and side(c, d, a) * side(c, d, b) < 0:
+        return 0.0
+    return min(pt(a, c, d), pt(b, c, d), pt(c, a, b), pt(d, a, b))
+
+
 def draw_tasks(sc: scn.Scenario, rng: np.random.Generator, n_boxes: int = 3) -> list[Task]:
     """Goals 2-4 m away, heading change up to 90 deg, for ``n_boxes`` boxes each with the
     nearest free robot."""
@@ -136,6 +155,7 @@ def draw_tasks(sc: scn.Scenario, rng: np.random.Generator, n_boxes: int = 3) -> 
     taken += [Rect(tuple(r.start_pose), 2 * r.radius_m, 2 * r.radius_m) for r in sc.robots]
     free = [r.robot_id for r in sc.robots]
     tasks = []
+    lanes: list[tuple[int, tuple]] = []
     for k in pick:
         b = boxes[k]
         for _ in range(500):
@@ -144,10 +164,15 @@ def draw_tasks(sc: scn.Scenario, rng: np.random.Generator, n_boxes: int = 3) -> 
             th = wrap_angle(b.pose[2] + rng.uniform(-math.pi / 2, math.pi / 2))
             goal = (b.pose[0] + d * math.cos(a), b.pose[1] + d * math.sin(a), th)
             others = [t for t in taken if t.pose != tuple(b.pose)]
-            if _goal_ok(goal, b.length_m, b.width_m, plan, others):
+            # Boxes pushed at once must not meet on the way (a dispatcher would order them):
+            # the straight lines from start to goal keep 1.5 m apart.
+            if _goal_ok(goal, b.length_m, b.width_m, plan, others) and all(
+                    _seg_gap(b.pose[:2], goal[:2], boxes[j].pose[:2], g[:2]) >= 1.5
+                    for j, g in lanes):
                 break
         else:
             continue
+        lanes.append((k, goal))
         taken.append(Rect(goal, b.length_m, b.width_m))
         rid = min(free, key=lambda r: math.dist(sc.robot(r).start_pose[:2], b.pose[:2]))
         free.remove(rid)

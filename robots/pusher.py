@@ -39,6 +39,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from protocol.frames import wrap_angle
 
@@ -164,7 +165,7 @@ class Pusher:
         self._progress: deque = deque()
         self._blocked_since: float | None = None
         self._rerouted = -math.inf
-        self._scan_xy: np.ndarray | None = None  # scan points the route keeps off (map)
+        self._scan_tree: cKDTree | None = None  # scan points the route keeps off (map)
 
     @property
     def segment(self) -> tuple[int, str, int] | None:
@@ -214,7 +215,7 @@ class Pusher:
         if phase in (APPROACH, REPOSITION):
             self._stage = ""
             self._route = []
-            self._scan_xy = None
+            self._scan_tree = None
             self._blocked_since = None
         self._progress.clear()
 
@@ -306,6 +307,9 @@ class Pusher:
                 self._stage = "route"
             else:
                 return Command(-0.12, 0.0)
+        if self._stage == "route" and gap < 0.04:  # touching the box on the way: back off
+            self._stage = "back"
+            return Command(-0.12, 0.0)
         if self._stage == "route":
             if (not self._route or self._route_box is None
                     or np.linalg.norm(box[:2] - self._route_box[:2]) > 0.05):
@@ -372,7 +376,8 @@ class Pusher:
             return STOP
         if waited > p.blocked_s and now - self._rerouted > p.blocked_s:
             self._rerouted = now
-            self._scan_xy = xy[~on_box]
+            keep = xy[~on_box]
+            self._scan_tree = cKDTree(keep) if len(keep) else None
             self._route = []
         return Command(0.0, cmd.omega_rad_s)
 
@@ -437,9 +442,8 @@ class Pusher:
         ok = np.ones(len(pts), bool)
         for o in rects:
             ok &= rect_signed_distance(pts, o.pose, o.length_m, o.width_m) >= clear - 1e-6
-        if self._scan_xy is not None and len(self._scan_xy) and ok.any():
-            d = np.linalg.norm(pts[:, None, :] - self._scan_xy[None, :, :], axis=-1).min(axis=1)
-            ok &= d >= self.r + 0.08
+        if self._scan_tree is not None and ok.any():
+            ok &= self._scan_tree.query(pts)[0] >= self.r + 0.08
         if self.floor is not None and ok.any():
             ok &= (np.abs(self.floor.nearest(pts).distance) >= self.r + 0.03) & self.floor.inside(pts)
         return ok
