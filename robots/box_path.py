@@ -230,6 +230,12 @@ class BoxPlanner:
 
     # --- the distance field -------------------------------------------------------------
 
+    @property
+    def wall_field(self) -> "_Field | None":
+        """The walls' signed distance field (m; negative inside walls and obstacles and out
+        of the arena), None without a floor plan. ``lookup(xy)`` reads it."""
+        return self._wall_field()
+
     def _wall_field(self) -> _Field | None:
         if self.floor is None:
             return None

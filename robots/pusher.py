@@ -6,23 +6,35 @@ Nothing here reads a clock, the network or the simulator.
 
 Phases (:attr:`PushStep.phase`, exact strings):
 
-* ``approach``: drive to the staging point in front of the contact point of the first pushed
-  face (round the box, never touching it: a visibility route over the corners of the box grown
-  by the robot's radius), turn to face it, then creep forward until touching. Forward motion
-  stops while the scan (``points_base``) shows something other than the box inside the robot's
-  corridor (:func:`robots.behaviour.forward_clearance`).
+* ``approach``: drive to the staging point ``standoff_m`` in front of this robot's contact
+  point on the first pushed face, round the box and the other boxes near the way (a visibility
+  route over their corners grown by the robot's radius and ``route_margin_m``, off the walls),
+  turn to face it, then creep forward until touching. Forward motion stops while the scan
+  (``points_base``) shows something other than the box in the robot's corridor within
+  ``safety_m`` (:func:`robots.behaviour.forward_clearance`); blocked for ``blocked_s`` the route
+  is planned again round what the scan shows, for ``give_up_s`` the push has failed.
 * ``push``: in contact, moving the box along the current segment with feedback from the box
   pose at every step. Every robot of a team computes its own velocity from the same desired box
   twist: the velocity of its contact point on the box, plus a correction that keeps it on its
-  contact point and pressing. Translations steer the box's direction inside the face's stable
-  cone by the lateral error; rotations turn it about its centre (a long face pushed beyond the
-  friction torque arm).
-* ``reposition``: the pushed face changes (the path says so, or the robot slid off its contact
-  point, or the box left the cone and was re-planned): back off, go round, dock again.
-* ``wait``: in contact at its contact point with ``go=False``: holding still.
-* ``done``: the box is within the aim (``aim_fraction`` of the job's tolerances) of the target.
-* ``stalled``: pushing, but the box has not moved for ``stall_s`` (too heavy, blocked).
-* ``failed``: no plan (the reason says why), or the box unseen for ``lost_s``.
+  contact point and pressing. A translation steers the box's direction inside the face's
+  stable cone (``cone_rad`` about its normal) by the lateral error; a rotation turns it about
+  its centre (a long face pushed beyond the friction torque arm; a team pushes a couple, one
+  robot on each long face). A segment ends on the box estimate; the last translation stops
+  within ``final_stop_m`` of its end, the last rotation within 0.8 of the aim.
+* ``reposition``: the contact changes: the path's next segment has another face or offset, the
+  robot slid ``slip_offset_m`` along its face, lost contact, or the box left its path (lateral
+  ``replan_lateral_m``, heading ``replan_heading_rad``: re-planned from where it is); back
+  off, go round, dock again.
+* ``wait``: at its contact point with ``go=False``: holding still (a teammate finishing the
+  segment moves it on to the next).
+* ``done``: the path is finished and the box estimate is within ``aim_fraction`` of the job's
+  tolerances (0.6: 3 cm and 3 deg for 5 cm and 5 deg, so the truth is inside with the estimate's
+  noise); a residual is re-planned (along the box axes, or a turn in place).
+* ``stalled``: pushing, but the box has moved less than ``stall_move_m`` in ``stall_s`` (too
+  heavy, blocked); the robot stops.
+* ``failed``: no plan (the reason says why), the way blocked, or the box unseen for ``lost_s``.
+
+``done``, ``stalled`` and ``failed`` are final until the next :meth:`Pusher.start`.
 
 Usage::
 
@@ -397,8 +409,8 @@ class Pusher:
             if _point_segment(np.asarray(o.pose[:2]), start, goal) < 0.5 * span + 1.0:
                 rects.append(o)
         nodes = [start, goal]
-        for o, grow in ((o, g) for o in rects for g in (self.r + p.route_margin_m + 0.08,
-                                                         self.r + p.route_margin_m - 0.02)):
+        wide, tight = self.r + p.route_margin_m + 0.08, self.r + p.route_margin_m - 0.02
+        for o, grow in [(rects[0], wide), (rects[0], tight)] + [(o, wide) for o in rects[1:]]:
             c, s_ = math.cos(o.pose[2]), math.sin(o.pose[2])
             hx, hy = 0.5 * o.length_m + grow, 0.5 * o.width_m + grow
             for x, y in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy)):
@@ -444,8 +456,9 @@ class Pusher:
             ok &= rect_signed_distance(pts, o.pose, o.length_m, o.width_m) >= clear - 1e-6
         if self._scan_tree is not None and ok.any():
             ok &= self._scan_tree.query(pts)[0] >= self.r + 0.08
-        if self.floor is not None and ok.any():
-            ok &= (np.abs(self.floor.nearest(pts).distance) >= self.r + 0.03) & self.floor.inside(pts)
+        walls = self.planner.wall_field
+        if walls is not None and ok.any():
+            ok &= walls.lookup(pts) >= self.r + 0.03 + walls.cell * math.sqrt(0.5)
         return ok
 
     # --- wait and push ------------------------------------------------------------------------
