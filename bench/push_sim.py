@@ -322,14 +322,15 @@ def _noise(rng) -> np.ndarray:
 
 
 def single_run(seed: int, duration_s: float = 240.0, n_boxes: int = 3,
-               world: str = "default") -> RunResult:
+               world: str = "default", params: PushParams | None = None) -> RunResult:
     """``n_boxes`` boxes of the ``world`` scenario, one robot each, pushed at once."""
     sc = scn.load(scn.DEFAULT_SCENARIO if world == "default" else scn.DENSE_SCENARIO)
     tasks = draw_tasks(sc, np.random.default_rng(seed), n_boxes)
-    return run_case(sc, tasks, seed, duration_s, case="single" if world == "default" else world)
+    return run_case(sc, tasks, seed, duration_s, params,
+                    case="single" if world == "default" else world)
 
 
-def heavy_run(seed: int, duration_s: float = 240.0) -> RunResult:
+def heavy_run(seed: int, duration_s: float = 240.0, params: PushParams | None = None) -> RunResult:
     sc = heavy_scenario(seed)
     rng = np.random.default_rng(seed)
     b = sc.boxes[0]
@@ -337,7 +338,7 @@ def heavy_run(seed: int, duration_s: float = 240.0) -> RunResult:
     goal = (b.pose[0] + d * math.cos(a), b.pose[1] + d * math.sin(a),
             wrap_angle(b.pose[2] + rng.uniform(-math.pi / 2, math.pi / 2)))
     tasks = [Task("r1", "h1", goal, 0, 2), Task("r2", "h1", goal, 1, 2)]
-    return run_case(sc, tasks, seed, duration_s, case="heavy")
+    return run_case(sc, tasks, seed, duration_s, params, case="heavy")
 
 
 def summary(runs: list[RunResult]) -> dict:

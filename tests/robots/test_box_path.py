@@ -15,6 +15,9 @@ from robots.floor_plan import FloorPlan
 from world_sim import scenario
 
 L, W, R = 1.0, 0.5, 0.2
+# Searches bounded by their expansion count only, not by the wall clock (a loaded machine must
+# not change a result).
+PARAMS = PathParams(time_limit_s=60.0)
 
 
 def wrap(a):
@@ -24,14 +27,14 @@ def wrap(a):
 @pytest.fixture(scope="module")
 def default_planner():
     sc = scenario.load(scenario.DEFAULT_SCENARIO)
-    return BoxPlanner(FloorPlan.from_outlines(floor_plan(sc)), R)
+    return BoxPlanner(FloorPlan.from_outlines(floor_plan(sc)), R, PARAMS)
 
 
 @pytest.fixture(scope="module")
 def dense():
     sc = scenario.load(scenario.DENSE_SCENARIO)
     fp = FloorPlan.from_outlines(floor_plan(sc))
-    return sc, fp, BoxPlanner(fp, R)
+    return sc, fp, BoxPlanner(fp, R, PARAMS)
 
 
 def corners(pose, length=L, width=W):
@@ -116,7 +119,7 @@ def check_motion_model(path: BoxPath, params: PathParams, team_size=1):
 
 
 def test_straight_along_the_box_axis_in_open_floor():
-    path = BoxPlanner(None, R).plan((0, 0, 0), (3, 0, 0), L, W)
+    path = BoxPlanner(None, R, PARAMS).plan((0, 0, 0), (3, 0, 0), L, W)
     assert isinstance(path, BoxPath)
     assert path.kinds == (TRANSLATE,) and path.faces == (2,)  # pushed from behind (-x)
     assert path.length_m == pytest.approx(3.0)
@@ -124,7 +127,7 @@ def test_straight_along_the_box_axis_in_open_floor():
 
 
 def test_sideways_goal_is_pushed_on_a_long_face():
-    path = BoxPlanner(None, R).plan((0, 0, 0), (0, 2, 0), L, W)
+    path = BoxPlanner(None, R, PARAMS).plan((0, 0, 0), (0, 2, 0), L, W)
     assert path.kinds == (TRANSLATE,) and path.faces == (3,)  # -y face pushes towards +y
 
 
@@ -172,7 +175,7 @@ def test_dense_world_path_around_the_pillar_keeps_clearance(dense):
 
 
 def test_team_of_two_pushes_only_the_long_faces():
-    path = BoxPlanner(None, R).plan((0, 0, 0), (3, 0.5, 0.3), L, W, team_size=2)
+    path = BoxPlanner(None, R, PARAMS).plan((0, 0, 0), (3, 0.5, 0.3), L, W, team_size=2)
     assert isinstance(path, BoxPath)
     check_motion_model(path, PathParams(), team_size=2)
 
@@ -208,7 +211,7 @@ def test_refuses_a_goal_overlapping_a_box(default_planner):
 def test_refuses_when_no_robot_fits_behind_any_face():
     fence = [Rect((0, 0.55, 0), 3, 0.2), Rect((0, -0.55, 0), 3, 0.2), Rect((0.85, 0, 0), 0.2, 3),
              Rect((-0.85, 0, 0), 0.2, 3)]
-    out = BoxPlanner(None, R).plan((0, 0, 0), (3, 0, 0), L, W, fence)
+    out = BoxPlanner(None, R, PARAMS).plan((0, 0, 0), (3, 0, 0), L, W, fence)
     assert isinstance(out, Refusal) and "room for the robot" in out.reason
 
 
@@ -216,6 +219,6 @@ def test_refuses_when_a_partition_leaves_no_way_through():
     arena = Outline(points=((0, 0), (10, 0), (10, 8), (0, 8)))
     wall = Outline(points=((4.9, 0.0), (5.1, 0.0), (5.1, 7.6), (4.9, 7.6)))  # 0.4 m gap at top
     planner = BoxPlanner(FloorPlan.from_outlines([arena, wall]), R,
-                         PathParams(time_limit_s=5.0, max_expansions=600))
+                         PathParams(time_limit_s=60.0, max_expansions=600))
     out = planner.plan((2.0, 4.0, 0.0), (8.0, 4.0, 0.0), L, W)
     assert isinstance(out, Refusal) and "no path found" in out.reason

@@ -12,11 +12,14 @@ import pytest
 
 from bench import push_sim
 from robots import pusher as pm
-from robots.box_path import Rect
+from robots.box_path import PathParams, Rect
 from robots.pusher import PushJob, PushParams, Pusher
 from world_sim import scenario
 
 TOL_M, TOL_DEG, BUDGET_S = 0.05, 5.0, 240.0
+# Plans bounded by their expansion count only, not by the wall clock (a loaded machine must
+# not change a run); the plans here take a few ms and well under the cap.
+PARAMS = PushParams(path=PathParams(time_limit_s=60.0))
 
 
 def test_phases_are_the_documented_strings():
@@ -62,7 +65,7 @@ def _assert_delivered(res: push_sim.RunResult):
 def test_one_robot_delivers_a_box_in_the_default_world(seed):
     sc = scenario.load(scenario.DEFAULT_SCENARIO)
     tasks = push_sim.draw_tasks(sc, np.random.default_rng(seed), n_boxes=1)
-    res = push_sim.run_case(sc, tasks, seed, BUDGET_S)
+    res = push_sim.run_case(sc, tasks, seed, BUDGET_S, PARAMS)
     _assert_delivered(res)
     # Goals are 2-4 m away with up to 90 deg to turn.
     b = sc.boxes[sc.box_ids.index(tasks[0].box_id)]
@@ -73,11 +76,11 @@ def test_three_robots_push_three_boxes_at_once_without_touching():
     sc = scenario.load(scenario.DEFAULT_SCENARIO)
     tasks = push_sim.draw_tasks(sc, np.random.default_rng(5), n_boxes=3)
     assert len(tasks) == 3
-    _assert_delivered(push_sim.run_case(sc, tasks, 5, BUDGET_S))
+    _assert_delivered(push_sim.run_case(sc, tasks, 5, BUDGET_S, PARAMS))
 
 
 def test_two_robots_deliver_the_heavy_box():
-    res = push_sim.heavy_run(0, BUDGET_S)
+    res = push_sim.heavy_run(0, BUDGET_S, PARAMS)
     assert len(res.tasks) == 2
     _assert_delivered(res)
     # Each robot pushes with at most its traction, 0.8 * 10 kg * g, about 78 N; the box needs 98 N.
@@ -87,7 +90,7 @@ def test_two_robots_deliver_the_heavy_box():
 def test_one_robot_stalls_on_the_heavy_box():
     sc = push_sim.heavy_scenario(0)
     goal = (4.0, 6.5, 0.0)  # straight along +y: a push on face 3
-    res = push_sim.run_case(sc, [push_sim.Task("r1", "h1", goal)], 0, 90.0)
+    res = push_sim.run_case(sc, [push_sim.Task("r1", "h1", goal)], 0, 90.0, PARAMS)
     t = res.tasks[0]
     assert t.phase == "stalled" and "too heavy or blocked" in t.reason
     assert t.time_s < 90.0 and not t.delivered
@@ -97,7 +100,7 @@ def test_a_team_without_go_waits_at_its_contact_points():
     sc = push_sim.heavy_scenario(1)
     goal = (4.0, 6.5, 0.0)
     tasks = [push_sim.Task("r1", "h1", goal, 0, 2), push_sim.Task("r2", "h1", goal, 1, 2)]
-    res = push_sim.run_case(sc, tasks, 1, 45.0, go_after_s=math.inf)
+    res = push_sim.run_case(sc, tasks, 1, 45.0, PARAMS, go_after_s=math.inf)
     assert [t.phase for t in res.tasks] == ["wait", "wait"]
     assert all(t.error_m == pytest.approx(2.5, abs=0.01) for t in res.tasks)  # never pushed
     assert res.robot_contacts == 0
