@@ -131,7 +131,7 @@ class PathParams:
     sample_m: float = 0.05
     heuristic_weight: float = 1.5
     max_expansions: int = 4000
-    polish_expansions: int = 20  # after the first path found, look this much further
+    polish_expansions: int = 8  # after the first path found, look this much further
     heuristic_cell_m: float = 0.12  # the cost-to-go grid (a multiple of field_cell_m)
     shot_every: int = 2  # try the straight shot from every n-th node expanded (and the first)
     time_limit_s: float = 0.25
