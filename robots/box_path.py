@@ -19,8 +19,11 @@ motions for one pusher, not a continuum of curvatures:
   beyond ``r_eff``, turns the box about its centre without moving it: the torque cap gives way
   at a force (``T/0.4``) below the force cap.
 
-A car-like arc (translate and turn at once) needs two contacts (a team on one face, each robot
-at its own speed): ``team_turn_radius_m`` enables arcs for a team; for one robot they are off.
+A car-like arc (translate and turn at once) needs two contacts at different speeds, and force
+to spare: two robots (78 N each) on a long face of the 20 kg box spend 98 N sliding it and
+would need a 116 N difference at +-0.25 m to beat its 29 N m torque cap. So a team too
+translates (both on one long face, at :func:`team_offsets`) or rotates (a couple: one robot on
+each long face, at the pivot offset); there are no arcs.
 
 Method: a lattice search (hybrid A*: continuous poses, a grid of ``cell_m`` x ``cell_m`` x
 ``heading_bins`` x 4 faces for the closed set) over three actions: translate one ``step_m`` in
@@ -28,7 +31,10 @@ the cone of the pushed face (three directions), rotate in place by one heading b
 the pushed face (a re-position of the robot, ``reposition_cost_m``). From every node expanded
 an analytic shot is tried first: [rotate to a heading whose face points at the goal] ->
 translate straight to the goal -> rotate to the goal heading (the final heading correction). In
-open floor the start node's shot is the answer (< 2 ms); the search is for cluttered floors.
+open floor the start node's shot is the answer (a few ms); the search is for cluttered floors,
+and once the start's shots fail its heuristic is a wall-aware cost-to-go (Dijkstra over a
+coarse grid of where the box centre fits); it stops ``polish_expansions`` after the first path
+found, or refuses at ``max_expansions`` or ``time_limit_s``.
 Why not Dubins/Reeds-Shepp: a single pusher cannot follow their arcs in this world (above), and
 the rotate-in-place action makes shortest paths polylines, which a lattice with straight shots
 finds quickly. Collision: the box footprint (perimeter samples every ``sample_m``) and the
@@ -38,7 +44,9 @@ floor plan, other boxes as rectangles) and must keep ``box_clearance_m`` and
 the true clearance is at least the one asked.
 
 Result: :class:`BoxPath` (waypoints ``(N, 3)``, the face pushed on each segment, the kind of
-each segment, length) or :class:`Refusal` (a reason). Nothing here imports zenoh.
+each segment, length) or :class:`Refusal` (a reason: the goal inside a wall or obstacle or
+outside the arena, too close to a wall, overlapping a box; no room for the robot behind any
+face at the start; no path found). Nothing here imports zenoh.
 """
 
 from __future__ import annotations
@@ -119,7 +127,6 @@ class PathParams:
     step_m: float = 0.3  # translation step
     crab_rad: float = math.radians(10.0)  # translation cone about the face normal
     pivot_offset_m: float = 0.4  # rotate: contact this far from a long face's middle
-    team_turn_radius_m: float = math.inf  # arcs for a team (inf: none)
     box_clearance_m: float = 0.05
     robot_clearance_m: float = 0.05
     contact_gap_m: float = 0.15  # robot surface to face where room for it is checked (the
