@@ -18,7 +18,8 @@ Cases (``--case``):
 * ``dense``: the same in scenarios/dense.toml (14 m x 10 m, pillars and a partition; ``--boxes``
   boxes, 3 by default, each with the nearest free robot of the eight).
 * ``heavy``: one 20 kg box (98 N to slide, a robot pushes at most 78 N) and two robots, a team
-  (slots 0 and 1) started by ``go`` once both wait at their contact points.
+  (slots 0 and 1) started by ``go`` once both wait at their contact points on the same segment
+  (``--latch-go``: go kept from then on, the robots no longer waiting for each other).
 
 Per run: delivered (truth within 5 cm and 5 deg when the pusher says ``done``, else at the
 end), sim time to ``done``, robot-robot contacts (a pair closer than touching + 5 mm, counted
@@ -199,10 +200,11 @@ def _arbiter_forces(world: World) -> dict[str, float]:
 
 def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float = 240.0,
              params: PushParams | None = None, case: str = "",
-             go_after_s: float = 0.0) -> RunResult:
+             go_after_s: float = 0.0, latch_go: bool = False) -> RunResult:
     """Run ``tasks`` in a world of ``sc`` for up to ``duration_s`` sim seconds (until every
     task is done, failed or stalled). A team gets ``go`` once all its members wait or push on
-    the same segment, and not before ``go_after_s``."""
+    the same segment, and not before ``go_after_s``; with ``latch_go`` it keeps ``go`` from the
+    first time on (as a dispatcher that only forms the team does)."""
     params = params or PushParams()
     world = World(sc)
     rng = np.random.default_rng([seed, 99])
@@ -216,6 +218,7 @@ def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float =
     scans: dict[str, np.ndarray] = {}
     team_boxes = {t.box_id for t in tasks if t.team_size > 1}
     first: dict[str, np.ndarray] = {}
+    latched: dict[str, bool] = {}
     for t in tasks:
         b = boxes[t.box_id]
         obstacles = [Rect(tuple(o.pose), o.length_m, o.width_m) for o in sc.boxes
@@ -262,7 +265,9 @@ def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float =
             for bid in team_boxes:
                 team = [pushers[t.robot_id] for t in tasks if t.box_id == bid]
                 go_team[bid] = (now >= go_after_s and all(p.phase in (WAIT, PUSH) for p in team)
-                                and len({p.segment for p in team}) == 1)
+                                and len({p.segment for p in team}) == 1) or (
+                                    latch_go and latched.get(bid, False))
+                latched[bid] = go_team[bid]
             for t in tasks:
                 p = pushers[t.robot_id]
                 res = results[t.robot_id]
@@ -330,7 +335,8 @@ def single_run(seed: int, duration_s: float = 240.0, n_boxes: int = 3,
                     case="single" if world == "default" else world)
 
 
-def heavy_run(seed: int, duration_s: float = 240.0, params: PushParams | None = None) -> RunResult:
+def heavy_run(seed: int, duration_s: float = 240.0, params: PushParams | None = None,
+              latch_go: bool = False) -> RunResult:
     sc = heavy_scenario(seed)
     rng = np.random.default_rng(seed)
     b = sc.boxes[0]
@@ -338,7 +344,7 @@ def heavy_run(seed: int, duration_s: float = 240.0, params: PushParams | None = 
     goal = (b.pose[0] + d * math.cos(a), b.pose[1] + d * math.sin(a),
             wrap_angle(b.pose[2] + rng.uniform(-math.pi / 2, math.pi / 2)))
     tasks = [Task("r1", "h1", goal, 0, 2), Task("r2", "h1", goal, 1, 2)]
-    return run_case(sc, tasks, seed, duration_s, params, case="heavy")
+    return run_case(sc, tasks, seed, duration_s, params, case="heavy", latch_go=latch_go)
 
 
 def summary(runs: list[RunResult]) -> dict:
@@ -369,13 +375,15 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--duration", type=float, default=240.0)
+    ap.add_argument("--latch-go", action="store_true",
+                    help="heavy: keep go once given (no waiting for each other between segments)")
     ap.add_argument("--json", default="")
     ap.add_argument("-v", "--verbose", action="store_true")
     a = ap.parse_args(argv)
     runs = []
     for s in range(a.first_seed, a.first_seed + a.seeds):
         if a.case == "heavy":
-            r = heavy_run(s, a.duration)
+            r = heavy_run(s, a.duration, latch_go=a.latch_go)
         else:
             r = single_run(s, a.duration, a.boxes, "default" if a.case == "single" else "dense")
         runs.append(r)

@@ -54,6 +54,7 @@ from __future__ import annotations
 import heapq
 import math
 import time
+import weakref
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
@@ -66,6 +67,9 @@ from .floor_plan import FloorPlan
 HALF_PI = 0.5 * math.pi
 TWO_PI = 2.0 * math.pi
 FIELD_CLIP_M = 1.5  # the distance field saturates here (m)
+# The walls' distance field of each floor plan (per cell size), built once however many planners
+# (one per push job) use the plan; it goes with the plan.
+_WALL_FIELDS: "weakref.WeakKeyDictionary[FloorPlan, dict]" = weakref.WeakKeyDictionary()
 UNREACHABLE_M = 100.0  # heuristic penalty of a pose whose coarse cell cannot reach the goal
 TRANSLATE, ROTATE = "translate", "rotate"
 
@@ -223,7 +227,8 @@ def perimeter_samples(length_m: float, width_m: float, spacing_m: float) -> np.n
 
 
 class BoxPlanner:
-    """Plans box paths on one floor plan (its distance field is built once, at construction).
+    """Plans box paths on one floor plan (its walls' distance field is built at construction,
+    once per floor plan object: later planners on the same plan share it).
 
     ``plan`` may be None (no walls: the floor is open around the boxes)."""
 
@@ -247,6 +252,8 @@ class BoxPlanner:
         if self.floor is None:
             return None
         if self._walls is None:
+            self._walls = _WALL_FIELDS.setdefault(self.floor, {}).get(self.params.field_cell_m)
+        if self._walls is None:
             p, fp = self.params, self.floor
             g = fp.distance_grid(p.field_cell_m, margin_m=0.3, clip_m=FIELD_CLIP_M)
             h, w = g.values.shape
@@ -256,6 +263,7 @@ class BoxPlanner:
             inside = fp.inside(np.column_stack([X.ravel(), Y.ravel()])).reshape(h, w)
             self._walls = _Field(g.x0, g.y0, g.cell_m, np.where(inside, g.values, -g.values),
                                  outside=-1.0)
+            _WALL_FIELDS[self.floor][self.params.field_cell_m] = self._walls
         return self._walls
 
     def field(self, obstacles: Iterable[Rect], around: Sequence[Sequence[float]]) -> _Field:

@@ -31,7 +31,8 @@ Phases (:attr:`PushStep.phase`, exact strings):
   tolerances (0.6: 3 cm and 3 deg for 5 cm and 5 deg, so the truth is inside with the estimate's
   noise); a residual is re-planned (along the box axes, or a turn in place).
 * ``stalled``: pushing, but the box has moved less than ``stall_move_m`` in ``stall_s`` (too
-  heavy, blocked); the robot stops.
+  heavy, blocked; ``team_stall_s`` in a team, whose members may arrive one after the other
+  while ``go`` stays true); the robot stops.
 * ``failed``: no plan (the reason says why), the way blocked, or the box unseen for ``lost_s``.
 
 ``done``, ``stalled`` and ``failed`` are final until the next :meth:`Pusher.start`.
@@ -105,6 +106,7 @@ class PushParams:
     final_stop_m: float = 0.012  # the last translation stops this close to its end
     waypoint_tol_m: float = 0.04
     stall_s: float = 3.0
+    team_stall_s: float = 15.0  # in a team: long enough for a teammate to come round
     stall_move_m: float = 0.02
     lost_s: float = 3.0
     slip_offset_m: float = 0.08  # contact offset error that calls for a re-position
@@ -567,15 +569,16 @@ class Pusher:
         p = self.params
         q = self._progress
         q.append((now, box.copy()))
-        while q and now - q[0][0] > p.stall_s:
+        window = p.stall_s if self.job.team_size == 1 else p.team_stall_s
+        while q and now - q[0][0] > window:
             q.popleft()
-        if not q or now - q[0][0] < p.stall_s - 0.1:
+        if not q or now - q[0][0] < window - 0.1:
             return
         old = q[0][1]
         moved = (float(np.linalg.norm(box[:2] - old[:2]))
                  + 0.3 * abs(wrap_angle(box[2] - old[2])))
         if moved < p.stall_move_m:
-            self._go(STALLED, f"pushing for {p.stall_s:g} s, the box moved {moved:.3f} m: "
+            self._go(STALLED, f"pushing for {window:g} s, the box moved {moved:.3f} m: "
                               "too heavy or blocked")
 
     def _next(self, now, box) -> Command:
