@@ -106,7 +106,8 @@ class PushParams:
     final_stop_m: float = 0.012  # the last translation stops this close to its end
     waypoint_tol_m: float = 0.04
     stall_s: float = 3.0
-    team_stall_s: float = 15.0  # in a team: long enough for a teammate to come round
+    team_stall_s: float = 45.0  # in a team: long enough for a teammate to come round (a
+    # lone member pressing on a box it cannot move harms nothing: its force is its traction)
     stall_move_m: float = 0.02
     lost_s: float = 3.0
     slip_offset_m: float = 0.08  # contact offset error that calls for a re-position

@@ -104,3 +104,10 @@ def test_a_team_without_go_waits_at_its_contact_points():
     assert [t.phase for t in res.tasks] == ["wait", "wait"]
     assert all(t.error_m == pytest.approx(2.5, abs=0.01) for t in res.tasks)  # never pushed
     assert res.robot_contacts == 0
+
+
+def test_two_robots_deliver_the_heavy_box_with_go_kept_from_the_start():
+    # As a dispatcher that only forms the team: go stays true, so a member that docks first
+    # presses alone on a box it cannot move until its teammate comes round (seed 7: ~30 s).
+    res = push_sim.heavy_run(7, BUDGET_S, PARAMS, latch_go=True)
+    _assert_delivered(res)
