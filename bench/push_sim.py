@@ -10,10 +10,16 @@ Cases (``--case``):
 
 * ``single``: the default world; per seed, three of the four boxes (drawn) each get the
   nearest free robot and a goal 2-4 m away with a heading change of up to 90 deg, drawn so
-  that goals stay clear of walls and of every other box's start and goal. All three push at
-  once; the other boxes' start poses and goals are each planner's obstacles.
+  that goals stay clear of walls, robots and every other box's start and goal, and that the
+  straight lines from start to goal of boxes pushed at once keep 1.5 m apart (crossing pushes
+  are for a dispatcher to order, not for a pusher to survive). All three push
+  at once; the other boxes' start poses and goals, and robots without a task (as squares), are
+  each planner's obstacles.
+* ``dense``: the same in scenarios/dense.toml (14 m x 10 m, pillars and a partition; ``--boxes``
+  boxes, 3 by default, each with the nearest free robot of the eight).
 * ``heavy``: one 20 kg box (98 N to slide, a robot pushes at most 78 N) and two robots, a team
-  (slots 0 and 1) started by ``go`` once both wait at their contact points.
+  (slots 0 and 1) started by ``go`` once both wait at their contact points on the same segment
+  (``--latch-go``: go kept from then on, the robots no longer waiting for each other).
 
 Per run: delivered (truth within 5 cm and 5 deg when the pusher says ``done``, else at the
 end), sim time to ``done``, robot-robot contacts (a pair closer than touching + 5 mm, counted
@@ -33,6 +39,7 @@ import argparse
 import json
 import math
 import sys
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -86,6 +93,8 @@ class RunResult:
     force_mean_n: float
     force_max_n: float
     duration_s: float
+    step_ms: list = field(default_factory=list)
+    contact_log: list = field(default_factory=list)  # (t, robot, robot, phase, phase)
 
 
 def heavy_scenario(seed: int) -> scn.Scenario:
@@ -119,6 +128,23 @@ def _goal_ok(pose, L, W, plan: FloorPlan, others, margin=0.35) -> bool:
     return True
 
 
+def _seg_gap(a, b, c, d) -> float:
+    """Distance between the segments a-b and c-d (2D points)."""
+    a, b, c, d = (np.asarray(v, float) for v in (a, b, c, d))
+
+    def pt(p, q, r):
+        e = r - q
+        u = float(np.clip((p - q) @ e / max(e @ e, 1e-12), 0.0, 1.0))
+        return float(np.linalg.norm(p - (q + u * e)))
+
+    def side(o, p, q):
+        return (p[0] - o[0]) * (q[1] - o[1]) - (p[1] - o[1]) * (q[0] - o[0])
+
+    if side(a, b, c) * side(a, b, d) < 0 and side(c, d, a) * side(c, d, b) < 0:
+        return 0.0
+    return min(pt(a, c, d), pt(b, c, d), pt(c, a, b), pt(d, a, b))
+
+
 def draw_tasks(sc: scn.Scenario, rng: np.random.Generator, n_boxes: int = 3) -> list[Task]:
     """Goals 2-4 m away, heading change up to 90 deg, for ``n_boxes`` boxes each with the
     nearest free robot."""
@@ -127,8 +153,10 @@ def draw_tasks(sc: scn.Scenario, rng: np.random.Generator, n_boxes: int = 3) -> 
     pick = sorted(rng.choice(len(boxes), size=min(n_boxes, len(boxes), len(sc.robots)),
                              replace=False))
     taken: list[Rect] = [Rect(tuple(b.pose), b.length_m, b.width_m) for b in boxes]
+    taken += [Rect(tuple(r.start_pose), 2 * r.radius_m, 2 * r.radius_m) for r in sc.robots]
     free = [r.robot_id for r in sc.robots]
     tasks = []
+    lanes: list[tuple[int, tuple]] = []
     for k in pick:
         b = boxes[k]
         for _ in range(500):
@@ -137,10 +165,15 @@ def draw_tasks(sc: scn.Scenario, rng: np.random.Generator, n_boxes: int = 3) -> 
             th = wrap_angle(b.pose[2] + rng.uniform(-math.pi / 2, math.pi / 2))
             goal = (b.pose[0] + d * math.cos(a), b.pose[1] + d * math.sin(a), th)
             others = [t for t in taken if t.pose != tuple(b.pose)]
-            if _goal_ok(goal, b.length_m, b.width_m, plan, others):
+            # Boxes pushed at once must not meet on the way (a dispatcher would order them):
+            # the straight lines from start to goal keep 1.5 m apart.
+            if _goal_ok(goal, b.length_m, b.width_m, plan, others) and all(
+                    _seg_gap(b.pose[:2], goal[:2], boxes[j].pose[:2], g[:2]) >= 1.5
+                    for j, g in lanes):
                 break
         else:
             continue
+        lanes.append((k, goal))
         taken.append(Rect(goal, b.length_m, b.width_m))
         rid = min(free, key=lambda r: math.dist(sc.robot(r).start_pose[:2], b.pose[:2]))
         free.remove(rid)
@@ -167,10 +200,11 @@ def _arbiter_forces(world: World) -> dict[str, float]:
 
 def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float = 240.0,
              params: PushParams | None = None, case: str = "",
-             go_after_s: float = 0.0) -> RunResult:
+             go_after_s: float = 0.0, latch_go: bool = False) -> RunResult:
     """Run ``tasks`` in a world of ``sc`` for up to ``duration_s`` sim seconds (until every
     task is done, failed or stalled). A team gets ``go`` once all its members wait or push on
-    the same segment, and not before ``go_after_s``."""
+    the same segment, and not before ``go_after_s``; with ``latch_go`` it keeps ``go`` from the
+    first time on (as a dispatcher that only forms the team does)."""
     params = params or PushParams()
     world = World(sc)
     rng = np.random.default_rng([seed, 99])
@@ -184,12 +218,16 @@ def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float =
     scans: dict[str, np.ndarray] = {}
     team_boxes = {t.box_id for t in tasks if t.team_size > 1}
     first: dict[str, np.ndarray] = {}
+    latched: dict[str, bool] = {}
     for t in tasks:
         b = boxes[t.box_id]
         obstacles = [Rect(tuple(o.pose), o.length_m, o.width_m) for o in sc.boxes
                      if o.box_id != t.box_id]
         obstacles += [Rect(tuple(o.target), boxes[o.box_id].length_m, boxes[o.box_id].width_m)
                       for o in tasks if o.box_id != t.box_id]
+        busy = {o.robot_id for o in tasks}  # robots with no task stand still: squares round them
+        obstacles += [Rect(tuple(r.start_pose), 2 * r.radius_m, 2 * r.radius_m)
+                      for r in sc.robots if r.robot_id not in busy]
         p = Pusher(params, sc.robot(t.robot_id).radius_m, plan)
         # A team starts from one estimate (the dispatcher's map), so its members plan alike.
         pose0 = first.setdefault(t.box_id, np.asarray(b.pose) + _noise(rng))
@@ -199,6 +237,8 @@ def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float =
         if why:
             results[t.robot_id].phase, results[t.robot_id].reason = FAILED, why
     contacts = 0
+    step_ms: list[float] = []
+    contact_log: list[tuple] = []
     touching: dict[tuple[str, str], bool] = {}
     forces: list[float] = []
     next_frame = 0.0
@@ -225,15 +265,19 @@ def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float =
             for bid in team_boxes:
                 team = [pushers[t.robot_id] for t in tasks if t.box_id == bid]
                 go_team[bid] = (now >= go_after_s and all(p.phase in (WAIT, PUSH) for p in team)
-                                and len({p.segment for p in team}) == 1)
+                                and len({p.segment for p in team}) == 1) or (
+                                    latch_go and latched.get(bid, False))
+                latched[bid] = go_team[bid]
             for t in tasks:
                 p = pushers[t.robot_id]
                 res = results[t.robot_id]
                 if res.phase == FAILED and res.reason:
                     continue
                 go = go_team.get(t.box_id, True)
+                t0 = time.perf_counter()
                 st = p.step(now, world.robot_pose(t.robot_id), est[t.robot_id], go=go,
                             points_base=scans.get(t.robot_id))
+                step_ms.append(1e3 * (time.perf_counter() - t0))
                 if st.phase in (DONE, FAILED, STALLED) and not res.phase:
                     res.phase, res.reason, res.time_s = st.phase, st.reason, now
                 left, right = wheel_speeds(st.command.v_m_s, st.command.omega_rad_s,
@@ -255,6 +299,9 @@ def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float =
                 key = (ids[i], ids[j])
                 if near and not touching.get(key, False):
                     contacts += 1
+                    contact_log.append((round(world.time, 2), ids[i], ids[j],
+                                        pushers[ids[i]].phase if ids[i] in pushers else "idle",
+                                        pushers[ids[j]].phase if ids[j] in pushers else "idle"))
                 touching[key] = near
         if all(results[t.robot_id].phase for t in tasks):
             break
@@ -271,7 +318,7 @@ def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float =
         res.plan_ms = [round(v, 2) for v in p.plan_ms]
     return RunResult(case, seed, [results[t.robot_id] for t in tasks], contacts,
                      float(np.mean(forces)) if forces else 0.0,
-                     float(np.max(forces)) if forces else 0.0, world.time)
+                     float(np.max(forces)) if forces else 0.0, world.time, step_ms, contact_log)
 
 
 def _noise(rng) -> np.ndarray:
@@ -279,13 +326,17 @@ def _noise(rng) -> np.ndarray:
                      rng.normal(0, math.radians(0.5))])
 
 
-def single_run(seed: int, duration_s: float = 240.0, n_boxes: int = 3) -> RunResult:
-    sc = scn.load(scn.DEFAULT_SCENARIO)
+def single_run(seed: int, duration_s: float = 240.0, n_boxes: int = 3,
+               world: str = "default", params: PushParams | None = None) -> RunResult:
+    """``n_boxes`` boxes of the ``world`` scenario, one robot each, pushed at once."""
+    sc = scn.load(scn.DEFAULT_SCENARIO if world == "default" else scn.DENSE_SCENARIO)
     tasks = draw_tasks(sc, np.random.default_rng(seed), n_boxes)
-    return run_case(sc, tasks, seed, duration_s, case="single")
+    return run_case(sc, tasks, seed, duration_s, params,
+                    case="single" if world == "default" else world)
 
 
-def heavy_run(seed: int, duration_s: float = 240.0) -> RunResult:
+def heavy_run(seed: int, duration_s: float = 240.0, params: PushParams | None = None,
+              latch_go: bool = False) -> RunResult:
     sc = heavy_scenario(seed)
     rng = np.random.default_rng(seed)
     b = sc.boxes[0]
@@ -293,7 +344,7 @@ def heavy_run(seed: int, duration_s: float = 240.0) -> RunResult:
     goal = (b.pose[0] + d * math.cos(a), b.pose[1] + d * math.sin(a),
             wrap_angle(b.pose[2] + rng.uniform(-math.pi / 2, math.pi / 2)))
     tasks = [Task("r1", "h1", goal, 0, 2), Task("r2", "h1", goal, 1, 2)]
-    return run_case(sc, tasks, seed, duration_s, case="heavy")
+    return run_case(sc, tasks, seed, duration_s, params, case="heavy", latch_go=latch_go)
 
 
 def summary(runs: list[RunResult]) -> dict:
@@ -310,6 +361,8 @@ def summary(runs: list[RunResult]) -> dict:
         "plan_ms_median": float(np.median(plan)) if plan else None,
         "plan_ms_p95": float(np.percentile(plan, 95)) if plan else None,
         "plan_ms_max": float(np.max(plan)) if plan else None,
+        "step_ms_p95": float(np.percentile([v for r in runs for v in r.step_ms], 95)),
+        "step_ms_max": float(np.max([v for r in runs for v in r.step_ms])),
         "force_mean_n": float(np.mean([r.force_mean_n for r in runs])) if runs else 0.0,
         "force_max_n": float(np.max([r.force_max_n for r in runs])) if runs else 0.0,
     }
@@ -317,16 +370,22 @@ def summary(runs: list[RunResult]) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.push_sim", description=__doc__.split("\n")[0])
-    ap.add_argument("--case", choices=("single", "heavy"), default="single")
+    ap.add_argument("--case", choices=("single", "heavy", "dense"), default="single")
+    ap.add_argument("--boxes", type=int, default=3, help="boxes pushed at once (single, dense)")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--duration", type=float, default=240.0)
+    ap.add_argument("--latch-go", action="store_true",
+                    help="heavy: keep go once given (no waiting for each other between segments)")
     ap.add_argument("--json", default="")
     ap.add_argument("-v", "--verbose", action="store_true")
     a = ap.parse_args(argv)
     runs = []
     for s in range(a.first_seed, a.first_seed + a.seeds):
-        r = single_run(s, a.duration) if a.case == "single" else heavy_run(s, a.duration)
+        if a.case == "heavy":
+            r = heavy_run(s, a.duration, latch_go=a.latch_go)
+        else:
+            r = single_run(s, a.duration, a.boxes, "default" if a.case == "single" else "dense")
         runs.append(r)
         for t in r.tasks:
             print(f"seed {s} {t.robot_id}->{t.box_id} {t.phase:9s} "
@@ -334,6 +393,8 @@ def main(argv=None) -> int:
                   f"{t.error_deg:4.1f} deg t {t.time_s:6.1f} s replans {t.replans} "
                   f"plan ms {max(t.plan_ms) if t.plan_ms else float('nan'):.1f} {t.reason}",
                   flush=True)
+        for c in r.contact_log:
+            print(f"seed {s}: contact at {c[0]:.2f} s: {c[1]} ({c[3]}) - {c[2]} ({c[4]})")
         print(f"seed {s}: robot contacts {r.robot_contacts}, force mean {r.force_mean_n:.1f} N "
               f"max {r.force_max_n:.1f} N, sim {r.duration_s:.1f} s", flush=True)
     s = summary(runs)

@@ -19,8 +19,11 @@ motions for one pusher, not a continuum of curvatures:
   beyond ``r_eff``, turns the box about its centre without moving it: the torque cap gives way
   at a force (``T/0.4``) below the force cap.
 
-A car-like arc (translate and turn at once) needs two contacts (a team on one face, each robot
-at its own speed): ``team_turn_radius_m`` enables arcs for a team; for one robot they are off.
+A car-like arc (translate and turn at once) needs two contacts at different speeds, and force
+to spare: two robots (78 N each) on a long face of the 20 kg box spend 98 N sliding it and
+would need a 116 N difference at +-0.25 m to beat its 29 N m torque cap. So a team too
+translates (both on one long face, at :func:`team_offsets`) or rotates (a couple: one robot on
+each long face, at the pivot offset); there are no arcs.
 
 Method: a lattice search (hybrid A*: continuous poses, a grid of ``cell_m`` x ``cell_m`` x
 ``heading_bins`` x 4 faces for the closed set) over three actions: translate one ``step_m`` in
@@ -28,7 +31,10 @@ the cone of the pushed face (three directions), rotate in place by one heading b
 the pushed face (a re-position of the robot, ``reposition_cost_m``). From every node expanded
 an analytic shot is tried first: [rotate to a heading whose face points at the goal] ->
 translate straight to the goal -> rotate to the goal heading (the final heading correction). In
-open floor the start node's shot is the answer (< 2 ms); the search is for cluttered floors.
+open floor the start node's shot is the answer (a few ms); the search is for cluttered floors,
+and once the start's shots fail its heuristic is a wall-aware cost-to-go (Dijkstra over a
+coarse grid of where the box centre fits); it stops ``polish_expansions`` after the first path
+found, or refuses at ``max_expansions`` or ``time_limit_s``.
 Why not Dubins/Reeds-Shepp: a single pusher cannot follow their arcs in this world (above), and
 the rotate-in-place action makes shortest paths polylines, which a lattice with straight shots
 finds quickly. Collision: the box footprint (perimeter samples every ``sample_m``) and the
@@ -38,7 +44,9 @@ floor plan, other boxes as rectangles) and must keep ``box_clearance_m`` and
 the true clearance is at least the one asked.
 
 Result: :class:`BoxPath` (waypoints ``(N, 3)``, the face pushed on each segment, the kind of
-each segment, length) or :class:`Refusal` (a reason). Nothing here imports zenoh.
+each segment, length) or :class:`Refusal` (a reason: the goal inside a wall or obstacle or
+outside the arena, too close to a wall, overlapping a box; no room for the robot behind any
+face at the start; no path found). Nothing here imports zenoh.
 """
 
 from __future__ import annotations
@@ -46,16 +54,23 @@ from __future__ import annotations
 import heapq
 import math
 import time
+import weakref
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from .floor_plan import FloorPlan
 
 HALF_PI = 0.5 * math.pi
 TWO_PI = 2.0 * math.pi
 FIELD_CLIP_M = 1.5  # the distance field saturates here (m)
+# The walls' distance field of each floor plan (per cell size), built once however many planners
+# (one per push job) use the plan; it goes with the plan.
+_WALL_FIELDS: "weakref.WeakKeyDictionary[FloorPlan, dict]" = weakref.WeakKeyDictionary()
+UNREACHABLE_M = 100.0  # heuristic penalty of a pose whose coarse cell cannot reach the goal
 TRANSLATE, ROTATE = "translate", "rotate"
 
 
@@ -116,7 +131,6 @@ class PathParams:
     step_m: float = 0.3  # translation step
     crab_rad: float = math.radians(10.0)  # translation cone about the face normal
     pivot_offset_m: float = 0.4  # rotate: contact this far from a long face's middle
-    team_turn_radius_m: float = math.inf  # arcs for a team (inf: none)
     box_clearance_m: float = 0.05
     robot_clearance_m: float = 0.05
     contact_gap_m: float = 0.15  # robot surface to face where room for it is checked (the
@@ -128,7 +142,8 @@ class PathParams:
     sample_m: float = 0.05
     heuristic_weight: float = 1.5
     max_expansions: int = 4000
-    polish_expansions: int = 20  # after the first path found, look this much further
+    polish_expansions: int = 8  # after the first path found, look this much further
+    heuristic_cell_m: float = 0.12  # the cost-to-go grid (a multiple of field_cell_m)
     shot_every: int = 2  # try the straight shot from every n-th node expanded (and the first)
     time_limit_s: float = 0.25
 
@@ -212,7 +227,8 @@ def perimeter_samples(length_m: float, width_m: float, spacing_m: float) -> np.n
 
 
 class BoxPlanner:
-    """Plans box paths on one floor plan (its distance field is built once, at construction).
+    """Plans box paths on one floor plan (its walls' distance field is built at construction,
+    once per floor plan object: later planners on the same plan share it).
 
     ``plan`` may be None (no walls: the floor is open around the boxes)."""
 
@@ -226,9 +242,17 @@ class BoxPlanner:
 
     # --- the distance field -------------------------------------------------------------
 
+    @property
+    def wall_field(self) -> "_Field | None":
+        """The walls' signed distance field (m; negative inside walls and obstacles and out
+        of the arena), None without a floor plan. ``lookup(xy)`` reads it."""
+        return self._wall_field()
+
     def _wall_field(self) -> _Field | None:
         if self.floor is None:
             return None
+        if self._walls is None:
+            self._walls = _WALL_FIELDS.setdefault(self.floor, {}).get(self.params.field_cell_m)
         if self._walls is None:
             p, fp = self.params, self.floor
             g = fp.distance_grid(p.field_cell_m, margin_m=0.3, clip_m=FIELD_CLIP_M)
@@ -239,6 +263,7 @@ class BoxPlanner:
             inside = fp.inside(np.column_stack([X.ravel(), Y.ravel()])).reshape(h, w)
             self._walls = _Field(g.x0, g.y0, g.cell_m, np.where(inside, g.values, -g.values),
                                  outside=-1.0)
+            _WALL_FIELDS[self.floor][self.params.field_cell_m] = self._walls
         return self._walls
 
     def field(self, obstacles: Iterable[Rect], around: Sequence[Sequence[float]]) -> _Field:
@@ -463,6 +488,7 @@ class _Search:
             heapq.heappush(heap, (g + p.heuristic_weight * self._h(pose), i))
             return i
 
+        self.cost_to_go = None  # built once the start's own shots have failed
         for k in start_faces:
             add(s.copy(), k, -1, "", 0.0)
         t0 = time.perf_counter()
@@ -489,6 +515,13 @@ class _Search:
                     continue
             if expansions > p.max_expansions or time.perf_counter() - t0 > p.time_limit_s:
                 break
+            if self.cost_to_go is None and expansions >= len(start_faces):
+                # Open floor is settled by the start's shots; anything else gets the
+                # wall-aware heuristic, and the open list is re-ranked by it.
+                self.cost_to_go = self._cost_to_go()
+                if self.cost_to_go is not None:
+                    heap = [(gs[j] + p.heuristic_weight * self._h(poses[j]), j) for _, j in heap]
+                    heapq.heapify(heap)
             self._expand(i, pose, face, gs[i], add, closed)
         if best is None:
             return Refusal(f"no path found for the box from ({s[0]:.2f}, {s[1]:.2f}) to "
@@ -522,7 +555,51 @@ class _Search:
 
     def _h(self, pose) -> float:
         d = math.hypot(self.goal[0] - pose[0], self.goal[1] - pose[1])
+        if self.cost_to_go is not None:
+            g = self.cost_to_go
+            i = int((pose[0] - g.x0) / g.cell)
+            j = int((pose[1] - g.y0) / g.cell)
+            h, w = g.values.shape
+            if 0 <= i < w and 0 <= j < h:
+                v = g.values[j, i]
+                d = max(d, v - 1.5 * g.cell) if math.isfinite(v) else d + UNREACHABLE_M
         return d + self.p.rotate_cost_m_per_rad * abs(wrap_angle(self.goal[2] - pose[2]))
+
+    def _cost_to_go(self) -> _Field | None:
+        """Distance (m) from each cell of a coarse grid to the goal over the cells where the
+        box's centre may be (clearance at least half its width: its inscribed circle), inf
+        where the goal cannot be reached: the search's heuristic, aware of walls."""
+        p, f = self.p, self.field
+        k = max(1, int(round(p.heuristic_cell_m / f.cell)))
+        h, w = f.values.shape[0] // k, f.values.shape[1] // k
+        if h * w == 0:
+            return None
+        blocks = f.values[:h * k, :w * k].reshape(h, k, w, k).max(axis=(1, 3))
+        cell = f.cell * k
+        free = blocks >= 0.5 * self.W + p.box_clearance_m - cell * math.sqrt(0.5)
+        gi = int((self.goal[0] - f.x0) / cell)
+        gj = int((self.goal[1] - f.y0) / cell)
+        if not (0 <= gi < w and 0 <= gj < h):
+            return None
+        free[gj, gi] = True
+        idx = -np.ones((h, w), np.int64)
+        idx[free] = np.arange(int(free.sum()))
+        rows, cols, vals = [], [], []
+        J, I = np.nonzero(free)
+        for dj, di in ((0, 1), (1, 0), (1, 1), (1, -1)):
+            J2, I2 = J + dj, I + di
+            ok = (J2 < h) & (I2 >= 0) & (I2 < w)
+            ok[ok] = free[J2[ok], I2[ok]]
+            rows.append(idx[J[ok], I[ok]])
+            cols.append(idx[J2[ok], I2[ok]])
+            vals.append(np.full(int(ok.sum()), cell * math.hypot(di, dj)))
+        n = int(free.sum())
+        r, c, v = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+        graph = csr_matrix((np.r_[v, v], (np.r_[r, c], np.r_[c, r])), shape=(n, n))
+        dist = dijkstra(graph, indices=int(idx[gj, gi]))
+        out = np.full((h, w), np.inf)
+        out[free] = dist
+        return _Field(f.x0, f.y0, cell, out, outside=np.inf)
 
     def _rot_cost(self, dth: float) -> float:
         return self.p.rotate_cost_m_per_rad * abs(dth)

@@ -6,23 +6,36 @@ Nothing here reads a clock, the network or the simulator.
 
 Phases (:attr:`PushStep.phase`, exact strings):
 
-* ``approach``: drive to the staging point in front of the contact point of the first pushed
-  face (round the box, never touching it: a visibility route over the corners of the box grown
-  by the robot's radius), turn to face it, then creep forward until touching. Forward motion
-  stops while the scan (``points_base``) shows something other than the box inside the robot's
-  corridor (:func:`robots.behaviour.forward_clearance`).
+* ``approach``: drive to the staging point ``standoff_m`` in front of this robot's contact
+  point on the first pushed face, round the box and the other boxes near the way (a visibility
+  route over their corners grown by the robot's radius and ``route_margin_m``, off the walls),
+  turn to face it, then creep forward until touching. Forward motion stops while the scan
+  (``points_base``) shows something other than the box in the robot's corridor within
+  ``safety_m`` (:func:`robots.behaviour.forward_clearance`); blocked for ``blocked_s`` the route
+  is planned again round what the scan shows, for ``give_up_s`` the push has failed.
 * ``push``: in contact, moving the box along the current segment with feedback from the box
   pose at every step. Every robot of a team computes its own velocity from the same desired box
   twist: the velocity of its contact point on the box, plus a correction that keeps it on its
-  contact point and pressing. Translations steer the box's direction inside the face's stable
-  cone by the lateral error; rotations turn it about its centre (a long face pushed beyond the
-  friction torque arm).
-* ``reposition``: the pushed face changes (the path says so, or the robot slid off its contact
-  point, or the box left the cone and was re-planned): back off, go round, dock again.
-* ``wait``: in contact at its contact point with ``go=False``: holding still.
-* ``done``: the box is within the aim (``aim_fraction`` of the job's tolerances) of the target.
-* ``stalled``: pushing, but the box has not moved for ``stall_s`` (too heavy, blocked).
-* ``failed``: no plan (the reason says why), or the box unseen for ``lost_s``.
+  contact point and pressing. A translation steers the box's direction inside the face's
+  stable cone (``cone_rad`` about its normal) by the lateral error; a rotation turns it about
+  its centre (a long face pushed beyond the friction torque arm; a team pushes a couple, one
+  robot on each long face). A segment ends on the box estimate; the last translation stops
+  within ``final_stop_m`` of its end, the last rotation within 0.8 of the aim.
+* ``reposition``: the contact changes: the path's next segment has another face or offset, the
+  robot slid ``slip_offset_m`` along its face, lost contact, or the box left its path (lateral
+  ``replan_lateral_m``, heading ``replan_heading_rad``: re-planned from where it is); back
+  off, go round, dock again.
+* ``wait``: at its contact point with ``go=False``: holding still (a teammate finishing the
+  segment moves it on to the next).
+* ``done``: the path is finished and the box estimate is within ``aim_fraction`` of the job's
+  tolerances (0.6: 3 cm and 3 deg for 5 cm and 5 deg, so the truth is inside with the estimate's
+  noise); a residual is re-planned (along the box axes, or a turn in place).
+* ``stalled``: pushing, but the box has moved less than ``stall_move_m`` in ``stall_s`` (too
+  heavy, blocked; ``team_stall_s`` in a team, whose members may arrive one after the other
+  while ``go`` stays true); the robot stops.
+* ``failed``: no plan (the reason says why), the way blocked, or the box unseen for ``lost_s``.
+
+``done``, ``stalled`` and ``failed`` are final until the next :meth:`Pusher.start`.
 
 Usage::
 
@@ -39,6 +52,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from protocol.frames import wrap_angle
 
@@ -92,6 +106,8 @@ class PushParams:
     final_stop_m: float = 0.012  # the last translation stops this close to its end
     waypoint_tol_m: float = 0.04
     stall_s: float = 3.0
+    team_stall_s: float = 45.0  # in a team: long enough for a teammate to come round (a
+    # lone member pressing on a box it cannot move harms nothing: its force is its traction)
     stall_move_m: float = 0.02
     lost_s: float = 3.0
     slip_offset_m: float = 0.08  # contact offset error that calls for a re-position
@@ -164,7 +180,7 @@ class Pusher:
         self._progress: deque = deque()
         self._blocked_since: float | None = None
         self._rerouted = -math.inf
-        self._scan_xy: np.ndarray | None = None  # scan points the route keeps off (map)
+        self._scan_tree: cKDTree | None = None  # scan points the route keeps off (map)
 
     @property
     def segment(self) -> tuple[int, str, int] | None:
@@ -214,7 +230,7 @@ class Pusher:
         if phase in (APPROACH, REPOSITION):
             self._stage = ""
             self._route = []
-            self._scan_xy = None
+            self._scan_tree = None
             self._blocked_since = None
         self._progress.clear()
 
@@ -306,6 +322,9 @@ class Pusher:
                 self._stage = "route"
             else:
                 return Command(-0.12, 0.0)
+        if self._stage == "route" and gap < 0.04:  # touching the box on the way: back off
+            self._stage = "back"
+            return Command(-0.12, 0.0)
         if self._stage == "route":
             if (not self._route or self._route_box is None
                     or np.linalg.norm(box[:2] - self._route_box[:2]) > 0.05):
@@ -372,7 +391,8 @@ class Pusher:
             return STOP
         if waited > p.blocked_s and now - self._rerouted > p.blocked_s:
             self._rerouted = now
-            self._scan_xy = xy[~on_box]
+            keep = xy[~on_box]
+            self._scan_tree = cKDTree(keep) if len(keep) else None
             self._route = []
         return Command(0.0, cmd.omega_rad_s)
 
@@ -392,8 +412,8 @@ class Pusher:
             if _point_segment(np.asarray(o.pose[:2]), start, goal) < 0.5 * span + 1.0:
                 rects.append(o)
         nodes = [start, goal]
-        for o, grow in ((o, g) for o in rects for g in (self.r + p.route_margin_m + 0.08,
-                                                         self.r + p.route_margin_m - 0.02)):
+        wide, tight = self.r + p.route_margin_m + 0.08, self.r + p.route_margin_m - 0.02
+        for o, grow in [(rects[0], wide), (rects[0], tight)] + [(o, wide) for o in rects[1:]]:
             c, s_ = math.cos(o.pose[2]), math.sin(o.pose[2])
             hx, hy = 0.5 * o.length_m + grow, 0.5 * o.width_m + grow
             for x, y in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy)):
@@ -437,11 +457,11 @@ class Pusher:
         ok = np.ones(len(pts), bool)
         for o in rects:
             ok &= rect_signed_distance(pts, o.pose, o.length_m, o.width_m) >= clear - 1e-6
-        if self._scan_xy is not None and len(self._scan_xy) and ok.any():
-            d = np.linalg.norm(pts[:, None, :] - self._scan_xy[None, :, :], axis=-1).min(axis=1)
-            ok &= d >= self.r + 0.08
-        if self.floor is not None and ok.any():
-            ok &= (np.abs(self.floor.nearest(pts).distance) >= self.r + 0.03) & self.floor.inside(pts)
+        if self._scan_tree is not None and ok.any():
+            ok &= self._scan_tree.query(pts)[0] >= self.r + 0.08
+        walls = self.planner.wall_field
+        if walls is not None and ok.any():
+            ok &= walls.lookup(pts) >= self.r + 0.03 + walls.cell * math.sqrt(0.5)
         return ok
 
     # --- wait and push ------------------------------------------------------------------------
@@ -483,7 +503,6 @@ class Pusher:
             self._go(WAIT, "")
             return STOP
         a, b = path.waypoints[self.seg], path.waypoints[self.seg + 1]
-        last = self.seg == len(path) - 1
         c = self._contact()
         target, n, t, mid = self._points(box, c, -p.press_m)
         centre = box[:2]
@@ -551,15 +570,16 @@ class Pusher:
         p = self.params
         q = self._progress
         q.append((now, box.copy()))
-        while q and now - q[0][0] > p.stall_s:
+        window = p.stall_s if self.job.team_size == 1 else p.team_stall_s
+        while q and now - q[0][0] > window:
             q.popleft()
-        if not q or now - q[0][0] < p.stall_s - 0.1:
+        if not q or now - q[0][0] < window - 0.1:
             return
         old = q[0][1]
         moved = (float(np.linalg.norm(box[:2] - old[:2]))
                  + 0.3 * abs(wrap_angle(box[2] - old[2])))
         if moved < p.stall_move_m:
-            self._go(STALLED, f"pushing for {p.stall_s:g} s, the box moved {moved:.3f} m: "
+            self._go(STALLED, f"pushing for {window:g} s, the box moved {moved:.3f} m: "
                               "too heavy or blocked")
 
     def _next(self, now, box) -> Command:
