@@ -213,7 +213,6 @@ def run_case(sc: scn.Scenario, tasks: list[Task], seed: int, duration_s: float =
     boxes = {b.box_id: b for b in sc.boxes}
     results = {t.robot_id: TaskResult(t.robot_id, t.box_id, t.target) for t in tasks}
     pushers: dict[str, Pusher] = {}
-    history: dict[str, list] = {b: [] for b in boxes}  # (t, pose) at frame times
     est: dict[str, np.ndarray] = {}
     scans: dict[str, np.ndarray] = {}
     team_boxes = {t.box_id for t in tasks if t.team_size > 1}

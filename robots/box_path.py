@@ -34,7 +34,8 @@ translate straight to the goal -> rotate to the goal heading (the final heading 
 open floor the start node's shot is the answer (a few ms); the search is for cluttered floors,
 and once the start's shots fail its heuristic is a wall-aware cost-to-go (Dijkstra over a
 coarse grid of where the box centre fits); it stops ``polish_expansions`` after the first path
-found, or refuses at ``max_expansions`` or ``time_limit_s``.
+found, or refuses at ``max_expansions`` (never at a wall-clock limit: a busy machine plans the
+same path as an idle one).
 Why not Dubins/Reeds-Shepp: a single pusher cannot follow their arcs in this world (above), and
 the rotate-in-place action makes shortest paths polylines, which a lattice with straight shots
 finds quickly. Collision: the box footprint (perimeter samples every ``sample_m``) and the
@@ -141,11 +142,10 @@ class PathParams:
     field_cell_m: float = 0.03
     sample_m: float = 0.05
     heuristic_weight: float = 1.5
-    max_expansions: int = 4000
+    max_expansions: int = 1500  # about 1 s of search at worst on this machine
     polish_expansions: int = 8  # after the first path found, look this much further
     heuristic_cell_m: float = 0.12  # the cost-to-go grid (a multiple of field_cell_m)
     shot_every: int = 2  # try the straight shot from every n-th node expanded (and the first)
-    time_limit_s: float = 0.25
 
 
 @dataclass(frozen=True)
@@ -491,7 +491,6 @@ class _Search:
         self.cost_to_go = None  # built once the start's own shots have failed
         for k in start_faces:
             add(s.copy(), k, -1, "", 0.0)
-        t0 = time.perf_counter()
         best: tuple[float, int, list] | None = None
         expansions = best_at = 0
         while heap:
@@ -513,7 +512,7 @@ class _Search:
                         best_at = expansions
                     best = (gs[i] + cost, i, tail)
                     continue
-            if expansions > p.max_expansions or time.perf_counter() - t0 > p.time_limit_s:
+            if expansions > p.max_expansions:
                 break
             if self.cost_to_go is None and expansions >= len(start_faces):
                 # Open floor is settled by the start's shots; anything else gets the

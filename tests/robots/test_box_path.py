@@ -17,7 +17,7 @@ from world_sim import scenario
 L, W, R = 1.0, 0.5, 0.2
 # Searches bounded by their expansion count only, not by the wall clock (a loaded machine must
 # not change a result).
-PARAMS = PathParams(time_limit_s=60.0)
+PARAMS = PathParams()
 
 
 def wrap(a):
@@ -219,6 +219,6 @@ def test_refuses_when_a_partition_leaves_no_way_through():
     arena = Outline(points=((0, 0), (10, 0), (10, 8), (0, 8)))
     wall = Outline(points=((4.9, 0.0), (5.1, 0.0), (5.1, 7.6), (4.9, 7.6)))  # 0.4 m gap at top
     planner = BoxPlanner(FloorPlan.from_outlines([arena, wall]), R,
-                         PathParams(time_limit_s=60.0, max_expansions=600))
+                         PathParams(max_expansions=600))
     out = planner.plan((2.0, 4.0, 0.0), (8.0, 4.0, 0.0), L, W)
     assert isinstance(out, Refusal) and "no path found" in out.reason

@@ -19,7 +19,7 @@ from world_sim import scenario
 TOL_M, TOL_DEG, BUDGET_S = 0.05, 5.0, 240.0
 # Plans bounded by their expansion count only, not by the wall clock (a loaded machine must
 # not change a run); the plans here take a few ms and well under the cap.
-PARAMS = PushParams(path=PathParams(time_limit_s=60.0))
+PARAMS = PushParams()
 
 
 def test_phases_are_the_documented_strings():
