@@ -40,7 +40,8 @@ class DispatchParams:
     """Every threshold of the dispatcher (sim seconds, metres, newtons)."""
 
     unknown_grace_s: float = 20.0  # a box the map does not know (or lost) fails the goal after this
-    find_grace_s: float = 120.0  # ... named by where it is: the robots may not have found it yet
+    find_grace_s: float = 120.0
+    avoid_radius_m: float = 3.0  # robots that left this near a box are obstacles in its tasks  # ... named by where it is: the robots may not have found it yet
     margin: float = 0.8  # a team pushes with at most margin x the sum of its members' forces
     max_team: int = 6  # largest team: a box that needs more fails; a stall grows a team to it
     silence_s: float = 3.0  # a robot without TaskProgress this long is not alive
@@ -662,8 +663,9 @@ class Dispatcher:
         return tasks, statuses
 
     def _task_changed(self, a: msgs.Task, b: msgs.Task) -> bool:
-        if (a.goal_id, a.box_id, a.team, a.slot, a.go, a.tolerance_m, a.tolerance_deg) != \
-                (b.goal_id, b.box_id, b.team, b.slot, b.go, b.tolerance_m, b.tolerance_deg):
+        if (a.goal_id, a.box_id, a.team, a.slot, a.go, a.tolerance_m, a.tolerance_deg,
+                len(a.avoid)) != (b.goal_id, b.box_id, b.team, b.slot, b.go, b.tolerance_m,
+                                  b.tolerance_deg, len(b.avoid)):
             return True
         if (a.box_size.box_type, a.box_size.length_m, a.box_size.width_m) != \
                 (b.box_size.box_type, b.box_size.length_m, b.box_size.width_m):
@@ -681,7 +683,20 @@ class Dispatcher:
             stamp=self.now_s, seq=0, source=self.source, robot_id=rid, goal_id=g.goal.goal_id,
             box_id=g.box_id, box_pose=msgs.Pose2D(x=b.pose.x, y=b.pose.y, theta=b.pose.theta),
             box_size=b.size, target=g.goal.pose, tolerance_m=g.goal.tolerance_m,
-            tolerance_deg=g.goal.tolerance_deg, team=g.team, slot=slot, go=g.go)
+            tolerance_deg=g.goal.tolerance_deg, team=g.team, slot=slot, go=g.go,
+            avoid=self._wrecks(b))
+
+    def _wrecks(self, b: msgs.FusedBox) -> tuple[msgs.Pose2D, ...]:
+        """The last poses of robots that left, within ``avoid_radius_m`` of box ``b``: a robot
+        that died there still stands there (e.g. at the face it pushed)."""
+        out = []
+        for rid in sorted(self.robots):
+            r = self.robots[rid]
+            if r.gone and r.pose is not None:
+                p = r.pose.pose
+                if math.hypot(p.x - b.pose.x, p.y - b.pose.y) <= self.params.avoid_radius_m:
+                    out.append(msgs.Pose2D(x=p.x, y=p.y, theta=p.theta))
+        return tuple(out[:100])
 
     def _idle(self, rid: str) -> msgs.Task:
         return msgs.Task(stamp=self.now_s, seq=0, source=self.source, robot_id=rid)

@@ -495,6 +495,9 @@ class Task(Message):
     slot: int = fld(Int(0, 99), default=0, doc="this robot's index in ``team``")
     go: bool = fld(Bool(), default=True,
                    doc="push now (a team waits at its contacts until every member is there)")
+    avoid: tuple[Pose2D, ...] = fld(List(Nested(Pose2D), 100), default=(),
+                                    doc="where robots that left the fleet stand near the box "
+                                        "(their last poses): obstacles for the box and the pusher")
 
     def _check(self) -> None:
         if self.goal_id and (self.robot_id not in self.team

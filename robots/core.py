@@ -92,7 +92,7 @@ class RobotCore:
         self.tasks = tasks or TaskRunner(
             c.robot_id, c.boxes, c.push_force_n,
             lambda: Pusher(PushParams(), c.behaviour.robot_radius_m, plan),
-            lambda: self.measurer.noise.sigma_m)
+            lambda: self.measurer.noise.sigma_m, robot_radius_m=c.behaviour.robot_radius_m)
         self._label_m: dict[str, float] = {}  # per colour, the largest label it is printed on
         for k in c.boxes:
             for colour in k.label_colours:

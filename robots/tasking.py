@@ -2,8 +2,8 @@
 of the pushed box driven, the robot's :class:`protocol.messages.TaskProgress` out.
 
 * ``on_task``: a task for a new goal (or box) starts the job: the box pose from the task (the map)
-  seeds the :class:`~robots.push_tracker.PushTracker`, the other boxes of the map are the
-  obstacles of the box's path, and the :class:`~robots.pusher.Pusher` plans (a refusal is the
+  seeds the :class:`~robots.push_tracker.PushTracker`, the other boxes of the map and the robots
+  that left the fleet near the box (the task's ``avoid``) are the obstacles of the box's path, and the :class:`~robots.pusher.Pusher` plans (a refusal is the
   phase ``failed`` with its reason). The same goal again updates ``go`` only; an empty
   ``goal_id`` stands the robot down.
 * ``on_map_box``: the map's boxes (obstacles; the pushed box's map pose is the tracker's prior
@@ -37,8 +37,9 @@ REPORT_AT_REST_S = 1.0  # sim s between the map reports of a box the robot does 
 class TaskRunner:
     def __init__(self, robot_id: str, catalogue: tuple[BoxType, ...], push_force_n: float,
                  make_pusher: Callable[[], object], sigma_r: Callable[[], float],
-                 track: TrackParams = TrackParams()) -> None:
+                 track: TrackParams = TrackParams(), robot_radius_m: float = 0.2) -> None:
         self.robot_id = robot_id
+        self.robot_radius_m = robot_radius_m
         self.catalogue = tuple(catalogue)
         self.push_force_n = float(push_force_n)
         self.make_pusher = make_pusher
@@ -80,10 +81,11 @@ class TaskRunner:
         if not task.goal_id:
             self.stand_down()
             return
-        # The same goal, slot and team: the job goes on (the map may have renamed the box).
+        # The same goal, slot, team and obstacles: the job goes on (the map may have renamed
+        # the box).
         same = (self.task is not None and self.task.goal_id == task.goal_id
                 and self.task.slot == task.slot and self.task.team == task.team
-                and self.phase != "failed")
+                and len(self.task.avoid) == len(task.avoid) and self.phase != "failed")
         self.task = task
         if same:
             return
@@ -102,7 +104,8 @@ class TaskRunner:
                       tolerance_rad=math.radians(task.tolerance_deg),
                       slot=task.slot, team_size=max(1, len(task.team)))
         self.pusher = self.make_pusher()
-        why = self.pusher.start(job, self.tracker.pose, self._obstacles(task.box_id), now)
+        why = self.pusher.start(job, self.tracker.pose,
+                                self._obstacles(task.box_id) + self._wrecks(task), now)
         if why:
             self._fail(why)
             return
@@ -150,6 +153,12 @@ class TaskRunner:
             width = b.size.width_m or big.width_m
             out.append(Rect((b.pose.x, b.pose.y, b.pose.theta), length, width))
         return out
+
+    def _wrecks(self, task: m.Task) -> list[Rect]:
+        """Robots that left the fleet near the box (the task's ``avoid``), as squares of this
+        robot's size: they stand where they stopped."""
+        side = 2.0 * self.robot_radius_m
+        return [Rect((p.x, p.y, p.theta), side, side) for p in task.avoid]
 
     # --- the control tick -------------------------------------------------------------------
 

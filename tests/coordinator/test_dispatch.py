@@ -533,3 +533,19 @@ def test_a_goal_with_a_heading_waits_for_the_map_to_know_the_boxs_heading():
     w.map = [box("m1", 1, 0)]
     w.step()
     assert w.status["g1"].state == "assigned"
+
+
+def test_a_robot_that_left_beside_the_box_is_an_obstacle_in_the_next_task():
+    w = World({"r1": (0, 0), "r2": (5, 5)}, [box("m1", 1, 0)])
+    w.goal(goal("g1", box_id="m1"))
+    w.step()
+    (pusher,) = w.status["g1"].robots
+    other = "r2" if pusher == "r1" else "r1"
+    assert w.tasks[pusher].avoid == ()
+    w.accept()
+    w.silent.add(pusher)
+    w.d.robot_gone(pusher, w.t)
+    w.step(n=3)
+    t = w.tasks[other]
+    assert t.goal_id == "g1" and len(t.avoid) == 1
+    assert (t.avoid[0].x, t.avoid[0].y) == w.at[pusher]

@@ -222,3 +222,19 @@ def test_refuses_when_a_partition_leaves_no_way_through():
                          PathParams(max_expansions=600))
     out = planner.plan((2.0, 4.0, 0.0), (8.0, 4.0, 0.0), L, W)
     assert isinstance(out, Refusal) and "no path found" in out.reason
+
+
+def test_a_box_with_a_robot_stopped_against_it_is_planned_away_from_it():
+    # A robot that died pushing face 2 stands against it: the box can still leave, never closer.
+    from robots.box_path import Rect, plan_box_path
+    from robots.floor_plan import FloorPlan
+    from fleet.robot_config import floor_plan
+    from world_sim.scenario import load as load_scenario
+    from support import REPO
+
+    fp = FloorPlan.from_outlines(floor_plan(load_scenario(REPO / "scenarios" / "push.toml")))
+    wreck = Rect((2.3, 2.0, 0.0), 0.4, 0.4)
+    path = plan_box_path((3.0, 2.0, 0.0), (5.5, 2.0, 0.0), 1.0, 0.5, fp, [wreck])
+    assert path, path
+    assert path.faces[0] != 2  # not from where the robot stands
+    np.testing.assert_allclose(path.waypoints[-1], [5.5, 2.0, 0.0], atol=1e-9)
