@@ -334,12 +334,13 @@ class _Search:
         self.box_thresh = p.box_clearance_m + slack
         self.robot_thresh = self.r + p.robot_clearance_m + p.field_cell_m * math.sqrt(0.5)
         self.samples = perimeter_samples(length_m, width_m, p.sample_m)
-        # A box that starts tighter than its clearance (a robot stopped against it) may stay
-        # that tight, or it could never leave: the path must not bring it any closer.
+        # A box that starts tighter than its clearance (a robot stopped against it, an estimate
+        # a little inside it) may stay that tight, or it could never leave: the path must not
+        # bring it any closer (down to 10 cm of overlap; deeper is no box to push).
         start_gap = float(self.field.lookup(self._to_map(self.start[None, :],
                                                          self.samples)).min())
-        if 0.0 <= start_gap < self.box_thresh:
-            self.box_thresh = max(start_gap - 1e-3, 0.0)
+        if -0.1 <= start_gap < self.box_thresh:
+            self.box_thresh = start_gap - 1e-3
         self.rot_step = 2.0 * math.pi / p.heading_bins
         # Which faces a team of this size may push (the robots must fit side by side).
         need = self.team * 2.0 * self.r + (self.team - 1) * 0.05

@@ -155,10 +155,12 @@ class TaskRunner:
         return out
 
     def _wrecks(self, task: m.Task) -> list[Rect]:
-        """Robots that left the fleet near the box (the task's ``avoid``), as squares of this
-        robot's size: they stand where they stopped."""
+        """Robots that left the fleet near the box (the task's ``avoid``): they stand where they
+        stopped, each the square round a disc of this robot's size, turned like the box (one
+        stopped against a face then lies flat on it)."""
         side = 2.0 * self.robot_radius_m
-        return [Rect((p.x, p.y, p.theta), side, side) for p in task.avoid]
+        th = task.box_pose.theta
+        return [Rect((p.x, p.y, th), side, side) for p in task.avoid]
 
     # --- the control tick -------------------------------------------------------------------
 
