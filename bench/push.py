@@ -7,7 +7,10 @@ Cases (``--cases``), each a scenario with ``[[goals]]``:
 * **dense**: scenarios/dense_push.toml, the dense world (8 robots) with goals for 10 boxes, in
   at most 600 sim s;
 * **heavy**: scenarios/heavy.toml, a 20 kg box that needs two robots beside a light one, in at
-  most 240 sim s.
+  most 240 sim s;
+* **kill**: scenarios/push.toml again, the first robot seen pushing killed at that moment (in
+  process: its core is dropped and the dispatcher told it left, as liveliness tells it; its body
+  stays where it stopped), in at most 300 sim s.
 
 By default each case runs in this process (fleet.inprocess.run: world, robot cores, the
 coordinator's core and its dispatcher, the very code the processes run) once per seed
@@ -24,7 +27,8 @@ force the robots pushed with (N, from the physics' contact impulses sampled at 5
 and max while in contact, against their traction).
 
 Targets, printed PASS/FAIL (the exit code does not depend on them): >= 95 % delivered within
-tolerance in the case's limit, 0 robot-robot contacts, <= 20 ms per tick (p95).
+tolerance in the case's limit (the kill case: >= 90 %), 0 robot-robot contacts, <= 20 ms per
+tick (p95).
 
 ``--json [PATH]``: the JSON document on stdout instead of the table, or written to PATH.
 """
@@ -51,14 +55,17 @@ class Case:
     name: str
     path: Path
     limit_s: float
+    kill: bool = False
 
 
 CASES = {
     "default": Case("default", REPO / "scenarios" / "push.toml", 240.0),
     "dense": Case("dense", REPO / "scenarios" / "dense_push.toml", 600.0),
     "heavy": Case("heavy", REPO / "scenarios" / "heavy.toml", 240.0),
+    "kill": Case("kill", REPO / "scenarios" / "push.toml", 300.0, kill=True),
 }
 TARGET_DELIVERED = 0.95
+TARGET_DELIVERED_KILL = 0.90
 TARGET_TICK_MS = 20.0
 
 
@@ -106,8 +113,17 @@ def run_inprocess(case: Case, seed: int) -> dict:
                         ticks.append(time.perf_counter() - t0)
             core.tasks.step = timed
 
+    killed: list[tuple[str, float]] = []
+
     def stop_when(res) -> bool:
         forces.extend(push_forces(res.world))
+        if case.kill and not killed:
+            pushing = [s for _, s in sorted(res.goal_status.items()) if s.state == "pushing"]
+            if pushing and pushing[0].robots:
+                rid = pushing[0].robots[0]
+                res.cores.pop(rid)
+                res.dispatcher.robot_gone(rid, res.world.time)
+                killed.append((rid, res.world.time))
         return _ended(res)
 
     wall0 = time.monotonic()
@@ -123,7 +139,8 @@ def run_inprocess(case: Case, seed: int) -> dict:
     return {"case": case.name, "seed": seed, "sim_s": round(res.world.time, 2),
             "wall_s": round(wall, 1), "goals": rep["goals"],
             "delivered_fraction": rep["delivered_fraction"],
-            "contacts": res.contact_counter.summary(), "tick_s": ticks, "force_n": forces}
+            "contacts": res.contact_counter.summary(), "tick_s": ticks, "force_n": forces,
+            "killed": [{"robot_id": r, "at_s": round(t, 2)} for r, t in killed]}
 
 
 class _Watch:
@@ -191,7 +208,8 @@ def summarise(case: Case, runs: list[dict]) -> dict:
                     "max": float(np.max(forces)) if forces else None},
         "failed": sorted({f"{g['goal_id']}: {g.get('reason') or g.get('state')}"
                           for g in rows if not g["delivered"]})[:20],
-        "pass": {"delivered": frac is not None and frac >= TARGET_DELIVERED,
+        "pass": {"delivered": frac is not None and frac >= (TARGET_DELIVERED_KILL if case.kill
+                                                           else TARGET_DELIVERED),
                  "robot_robot": contacts["robot_robot"] == 0,
                  "tick": tick_p95 is None or tick_p95 <= TARGET_TICK_MS},
         "wall_s": round(sum(r["wall_s"] for r in runs), 1),
@@ -218,7 +236,7 @@ def table(summaries: list[dict]) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--cases", default="default,dense,heavy",
+    parser.add_argument("--cases", default="default,dense,heavy,kill",
                         help=f"comma-separated cases: {', '.join(CASES)}")
     parser.add_argument("--seeds", type=int, default=20, help="runs per case, in process")
     parser.add_argument("--seed", type=int, default=1, help="the first seed")
@@ -244,6 +262,10 @@ def run(args: argparse.Namespace) -> int:
            "cases": [], "runs": []}
     for name in names:
         case = CASES[name]
+        if args.processes and case.kill:
+            print("kill: in process only (real processes: tests/integration/test_push.py kills a "
+                  "pusher with SIGKILL)", file=sys.stderr)
+            continue
         if args.processes:
             with tempfile.TemporaryDirectory(prefix="boxpush-push-") as tmp:
                 runs = [run_processes(case, Path(tmp))]

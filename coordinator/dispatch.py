@@ -40,8 +40,9 @@ class DispatchParams:
     """Every threshold of the dispatcher (sim seconds, metres, newtons)."""
 
     unknown_grace_s: float = 20.0  # a box the map does not know (or lost) fails the goal after this
-    find_grace_s: float = 120.0
-    avoid_radius_m: float = 3.0  # robots that left this near a box are obstacles in its tasks  # ... named by where it is: the robots may not have found it yet
+    find_grace_s: float = 300.0  # ... named by where it is: the robots may not have found it
+    # yet (they explore only while they have no task)
+    avoid_radius_m: float = 3.0  # robots that left this near a box are obstacles in its tasks
     margin: float = 0.8  # a team pushes with at most margin x the sum of its members' forces
     max_team: int = 6  # largest team: a box that needs more fails; a stall grows a team to it
     silence_s: float = 3.0  # a robot without TaskProgress this long is not alive
@@ -299,7 +300,8 @@ class Dispatcher:
             best = math.inf
             for b in sorted(self.map.values(), key=lambda b: b.box_id):
                 d = math.hypot(b.pose.x - x, b.pose.y - y)
-                if b.state == "confirmed" and d <= msg.near_radius_m and d < best:
+                seen = b.state == "confirmed" or (b.state == "tentative" and b.n_observations >= 2)
+                if seen and d <= msg.near_radius_m and d < best:
                     box, best = b, d
             missing = f"no box within {msg.near_radius_m:g} m of ({x:g}, {y:g})"
         if box is None:

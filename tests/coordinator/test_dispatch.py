@@ -124,11 +124,11 @@ def test_near_takes_the_nearest_confirmed_box_and_refuses_when_none():
     w.goal(goal("g2", near=(3.0, 5.0), x=8.0))
     w.step()
     assert w.status["g1"].box_id == "m2"
-    w.step(dt=1.0, n=100)  # a box named by where it is may not be found yet: 120 s of grace
+    w.step(dt=1.0, n=280)  # a box named by where it is may not be found yet: 300 s of grace
     assert w.status["g2"].state == "pending"
     w.step(dt=1.0, n=20)
     assert w.status["g2"].state == "failed"
-    assert w.status["g2"].reason == "no box within 0.5 m of (3, 5) after 120 s"
+    assert w.status["g2"].reason == "no box within 0.5 m of (3, 5) after 300 s"
 
 
 def test_a_target_overlapping_another_box_fails_at_once():

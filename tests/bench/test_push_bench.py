@@ -1,0 +1,41 @@
+"""``boxpush bench push``: one run of the kill case in process (a pusher killed the moment it is
+seen pushing: its box re-assigned, the goals still delivered), and the table's verdicts."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from bench import push
+from support import REPO
+
+
+def test_a_killed_pusher_leaves_its_box_to_another_and_the_goals_are_delivered():
+    r = push.run_inprocess(push.CASES["kill"], seed=1)
+    assert len(r["killed"]) == 1, r["killed"]
+    assert r["delivered_fraction"] >= push.TARGET_DELIVERED_KILL, r["goals"]
+    assert r["contacts"]["robot_robot"] == 0, r["contacts"]
+    s = push.summarise(push.CASES["kill"], [r])
+    assert s["pass"]["delivered"] and s["pass"]["robot_robot"]
+    assert s["tick_ms"]["n"] > 1000 and s["tick_ms"]["p95"] is not None
+    assert "kill" in push.table([s])
+
+
+def test_bad_cases_are_refused_with_the_list():
+    out = subprocess.run([sys.executable, "-m", "fleet.cli", "bench", "push", "--cases", "nope"],
+                         capture_output=True, text=True, cwd=REPO, timeout=60)
+    assert out.returncode == 2 and "unknown nope" in out.stderr and "default" in out.stderr
+
+
+def test_summaries_count_goals_contacts_and_targets():
+    run = {"goals": [{"goal_id": "g1", "delivered": True, "time_s": 50.0},
+                     {"goal_id": "g2", "delivered": False, "time_s": None, "reason": "no path"}],
+           "contacts": {"robot_robot": 1, "robot_wall": 0, "box_obstacle": 2},
+           "tick_s": [0.001] * 99 + [0.5], "force_n": [20.0, 30.0], "wall_s": 1.0}
+    s = push.summarise(push.CASES["default"], [run])
+    assert s["delivered_fraction"] == 0.5 and s["time_to_deliver_s"]["median"] == 50.0
+    assert s["contacts"] == {"robot_robot": 1, "robot_wall": 0, "box_obstacle": 2}
+    assert s["pass"] == {"delivered": False, "robot_robot": False, "tick": True}
+    assert s["failed"] == ["g2: no path"]
+    json.dumps(s)
