@@ -27,6 +27,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 from protocol import messages as m
+from world_sim.world import inside_polygon as world_inside_polygon
 
 WALL_RADIUS_M = 0.01  # world_sim.world.WALL_RADIUS_M: walls are segments this thick (radius)
 KINDS = ("robot_robot", "robot_wall", "box_obstacle")
@@ -76,14 +77,7 @@ def segment_distance(a1: Point, a2: Point, b1: Point, b2: Point) -> float:
 
 def inside_polygon(p: Point, points) -> bool:
     """Whether ``p`` lies inside the closed polygon ``points`` (even-odd rule)."""
-    x, y = p
-    inside = False
-    n = len(points)
-    for i in range(n):
-        (x1, y1), (x2, y2) = points[i], points[(i + 1) % n]
-        if (y1 > y) != (y2 > y) and x < x1 + (y - y1) * (x2 - x1) / (y2 - y1):
-            inside = not inside
-    return inside
+    return world_inside_polygon(p[0], p[1], points)
 
 
 def box_corners(pose, length_m: float, width_m: float) -> list[Point]:

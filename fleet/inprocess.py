@@ -46,7 +46,7 @@ from world_sim.scenario import goal_message
 from world_sim.teleport import Teleport, TeleportQueue
 from world_sim.world import World
 
-from .contacts import ContactCounter
+from .contacts import ContactCounter, point_rect_distance
 from .evaluate import nearest, pose_error_nees, position_error_m
 from .goal_report import Target, goal_results
 from .pose_accuracy import PoseAccuracy
@@ -110,15 +110,6 @@ class InProcessRun:
                        length_m=b.length_m, width_m=b.width_m) for b in w.scenario.boxes])
 
 
-def _rect_distance(px: float, py: float, pose, length: float, width: float) -> float:
-    """Distance from a point to a rectangle (0 inside)."""
-    x, y, t = pose
-    c, s = math.cos(t), math.sin(t)
-    lx, ly = c * (px - x) + s * (py - y), -s * (px - x) + c * (py - y)
-    dx, dy = max(abs(lx) - length / 2, 0.0), max(abs(ly) - width / 2, 0.0)
-    return math.hypot(dx, dy)
-
-
 def clearances(world: World) -> dict[str, float]:
     """Per robot: the gap (m) between its footprint and the nearest box, wall or robot."""
     sc = world.scenario
@@ -131,7 +122,8 @@ def clearances(world: World) -> dict[str, float]:
         gaps = [x - a.origin[0], a.origin[0] + a.width_m - x, y - a.origin[1],
                 a.origin[1] + a.depth_m - y]
         for b in sc.boxes:
-            gaps.append(_rect_distance(x, y, world.box_pose(b.box_id), b.length_m, b.width_m))
+            gaps.append(point_rect_distance((x, y), world.box_pose(b.box_id), b.length_m,
+                                            b.width_m))
         for other, (ox, oy, _) in poses.items():
             if other != rid:
                 gaps.append(math.hypot(ox - x, oy - y) - world.robots[other].cfg.radius_m)
