@@ -507,7 +507,10 @@ class Dispatcher:
         n = 1
         if load > 0 and forces:
             n = max(1, math.ceil(load / (self.params.margin * min(forces)) - 1e-9))
-        return max(n, g.needs_floor)
+        # A stall may have grown the team beyond what the load asks (the box was blocked, not
+        # heavy); a fleet that cannot field that many tries again with what it has.
+        alive = sum(1 for rid in self.robots if self._usable(rid))
+        return max(n, min(g.needs_floor, max(alive, n)))
 
     # --- teams -----------------------------------------------------------------------------
 

@@ -549,3 +549,20 @@ def test_a_robot_that_left_beside_the_box_is_an_obstacle_in_the_next_task():
     t = w.tasks[other]
     assert t.goal_id == "g1" and len(t.avoid) == 1
     assert (t.avoid[0].x, t.avoid[0].y) == w.at[pusher]
+
+
+def test_a_team_grown_by_a_stall_beyond_the_fleet_tries_again_with_what_there_is():
+    # The lone robot stalls (the box was blocked, say): the team would grow to two, but there
+    # is no second robot, so the goal goes back to the one there is instead of waiting forever.
+    w = World({"r1": (0, 0)}, [box("m1", 1, 0)])
+    w.goal(goal("g1", box_id="m1"))
+    w.step()
+    assert w.team("g1") == ("r1",)
+    w.accept()
+    w.step(n=2)
+    w.set("r1", "stalled", reason="the box moved 0.000 m")
+    w.step(n=2)
+    w.phase["r1"] = ("idle", True, "", "")
+    w.step(dt=1.0, n=int(DispatchParams().bar_s) + 5)
+    assert w.status["g1"].state == "assigned", w.status["g1"].reason
+    assert w.team("g1") == ("r1",) and w.status["g1"].needs_robots == 1
