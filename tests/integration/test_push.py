@@ -86,7 +86,9 @@ def test_a_pusher_killed_mid_push_leaves_its_box_to_another_robot(tmp_path):
         for rid, cfg in zip(("r1", "r2"), robot_config_files(tmp_path / "robots", sc, "r1",
                                                               "r2")):
             robots[rid] = procs.boxpush(f"robot-{rid}", "robot", cfg, *common)
-        procs.boxpush("world", "world", "--scenario", str(path), "--realtime-factor", "0",
+        # Real time, so the kill lands within a fraction of a sim second of the push starting
+        # (where it lands decides where the wreck stands: bench push's kill case).
+        procs.boxpush("world", "world", "--scenario", str(path), "--realtime-factor", "1",
                       "--await", "coordinator/coordinator", "--await", "robot/r1",
                       "--await", "robot/r2", *common)
         with open_session(make_config(connect=[ep], connect_timeout_s=20.0, env={})) as s:
@@ -94,7 +96,7 @@ def test_a_pusher_killed_mid_push_leaves_its_box_to_another_robot(tmp_path):
             try:
                 assert put_goals(s, fleet, sc, timeout_s=60.0) == 1
                 victim = None
-                deadline = time.monotonic() + 400.0
+                deadline = time.monotonic() + 420.0
                 while time.monotonic() < deadline:
                     st = obs.goal_status.get("g-b1")
                     if st is not None and st.state in ("delivered", "failed"):
@@ -103,7 +105,7 @@ def test_a_pusher_killed_mid_push_leaves_its_box_to_another_robot(tmp_path):
                         victim = st.robots[0]
                         os.kill(robots[victim].pid, signal.SIGKILL)
                         killed_at = obs.sim_time
-                    time.sleep(0.2)
+                    time.sleep(0.05)
                 rep = obs.goal_report()
             finally:
                 obs.close()
