@@ -88,6 +88,13 @@ class PushTracker:
         self.P = self.P + np.diag([p.q_xy_m2_s, p.q_xy_m2_s, p.q_theta_rad2_s]) * dt
         self.stamp = float(stamp)
 
+    def carry(self, dxy, sigma_m: float = 0.0) -> None:
+        """The box moved by ``dxy`` (map, m) with the robot pushing it, unseen: the robot in
+        contact with a face carries that face along (its fits, when they come, correct it);
+        ``sigma_m``: the uncertainty this adds along each axis."""
+        self.x[:2] = self.x[:2] + np.asarray(dxy, float)
+        self.P[:2, :2] = self.P[:2, :2] + np.eye(2) * sigma_m**2
+
     def prior(self, pose, P, stamp: float) -> None:
         """A map update of the box: taken when the robot's own fits have not agreed lately."""
         if stamp - self.last_fit_s > 1.0:

@@ -190,6 +190,27 @@ class Pusher:
             return None
         return self.seg, self.path.kinds[self.seg], self.path.faces[self.seg]
 
+    def carried(self, robot_pose, box_pose) -> np.ndarray:
+        """How far (map, m) the box must have moved for the robot at ``robot_pose`` to be
+        where it is while it pushes: a robot in contact cannot be inside the face it pushes,
+        so a box estimate the robot's motion has run into is carried ahead along the face's
+        normal (zero unless in phase ``push`` on a translation, or not that far in). When the
+        box is not seen well (at a few cm the face fills the scan, a team mate hides its
+        ends), this is what keeps the robot's box moving with it rather than standing still
+        while the robot pushes it."""
+        if (self.phase != PUSH or self.path is None or self.seg >= len(self.path)
+                or self.path.kinds[self.seg] == ROTATE):
+            return np.zeros(2)
+        job = self.job
+        mid, n, t = face_frame(np.asarray(box_pose, float), self._contact().face,
+                               job.box_length_m, job.box_width_m)
+        rel = np.asarray(robot_pose, float)[:2] - mid
+        if abs(float(rel @ t)) > face_half_length(self._contact().face, job.box_length_m,
+                                                  job.box_width_m):
+            return np.zeros(2)  # beyond the face's end: not pushing it
+        depth = float(rel @ n) - self.r  # robot surface to the face plane (< 0: inside)
+        return n * depth if depth < 0.0 else np.zeros(2)
+
     # --- the job -------------------------------------------------------------------------
 
     def start(self, job: PushJob, box_pose, obstacles=(), now: float = 0.0) -> str | None:

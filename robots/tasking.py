@@ -160,6 +160,8 @@ class TaskRunner:
         if self.phase in ("done", "failed"):
             return STOP
         self.tracker.predict(now)
+        if hasattr(self.pusher, "carried"):
+            self.tracker.carry(self.pusher.carried(pose, self.tracker.pose))
         out = self.pusher.step(now, np.asarray(pose, float), self.tracker.pose,
                                go=self.task.go, points_base=points_base)
         self.phase, self.reason = out.phase, out.reason
