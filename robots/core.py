@@ -53,6 +53,7 @@ from .range_noise import RangeNoise
 from .scan_match import ScanPoints
 from .tasking import TaskRunner
 
+PUSH_SLIP_VAR_M2_PER_M = 0.003  # slip along the heading while pushing: ~5 cm per metre, 1 sigma
 LOOK_AROUND = Command(0.0, 0.4)  # what a lost robot does: turn slowly where it stands
 
 
@@ -190,6 +191,18 @@ class RobotCore:
         newest = self.odometer.stamp
         return newest is not None and msg.stamp <= newest + 1e-9
 
+    def _off_pushed_box(self, pts: ScanPoints, stamp: float) -> ScanPoints:
+        """The beams without those on the box this robot pushes (where its own track puts it):
+        the box is not in the floor plan, and docked to it a robot sees little else, so
+        counted among the scan's returns it left too few on the walls for any fix (the pose
+        then ran on odometry alone for the whole push); the side walls still seen fix the
+        pose across the push direction and the heading."""
+        at = self.pose_at(stamp)
+        if at is None or len(pts) == 0:
+            return pts
+        off = self.tasks.off_pushed_box(pts.in_map(at[0], float(self.odometer.x[6]))[0])
+        return pts if off is None else pts.keep(off)
+
     def _offset_corrected(self, msg: m.Scan) -> m.Scan:
         """The scan with the range offset the localisation estimated taken off its returns; the
         measurer is told how well the offset is known now."""
@@ -207,6 +220,7 @@ class RobotCore:
         if self.localiser.plan is not None:
             pts = ScanPoints.from_scan(msg.ranges, msg.angles, msg.mount.as_array(),
                                        msg.range_max_m)
+            pts = self._off_pushed_box(pts, msg.stamp)
             self.localiser.update(self.odometer, pts, msg.stamp, self.measurer.noise.sigma_m)
             self.localise_times_s.append(time.perf_counter() - t0)
             msg = self._offset_corrected(msg)
@@ -292,6 +306,11 @@ class RobotCore:
         else:
             self.behaviour.sensors_back(now)
         blob_theta, self._blob_theta = self._blob_theta, None
+        # Pushing, the wheels may slip against the load (counted by the encoders, not moved):
+        # the pose covariance says so, so the walls seen again afterwards correct it rather
+        # than look inconsistent (lost).
+        self.odometer.load_var_m2_per_m = (PUSH_SLIP_VAR_M2_PER_M if self.tasks.phase == "push"
+                                           else 0.0)
         job = None
         if self.tasks.task is not None and not faults and not self.localiser.holding:
             job = self.tasks.step(now, self.pose, self._points_base)

@@ -81,6 +81,11 @@ class ScanPoints:
     def __len__(self) -> int:
         return len(self.ranges)
 
+    def keep(self, mask) -> "ScanPoints":
+        """These beams with only those where ``mask`` is true."""
+        mask = np.asarray(mask, bool)
+        return ScanPoints(self.ranges[mask], self.directions[mask], self.origin, self.n_beams)
+
     def in_map(self, pose, b: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """End points and beam directions in ``map`` for the base at ``pose``."""
         x, y, t = pose

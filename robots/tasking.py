@@ -25,7 +25,7 @@ import numpy as np
 from protocol import messages as m
 
 from .behaviour import STOP, Command
-from .box_path import Rect
+from .box_path import Rect, rect_signed_distance
 from .config import BoxType
 from .push_tracker import PushTracker, TrackParams
 from .pusher import PushJob
@@ -131,6 +131,15 @@ class TaskRunner:
         self._reported_s = scan.stamp
         return fitted.observation
 
+    def off_pushed_box(self, pts_map: np.ndarray, margin_m: float = 0.08) -> np.ndarray | None:
+        """Which of the map points ``pts_map`` (N, 2) lie off the box being pushed (more than
+        ``margin_m`` outside its tracked outline); None when no box is being tracked."""
+        if not self.active or self.tracker is None:
+            return None
+        k = self.tracker.kind
+        return rect_signed_distance(np.asarray(pts_map, float), self.tracker.x, k.length_m,
+                                    k.width_m) > margin_m
+
     def stand_down(self) -> None:
         self.task, self.pusher, self.tracker = None, None, None
         self.phase, self.reason = "idle", ""
@@ -159,6 +168,7 @@ class TaskRunner:
             return None
         if self.phase in ("done", "failed"):
             return STOP
+        self.tracker.moving = self.phase == "push"
         self.tracker.predict(now)
         if hasattr(self.pusher, "carried"):
             self.tracker.carry(self.pusher.carried(pose, self.tracker.pose))
