@@ -39,6 +39,8 @@ CHI2_3_999 = 16.27  # chi-square, 3 dof, 99.9 %
 class TrackParams:
     q_xy_m2_s: float = 0.02  # a pushed box moves up to ~0.3 m/s; fits come at 10 Hz
     q_theta_rad2_s: float = 0.05
+    rest_fraction: float = 0.001  # of q while the robot does not push the box (it stays put:
+    # a fit that walks along a face seen end-on, or takes a team mate for its end, is gated)
     min_points: int = 8
     max_residual_m: float = 0.03
     gate_chi2: float = CHI2_3_999
@@ -70,6 +72,7 @@ class PushTracker:
         self.gated = 0
         self.degenerate = 0
         self.last_fit_s = -math.inf
+        self.moving = True  # the robot pushes it (False: at rest, the process noise is tiny)
 
     def reset(self, pose, P, stamp: float) -> None:
         self.x = F.as_pose(pose) if not isinstance(pose, np.ndarray) else pose.astype(float)
@@ -85,7 +88,8 @@ class PushTracker:
         if dt <= 0.0:
             return
         p = self.params
-        self.P = self.P + np.diag([p.q_xy_m2_s, p.q_xy_m2_s, p.q_theta_rad2_s]) * dt
+        q = dt if self.moving else dt * p.rest_fraction
+        self.P = self.P + np.diag([p.q_xy_m2_s, p.q_xy_m2_s, p.q_theta_rad2_s]) * q
         self.stamp = float(stamp)
 
     def carry(self, dxy, sigma_m: float = 0.0) -> None:
@@ -97,7 +101,7 @@ class PushTracker:
 
     def prior(self, pose, P, stamp: float) -> None:
         """A map update of the box: taken when the robot's own fits have not agreed lately."""
-        if stamp - self.last_fit_s > 1.0:
+        if stamp - self.last_fit_s > 1.0 and not self.moving:  # pushed, the map lags it
             self.reset(np.asarray(pose, float), P, max(stamp, self.stamp))
 
     def window(self, scan: m.Scan, robot_pose) -> tuple[float, float] | None:
