@@ -37,6 +37,7 @@ class Step:
     twist: tuple[float, float]
     x: np.ndarray
     P: np.ndarray
+    load_var: float = 0.0  # variance (m^2) of the slip along the heading over the step
 
 
 class Odometer:
@@ -64,6 +65,10 @@ class Odometer:
         self.offset_sigma_m = offset_sigma_m
         self.replay_s = replay_s
         self.counters = Counter() if counters is None else counters
+        # Wheel slip under load (pushing a box: the wheels may turn while the body is held),
+        # as a variance per metre the wheels roll, along the heading; set by the robot while
+        # it pushes (0: the wheels' nominal slip only, robots/calibration.py).
+        self.load_var_m2_per_m = 0.0
         self.history = PoseHistory()
         self.reset()
 
@@ -115,16 +120,21 @@ class Odometer:
                 d = self.params.wheel_separation_m
                 self.twist = ((ds_l + ds_r) / 2 / dt, (ds_r - ds_l) / d / dt)
         self._stamp = msg.stamp
-        self._advance(msg.stamp, ds, var, self.twist)
+        load = 0.0 if ds is None else self.load_var_m2_per_m * 0.5 * (abs(ds[0]) + abs(ds[1]))
+        self._advance(msg.stamp, ds, var, self.twist, load)
         while len(self._steps) > 2 and self._steps[1].stamp < msg.stamp - self.replay_s:
             self._steps.popleft()
 
-    def _advance(self, stamp: float, ds, var: float, twist) -> None:
+    def _advance(self, stamp: float, ds, var: float, twist, load: float = 0.0) -> None:
         if ds is not None:
             pose, self.P_full = calibrated_step(self.x[:3], self.P_full, ds[0], ds[1],
                                                 self.params, self.x[3:6], var)
             self.x = np.concatenate([pose, self.x[3:]])
-        self._steps.append(Step(stamp, ds, var, twist, self.x.copy(), self.P_full.copy()))
+            if load > 0.0:
+                u = np.array([math.cos(self.x[2]), math.sin(self.x[2])])
+                self.P_full[:2, :2] += load * np.outer(u, u)
+        self._steps.append(Step(stamp, ds, var, twist, self.x.copy(), self.P_full.copy(),
+                                load))
         self.history.add(stamp, self.x[:3], self.P_full[:3, :3], *twist)
 
     def at(self, stamp: float) -> tuple[np.ndarray, np.ndarray] | None:
@@ -163,10 +173,10 @@ class Odometer:
         ds = whole.ds
         half = None if ds is None else (u * ds[0], u * ds[1])
         rest = None if ds is None else ((1 - u) * ds[0], (1 - u) * ds[1])
-        self._advance(stamp, half, 0.5 * whole.var, whole.twist)
-        self._advance(whole.stamp, rest, 0.5 * whole.var, whole.twist)
+        self._advance(stamp, half, 0.5 * whole.var, whole.twist, u * whole.load_var)
+        self._advance(whole.stamp, rest, 0.5 * whole.var, whole.twist, (1 - u) * whole.load_var)
         for s in later[1:]:
-            self._advance(s.stamp, s.ds, s.var, s.twist)
+            self._advance(s.stamp, s.ds, s.var, s.twist, s.load_var)
 
     def correct(self, stamp: float, x, P) -> None:
         """Replace the state after the step stamped ``stamp`` (one :meth:`state_at` returned) by
@@ -182,7 +192,7 @@ class Odometer:
         self.x[2] = F.wrap_angle(self.x[2])
         self.P_full = np.asarray(P, float).copy()
         self._steps.append(Step(old.stamp, old.ds, old.var, old.twist, self.x.copy(),
-                                self.P_full.copy()))
+                                self.P_full.copy(), old.load_var))
         self.history.add(old.stamp, self.x[:3], self.P_full[:3, :3], *old.twist)
         for s in later:
-            self._advance(s.stamp, s.ds, s.var, s.twist)
+            self._advance(s.stamp, s.ds, s.var, s.twist, s.load_var)
