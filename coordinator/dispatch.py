@@ -463,6 +463,12 @@ class Dispatcher:
         # a team of several waits at its contacts until every member is there
         if not g.go and all(ph in ("wait", "push") for ph, _ in phases.values()):
             g.go = True
+        elif (g.go and len(g.team) > 1
+              and any(ph in ("approach", "reposition") for ph, _ in phases.values())):
+            # a member left its contact (slid, re-planned, going round for the next face):
+            # the others hold until it is back, or one alone on a box too heavy for it
+            # would spin its wheels (and its odometry) against it
+            g.go = False
         if g.state == "assigned" and any(ph == "push" for ph, _ in phases.values()):
             g.state, g.reason = "pushing", ""
 
