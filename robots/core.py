@@ -51,9 +51,8 @@ from .odometer import Odometer
 from .pusher import Pusher, PushParams
 from .range_noise import RangeNoise
 from .scan_match import ScanPoints
-from .tasking import TaskRunner
+from .tasking import PUSH_SLIP_VAR_M2_PER_M, TaskRunner
 
-PUSH_SLIP_VAR_M2_PER_M = 0.003  # slip along the heading while pushing: ~5 cm per metre, 1 sigma
 LOOK_AROUND = Command(0.0, 0.4)  # what a lost robot does: turn slowly where it stands
 
 

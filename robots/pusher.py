@@ -109,6 +109,9 @@ class PushParams:
     team_stall_s: float = 45.0  # in a team: long enough for a teammate to come round (a
     # lone member pressing on a box it cannot move harms nothing: its force is its traction)
     stall_move_m: float = 0.02
+    check_gap_m: float = 0.3  # pushed to the goal: back off this far from the box, then
+    check_s: float = 1.5  # hold still this long (the walls seen again correct the pose, the
+    # box is fitted whole), and only then say done (else plan the rest)
     lost_s: float = 3.0
     slip_offset_m: float = 0.08  # contact offset error that calls for a re-position
     replan_lateral_m: float = 0.12
@@ -181,6 +184,8 @@ class Pusher:
         self._blocked_since: float | None = None
         self._rerouted = -math.inf
         self._scan_tree: cKDTree | None = None  # scan points the route keeps off (map)
+        self._carry_from: np.ndarray | None = None  # the robot's position at the last carry
+        self._check_since: float | None = None  # backed off to check the box, since
 
     @property
     def segment(self) -> tuple[int, str, int] | None:
@@ -194,22 +199,30 @@ class Pusher:
         """How far (map, m) the box must have moved for the robot at ``robot_pose`` to be
         where it is while it pushes: a robot in contact cannot be inside the face it pushes,
         so a box estimate the robot's motion has run into is carried ahead along the face's
-        normal (zero unless in phase ``push`` on a translation, or not that far in). When the
-        box is not seen well (at a few cm the face fills the scan, a team mate hides its
-        ends), this is what keeps the robot's box moving with it rather than standing still
-        while the robot pushes it."""
+        normal, and, the push kept inside the friction cone (``cone_rad``), the face moves
+        with the robot along itself too. Zero unless in phase ``push`` on a translation, in
+        contact. When the box is not seen well (at a few cm the face fills the scan, a team
+        mate hides its ends), this is what keeps the robot's box moving with it rather than
+        standing still while the robot pushes it."""
+        robot = np.asarray(robot_pose, float)
+        last, self._carry_from = self._carry_from, robot[:2].copy()
         if (self.phase != PUSH or self.path is None or self.seg >= len(self.path)
                 or self.path.kinds[self.seg] == ROTATE):
             return np.zeros(2)
         job = self.job
-        mid, n, t = face_frame(np.asarray(box_pose, float), self._contact().face,
-                               job.box_length_m, job.box_width_m)
-        rel = np.asarray(robot_pose, float)[:2] - mid
-        if abs(float(rel @ t)) > face_half_length(self._contact().face, job.box_length_m,
-                                                  job.box_width_m):
+        c = self._contact()
+        mid, n, t = face_frame(np.asarray(box_pose, float), c.face, job.box_length_m,
+                               job.box_width_m)
+        rel = robot[:2] - mid
+        if abs(float(rel @ t)) > face_half_length(c.face, job.box_length_m, job.box_width_m):
             return np.zeros(2)  # beyond the face's end: not pushing it
         depth = float(rel @ n) - self.r  # robot surface to the face plane (< 0: inside)
-        return n * depth if depth < 0.0 else np.zeros(2)
+        if depth > self.params.contact_gap_m:
+            return np.zeros(2)
+        out = n * min(depth, 0.0)
+        if last is not None:
+            out = out + float((robot[:2] - last) @ t) * t
+        return out
 
     # --- the job -------------------------------------------------------------------------
 
@@ -308,7 +321,7 @@ class Pusher:
             return PushStep(STOP, self.phase, "box not seen")
         box = np.asarray(box_pose, float)
         self._last_box, self._box_seen = box, now
-        if self.phase != PUSH and self._delivered(box):
+        if self.phase != PUSH and self._stage != "check" and self._delivered(box):
             self._go(DONE, "")
             return PushStep(STOP, DONE, "")
         if self.phase in (APPROACH, REPOSITION):
@@ -332,6 +345,19 @@ class Pusher:
         c = self._contact()
         stage_pt, n, _, _ = self._points(box, c, p.standoff_m)
         gap = self._gap(robot, box)
+        if self._stage == "check":
+            if self._check_since is None and gap < p.check_gap_m:
+                return Command(-0.12, 0.0)
+            if self._check_since is None:
+                self._check_since = now
+            if now - self._check_since < p.check_s:
+                return STOP
+            if self._delivered(box):
+                self._go(DONE, "")
+                return STOP
+            self._stage = ""
+            return self._replan_or_reposition(now, box, "short of the goal (checked)",
+                                              force=True)
         if self._stage == "":
             self._stage = "back" if gap < p.route_margin_m - 0.02 else "route"
         if self._stage == "back":
@@ -608,7 +634,9 @@ class Pusher:
         path = self.path
         if self.seg + 1 >= len(path):
             if self._delivered(box):
-                self._go(DONE, "")
+                # Docked, the robot saw little but the box: it backs off and looks again
+                self._go(REPOSITION, "backing off to check the box")
+                self._stage, self._check_since = "check", None
                 return STOP
             # The end of the path but not inside the aim: in place, only the heading is left to
             # correct (turn about the centre); else plan the rest from here.

@@ -30,6 +30,8 @@ from .config import BoxType
 from .push_tracker import PushTracker, TrackParams
 from .pusher import PushJob
 
+PUSH_SLIP_VAR_M2_PER_M = 0.003  # slip along the heading while pushing: ~5 cm per metre, 1 sigma
+
 
 REPORT_AT_REST_S = 1.0  # sim s between the map reports of a box the robot does not move
 
@@ -171,7 +173,9 @@ class TaskRunner:
         self.tracker.moving = self.phase == "push"
         self.tracker.predict(now)
         if hasattr(self.pusher, "carried"):
-            self.tracker.carry(self.pusher.carried(pose, self.tracker.pose))
+            d = self.pusher.carried(pose, self.tracker.pose)
+            # the robot's slip (robots/core.py) moves the carried box estimate with it
+            self.tracker.carry(d, math.sqrt(PUSH_SLIP_VAR_M2_PER_M * float(np.hypot(*d))))
         out = self.pusher.step(now, np.asarray(pose, float), self.tracker.pose,
                                go=self.task.go, points_base=points_base)
         self.phase, self.reason = out.phase, out.reason

@@ -111,3 +111,35 @@ def test_two_robots_deliver_the_heavy_box_with_go_kept_from_the_start():
     # presses alone on a box it cannot move until its teammate comes round (seed 7: ~30 s).
     res = push_sim.heavy_run(7, BUDGET_S, PARAMS, latch_go=True)
     _assert_delivered(res)
+
+
+def _push_unseen(carry: bool, steps: int = 100, dt: float = 0.02):
+    """A robot docked on the -x face pushes a box its laser does not fit (the estimate only
+    moves by :meth:`Pusher.carried`, or not at all): the robot's pose, the last command and
+    the box estimate after ``steps`` ticks (the robot moves as commanded)."""
+    p = Pusher(PushParams(), 0.2, None)
+    assert p.start(PushJob(1.0, 0.5, (3.0, 0.0, 0.0)), (0.0, 0.0, 0.0)) is None
+    robot = np.array([-0.5 - 0.2 - 0.005, 0.0, 0.0])  # touching face 2 (-x)
+    box = np.zeros(3)
+    step = None
+    for k in range(steps):
+        if carry:
+            box[:2] += p.carried(robot, box)
+        step = p.step(k * dt, robot, box, go=True)
+        v, w = step.command.v_m_s, step.command.omega_rad_s
+        robot = robot + dt * np.array([v * math.cos(robot[2]), v * math.sin(robot[2]), w])
+    return robot, step, box
+
+
+def test_a_pushing_robot_carries_the_box_estimate_it_cannot_fit():
+    # Docked, the face fills the scan and a team mate hides its far end: no fit for seconds.
+    # With its estimate standing still, the robot took itself for inside the box and stopped
+    # pressing (the team mate alone slipped against a box too heavy for it).
+    robot, step, box = _push_unseen(carry=False)
+    assert step.phase == "push" and step.command.v_m_s < 0.05
+    assert robot[0] < -0.5  # it stopped some 13 cm "inside" the box it took for standing
+    robot, step, box = _push_unseen(carry=True)
+    assert step.phase == "push" and step.command.v_m_s > 0.15, step
+    assert robot[0] > -0.3  # moved on with the box
+    # the box estimate keeps its face on the robot's front
+    assert abs((robot[0] + 0.2) - (box[0] - 0.5)) < 0.02
