@@ -227,7 +227,7 @@ class RobotCore:
         a = msg.angles
         pts = np.column_stack([r * np.cos(a), r * np.sin(a)])
         self._points_base = F.transform_points(msg.mount.as_array(), pts)
-        if self.tasks.active:
+        if self.tasks.tracking:
             return self._track_pushed(msg)
         return self._measure(msg)
 

@@ -195,19 +195,23 @@ class Pusher:
             return None
         return self.seg, self.path.kinds[self.seg], self.path.faces[self.seg]
 
-    def carried(self, robot_pose, box_pose) -> np.ndarray:
-        """How far (map, m) the box must have moved for the robot at ``robot_pose`` to be
-        where it is while it pushes: a robot in contact cannot be inside the face it pushes,
-        so a box estimate the robot's motion has run into is carried ahead along the face's
-        normal, and, the push kept inside the friction cone (``cone_rad``), the face moves
-        with the robot along itself too. Zero unless in phase ``push`` on a translation, in
-        contact. When the box is not seen well (at a few cm the face fills the scan, a team
-        mate hides its ends), this is what keeps the robot's box moving with it rather than
-        standing still while the robot pushes it."""
+    def carried(self, robot_pose, box_pose, points_base=None) -> np.ndarray:
+        """How far (map, m) the box estimate must move for the robot at ``robot_pose`` to be
+        where it is against its face: docked, waiting or pushing, the face's distance is what
+        the scan shows straight ahead when nearer than the estimate says (``points_base``,
+        base frame; the robot's own measure,
+        however poorly the whole box fits from a few cm), and without it a robot in contact
+        cannot be inside the face, so an estimate the robot's motion has run into is carried
+        ahead along the face's normal. Pushed inside the friction cone (``cone_rad``) the
+        face also moves with the robot along itself. Zero when not docking or pushing. When the box
+        is not seen well (at a few cm the face fills the scan, a team mate hides its ends),
+        this keeps the robot's box moving with it rather than standing still while the robot
+        pushes it, and a dock ends where the face is, not where a stale estimate puts it."""
         robot = np.asarray(robot_pose, float)
         last, self._carry_from = self._carry_from, robot[:2].copy()
-        if (self.phase != PUSH or self.path is None or self.seg >= len(self.path)
-                or self.path.kinds[self.seg] == ROTATE):
+        docking = self.phase in (APPROACH, REPOSITION) and self._stage == "dock"
+        if (self.phase != PUSH and not docking) or self.path is None \
+                or self.seg >= len(self.path):
             return np.zeros(2)
         job = self.job
         c = self._contact()
@@ -215,14 +219,37 @@ class Pusher:
                                job.box_width_m)
         rel = robot[:2] - mid
         if abs(float(rel @ t)) > face_half_length(c.face, job.box_length_m, job.box_width_m):
-            return np.zeros(2)  # beyond the face's end: not pushing it
+            return np.zeros(2)  # beyond the face's end: not at it
         depth = float(rel @ n) - self.r  # robot surface to the face plane (< 0: inside)
-        if depth > self.params.contact_gap_m:
+        seen = self._seen_gap(robot, n, depth, points_base)
+        if seen is not None and seen < depth:  # the face is nearer than the estimate says
+            out = n * (depth - seen)
+        elif self.phase == PUSH and depth <= self.params.contact_gap_m:
+            out = n * min(depth, 0.0)
+        else:
             return np.zeros(2)
-        out = n * min(depth, 0.0)
-        if last is not None:
+        if (self.phase == PUSH and last is not None and self.path.kinds[self.seg] != ROTATE
+                and min(depth, seen if seen is not None else depth) <= self.params.contact_gap_m):
             out = out + float((robot[:2] - last) @ t) * t
         return out
+
+    def _seen_gap(self, robot, n, depth: float, points_base, half_width_m: float = 0.1,
+                  window_m: float = 0.15) -> float | None:
+        """The robot surface's distance to the face plane (outward normal ``n``) as the scan
+        shows it straight ahead: the median over the beams in the corridor ``|y| <=
+        half_width_m`` that lie within ``window_m`` of where the estimate puts the face
+        (``depth``); None with fewer than 3 such beams."""
+        if points_base is None or len(points_base) == 0:
+            return None
+        pts = np.asarray(points_base, float)
+        ahead = pts[(pts[:, 0] > 0.0) & (np.abs(pts[:, 1]) <= half_width_m)]
+        if len(ahead) < 3:
+            return None
+        c, s_ = math.cos(robot[2]), math.sin(robot[2])
+        xy = robot[:2] + ahead @ np.array([[c, s_], [-s_, c]])
+        d = (robot[:2] - xy) @ n - self.r
+        d = d[np.abs(d - depth) <= window_m]
+        return float(np.median(d)) if len(d) >= 3 else None
 
     # --- the job -------------------------------------------------------------------------
 

@@ -60,6 +60,13 @@ class TaskRunner:
         return self.task is not None and self.phase not in ("idle", "failed", "done")
 
     @property
+    def tracking(self) -> bool:
+        """The robot fits its task's box in its scans: while the job runs, and once done (the
+        map goes on hearing where the delivered box lies)."""
+        return self.task is not None and self.tracker is not None and self.phase not in (
+            "idle", "failed")
+
+    @property
     def box_loads_n(self) -> dict[str, float]:
         return {k.name: round(k.load_n, 3) for k in self.catalogue if k.load_n > 0.0}
 
@@ -123,7 +130,7 @@ class TaskRunner:
         or None. Every fit corrects the robot's own estimate; the map gets one per scan while
         the box moves (phase ``push``), one per ``REPORT_AT_REST_S`` otherwise (consecutive fits
         of a box at rest share their errors: more would make the map overconfident)."""
-        if not self.active or self.tracker is None:
+        if not self.tracking:
             return None
         fitted = self.tracker.scan(scan, at)
         if fitted is None:
@@ -136,7 +143,7 @@ class TaskRunner:
     def off_pushed_box(self, pts_map: np.ndarray, margin_m: float = 0.08) -> np.ndarray | None:
         """Which of the map points ``pts_map`` (N, 2) lie off the box being pushed (more than
         ``margin_m`` outside its tracked outline); None when no box is being tracked."""
-        if not self.active or self.tracker is None:
+        if not self.tracking:
             return None
         k = self.tracker.kind
         return rect_signed_distance(np.asarray(pts_map, float), self.tracker.x, k.length_m,
@@ -173,7 +180,7 @@ class TaskRunner:
         self.tracker.moving = self.phase == "push"
         self.tracker.predict(now)
         if hasattr(self.pusher, "carried"):
-            d = self.pusher.carried(pose, self.tracker.pose)
+            d = self.pusher.carried(pose, self.tracker.pose, points_base)
             # the robot's slip (robots/core.py) moves the carried box estimate with it
             self.tracker.carry(d, math.sqrt(PUSH_SLIP_VAR_M2_PER_M * float(np.hypot(*d))))
         out = self.pusher.step(now, np.asarray(pose, float), self.tracker.pose,
