@@ -338,6 +338,36 @@ class Dispatcher:
             g.box_id = best.box_id
         return best
 
+    def _followed(self, g: _Goal, box: msgs.FusedBox, far_m: float = 0.3) -> msgs.FusedBox:
+        """The map box where the team says its box is: pushed faster than the map's track of
+        it followed, the map may start a new track where the box went and keep the old one
+        where it was left. When every member that sees the box puts it more than ``far_m``
+        from the goal's map box, the confirmed box within ``far_m`` of where they put it,
+        with no goal of its own, takes its place."""
+        seen = []
+        for rid in g.team:
+            pr = self._robot(rid).progress
+            if pr is None or pr.goal_id != g.goal.goal_id or not pr.box_seen:
+                continue
+            seen.append((pr.box_pose.x, pr.box_pose.y))
+        if not seen:
+            return box
+        x, y = np.mean(np.array(seen), axis=0)
+        if math.hypot(box.pose.x - x, box.pose.y - y) <= far_m:
+            return box
+        best, best_d = None, far_m
+        for b in sorted(self.map.values(), key=lambda b: b.box_id):
+            d = math.hypot(b.pose.x - x, b.pose.y - y)
+            if (b.box_id != box.box_id and b.state == "confirmed" and d <= best_d
+                    and self._goal_on(b.box_id, g) is None):
+                best, best_d = b, d
+        if best is None:
+            return box
+        self.events.append(f"{g.goal.goal_id}: box {g.box_id} is now {best.box_id} "
+                           "(where the team has it)")
+        g.box_id = best.box_id
+        return best
+
     def _goal_on(self, box_id: str, me: _Goal) -> str | None:
         for o in self._sorted_goals():
             if o is not me and o.active and o.box_id == box_id:
@@ -386,6 +416,7 @@ class Dispatcher:
                 self._fail(g, g.reason)
             return
         g.missing_since = None
+        box = self._followed(g, box)
         g.last_xy = (box.pose.x, box.pose.y)
         g.error_m, g.heading_error_deg = self._errors(g, box)
         g.needs = self._needs(g, box)

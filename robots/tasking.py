@@ -190,7 +190,7 @@ class TaskRunner:
 
     def progress(self, stamp: float, seq: int, ready: bool) -> m.TaskProgress:
         t = self.task
-        seen = self.tracker is not None and self.active
+        seen = self.tracking
         bp = self.tracker.pose if seen else np.zeros(3)
         return m.TaskProgress(
             stamp=stamp, seq=seq, source=self.robot_id, robot_id=self.robot_id,
