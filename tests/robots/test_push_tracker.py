@@ -82,3 +82,19 @@ def test_an_observation_for_the_map_carries_the_kind_and_no_face(sc):
     assert o.face == "" and o.size.box_type == kind.name
     assert np.hypot(o.pose.x - 3.0, o.pose.y - 2.0) < 0.01
     assert np.all(np.linalg.eigvalsh(o.pose.covariance) > 0)
+
+
+def test_a_pushed_box_is_carried_and_not_reset_to_the_lagging_map(sc):
+    kind = describe(sc, "r1").boxes[0]
+    tr = PushTracker(kind, sigma_r=0.01)
+    tr.reset(np.array([3.0, 2.0, 0.0]), np.diag([0.01, 0.01, 0.01]) ** 2, 0.0)
+    tr.moving = True  # the robot pushes it: the map's pose lags the box
+    tr.carry((0.0, 0.5), sigma_m=0.02)
+    tr.prior(np.array([3.0, 2.1, 0.0]), np.eye(3) * 1e-4, 5.0)
+    assert np.allclose(tr.pose, [3.0, 2.5, 0.0]) and tr.P[1, 1] > 0.02**2
+    # at rest, a map update is taken when no fit agreed lately, and the process noise is tiny
+    tr.moving = False
+    tr.prior(np.array([3.0, 2.45, 0.0]), np.eye(3) * 1e-4, 6.0)
+    assert np.allclose(tr.pose, [3.0, 2.45, 0.0])
+    tr.predict(16.0)
+    assert tr.P[0, 0] < 1e-3
