@@ -341,6 +341,36 @@ class Dispatcher:
             g.box_id = best.box_id
         return best
 
+    def _followed(self, g: _Goal, box: msgs.FusedBox, far_m: float = 0.3) -> msgs.FusedBox:
+        """The map box where the team says its box is: pushed faster than the map's track of
+        it followed, the map may start a new track where the box went and keep the old one
+        where it was left. When every member that sees the box puts it more than ``far_m``
+        from the goal's map box, the confirmed box within ``far_m`` of where they put it,
+        with no goal of its own, takes its place."""
+        seen = []
+        for rid in g.team:
+            pr = self._robot(rid).progress
+            if pr is None or pr.goal_id != g.goal.goal_id or not pr.box_seen:
+                continue
+            seen.append((pr.box_pose.x, pr.box_pose.y))
+        if not seen:
+            return box
+        x, y = np.mean(np.array(seen), axis=0)
+        if math.hypot(box.pose.x - x, box.pose.y - y) <= far_m:
+            return box
+        best, best_d = None, far_m
+        for b in sorted(self.map.values(), key=lambda b: b.box_id):
+            d = math.hypot(b.pose.x - x, b.pose.y - y)
+            if (b.box_id != box.box_id and b.state == "confirmed" and d <= best_d
+                    and self._goal_on(b.box_id, g) is None):
+                best, best_d = b, d
+        if best is None:
+            return box
+        self.events.append(f"{g.goal.goal_id}: box {g.box_id} is now {best.box_id} "
+                           "(where the team has it)")
+        g.box_id = best.box_id
+        return best
+
     def _goal_on(self, box_id: str, me: _Goal) -> str | None:
         for o in self._sorted_goals():
             if o is not me and o.active and o.box_id == box_id:
@@ -389,6 +419,7 @@ class Dispatcher:
                 self._fail(g, g.reason)
             return
         g.missing_since = None
+        box = self._followed(g, box)
         g.last_xy = (box.pose.x, box.pose.y)
         g.error_m, g.heading_error_deg = self._errors(g, box)
         g.needs = self._needs(g, box)
@@ -466,6 +497,12 @@ class Dispatcher:
         # a team of several waits at its contacts until every member is there
         if not g.go and all(ph in ("wait", "push") for ph, _ in phases.values()):
             g.go = True
+        elif (g.go and len(g.team) > 1
+              and any(ph in ("approach", "reposition") for ph, _ in phases.values())):
+            # a member left its contact (slid, re-planned, going round for the next face):
+            # the others hold until it is back, or one alone on a box too heavy for it
+            # would spin its wheels (and its odometry) against it
+            g.go = False
         if g.state == "assigned" and any(ph == "push" for ph, _ in phases.values()):
             g.state, g.reason = "pushing", ""
 

@@ -109,6 +109,9 @@ class PushParams:
     team_stall_s: float = 45.0  # in a team: long enough for a teammate to come round (a
     # lone member pressing on a box it cannot move harms nothing: its force is its traction)
     stall_move_m: float = 0.02
+    check_gap_m: float = 0.3  # pushed to the goal: back off this far from the box, then
+    check_s: float = 1.5  # hold still this long (the walls seen again correct the pose, the
+    # box is fitted whole), and only then say done (else plan the rest)
     lost_s: float = 3.0
     slip_offset_m: float = 0.08  # contact offset error that calls for a re-position
     replan_lateral_m: float = 0.12
@@ -181,6 +184,8 @@ class Pusher:
         self._blocked_since: float | None = None
         self._rerouted = -math.inf
         self._scan_tree: cKDTree | None = None  # scan points the route keeps off (map)
+        self._carry_from: np.ndarray | None = None  # the robot's position at the last carry
+        self._check_since: float | None = None  # backed off to check the box, since
 
     @property
     def segment(self) -> tuple[int, str, int] | None:
@@ -189,6 +194,62 @@ class Pusher:
         if self.path is None or self.seg >= len(self.path):
             return None
         return self.seg, self.path.kinds[self.seg], self.path.faces[self.seg]
+
+    def carried(self, robot_pose, box_pose, points_base=None) -> np.ndarray:
+        """How far (map, m) the box estimate must move for the robot at ``robot_pose`` to be
+        where it is against its face: docked, waiting or pushing, the face's distance is what
+        the scan shows straight ahead when nearer than the estimate says (``points_base``,
+        base frame; the robot's own measure,
+        however poorly the whole box fits from a few cm), and without it a robot in contact
+        cannot be inside the face, so an estimate the robot's motion has run into is carried
+        ahead along the face's normal. Pushed inside the friction cone (``cone_rad``) the
+        face also moves with the robot along itself. Zero when not docking or pushing. When the box
+        is not seen well (at a few cm the face fills the scan, a team mate hides its ends),
+        this keeps the robot's box moving with it rather than standing still while the robot
+        pushes it, and a dock ends where the face is, not where a stale estimate puts it."""
+        robot = np.asarray(robot_pose, float)
+        last, self._carry_from = self._carry_from, robot[:2].copy()
+        docking = self.phase in (APPROACH, REPOSITION) and self._stage == "dock"
+        if (self.phase != PUSH and not docking) or self.path is None \
+                or self.seg >= len(self.path):
+            return np.zeros(2)
+        job = self.job
+        c = self._contact()
+        mid, n, t = face_frame(np.asarray(box_pose, float), c.face, job.box_length_m,
+                               job.box_width_m)
+        rel = robot[:2] - mid
+        if abs(float(rel @ t)) > face_half_length(c.face, job.box_length_m, job.box_width_m):
+            return np.zeros(2)  # beyond the face's end: not at it
+        depth = float(rel @ n) - self.r  # robot surface to the face plane (< 0: inside)
+        seen = self._seen_gap(robot, n, depth, points_base)
+        if seen is not None and seen < depth:  # the face is nearer than the estimate says
+            out = n * (depth - seen)
+        elif self.phase == PUSH and depth <= self.params.contact_gap_m:
+            out = n * min(depth, 0.0)
+        else:
+            return np.zeros(2)
+        if (self.phase == PUSH and last is not None and self.path.kinds[self.seg] != ROTATE
+                and min(depth, seen if seen is not None else depth) <= self.params.contact_gap_m):
+            out = out + float((robot[:2] - last) @ t) * t
+        return out
+
+    def _seen_gap(self, robot, n, depth: float, points_base, half_width_m: float = 0.1,
+                  window_m: float = 0.15) -> float | None:
+        """The robot surface's distance to the face plane (outward normal ``n``) as the scan
+        shows it straight ahead: the median over the beams in the corridor ``|y| <=
+        half_width_m`` that lie within ``window_m`` of where the estimate puts the face
+        (``depth``); None with fewer than 3 such beams."""
+        if points_base is None or len(points_base) == 0:
+            return None
+        pts = np.asarray(points_base, float)
+        ahead = pts[(pts[:, 0] > 0.0) & (np.abs(pts[:, 1]) <= half_width_m)]
+        if len(ahead) < 3:
+            return None
+        c, s_ = math.cos(robot[2]), math.sin(robot[2])
+        xy = robot[:2] + ahead @ np.array([[c, s_], [-s_, c]])
+        d = (robot[:2] - xy) @ n - self.r
+        d = d[np.abs(d - depth) <= window_m]
+        return float(np.median(d)) if len(d) >= 3 else None
 
     # --- the job -------------------------------------------------------------------------
 
@@ -287,7 +348,7 @@ class Pusher:
             return PushStep(STOP, self.phase, "box not seen")
         box = np.asarray(box_pose, float)
         self._last_box, self._box_seen = box, now
-        if self.phase != PUSH and self._delivered(box):
+        if self.phase != PUSH and self._stage != "check" and self._delivered(box):
             self._go(DONE, "")
             return PushStep(STOP, DONE, "")
         if self.phase in (APPROACH, REPOSITION):
@@ -311,6 +372,19 @@ class Pusher:
         c = self._contact()
         stage_pt, n, _, _ = self._points(box, c, p.standoff_m)
         gap = self._gap(robot, box)
+        if self._stage == "check":
+            if self._check_since is None and gap < p.check_gap_m:
+                return Command(-0.12, 0.0)
+            if self._check_since is None:
+                self._check_since = now
+            if now - self._check_since < p.check_s:
+                return STOP
+            if self._delivered(box):
+                self._go(DONE, "")
+                return STOP
+            self._stage = ""
+            return self._replan_or_reposition(now, box, "short of the goal (checked)",
+                                              force=True)
         if self._stage == "":
             self._stage = "back" if gap < p.route_margin_m - 0.02 else "route"
         if self._stage == "back":
@@ -587,7 +661,9 @@ class Pusher:
         path = self.path
         if self.seg + 1 >= len(path):
             if self._delivered(box):
-                self._go(DONE, "")
+                # Docked, the robot saw little but the box: it backs off and looks again
+                self._go(REPOSITION, "backing off to check the box")
+                self._stage, self._check_since = "check", None
                 return STOP
             # The end of the path but not inside the aim: in place, only the heading is left to
             # correct (turn about the centre); else plan the rest from here.

@@ -25,10 +25,12 @@ import numpy as np
 from protocol import messages as m
 
 from .behaviour import STOP, Command
-from .box_path import Rect
+from .box_path import Rect, rect_signed_distance
 from .config import BoxType
 from .push_tracker import PushTracker, TrackParams
 from .pusher import PushJob
+
+PUSH_SLIP_VAR_M2_PER_M = 0.003  # slip along the heading while pushing: ~5 cm per metre, 1 sigma
 
 
 REPORT_AT_REST_S = 1.0  # sim s between the map reports of a box the robot does not move
@@ -57,6 +59,13 @@ class TaskRunner:
     @property
     def active(self) -> bool:
         return self.task is not None and self.phase not in ("idle", "failed", "done")
+
+    @property
+    def tracking(self) -> bool:
+        """The robot fits its task's box in its scans: while the job runs, and once done (the
+        map goes on hearing where the delivered box lies)."""
+        return self.task is not None and self.tracker is not None and self.phase not in (
+            "idle", "failed")
 
     @property
     def box_loads_n(self) -> dict[str, float]:
@@ -124,7 +133,7 @@ class TaskRunner:
         or None. Every fit corrects the robot's own estimate; the map gets one per scan while
         the box moves (phase ``push``), one per ``REPORT_AT_REST_S`` otherwise (consecutive fits
         of a box at rest share their errors: more would make the map overconfident)."""
-        if not self.active or self.tracker is None:
+        if not self.tracking:
             return None
         fitted = self.tracker.scan(scan, at)
         if fitted is None:
@@ -133,6 +142,15 @@ class TaskRunner:
             return None
         self._reported_s = scan.stamp
         return fitted.observation
+
+    def off_pushed_box(self, pts_map: np.ndarray, margin_m: float = 0.08) -> np.ndarray | None:
+        """Which of the map points ``pts_map`` (N, 2) lie off the box being pushed (more than
+        ``margin_m`` outside its tracked outline); None when no box is being tracked."""
+        if not self.tracking:
+            return None
+        k = self.tracker.kind
+        return rect_signed_distance(np.asarray(pts_map, float), self.tracker.x, k.length_m,
+                                    k.width_m) > margin_m
 
     def stand_down(self) -> None:
         self.task, self.pusher, self.tracker = None, None, None
@@ -170,7 +188,12 @@ class TaskRunner:
             return None
         if self.phase in ("done", "failed"):
             return STOP
+        self.tracker.moving = self.phase == "push"
         self.tracker.predict(now)
+        if hasattr(self.pusher, "carried"):
+            d = self.pusher.carried(pose, self.tracker.pose, points_base)
+            # the robot's slip (robots/core.py) moves the carried box estimate with it
+            self.tracker.carry(d, math.sqrt(PUSH_SLIP_VAR_M2_PER_M * float(np.hypot(*d))))
         out = self.pusher.step(now, np.asarray(pose, float), self.tracker.pose,
                                go=self.task.go, points_base=points_base)
         self.phase, self.reason = out.phase, out.reason
@@ -178,7 +201,7 @@ class TaskRunner:
 
     def progress(self, stamp: float, seq: int, ready: bool) -> m.TaskProgress:
         t = self.task
-        seen = self.tracker is not None and self.active
+        seen = self.tracking
         bp = self.tracker.pose if seen else np.zeros(3)
         return m.TaskProgress(
             stamp=stamp, seq=seq, source=self.robot_id, robot_id=self.robot_id,
