@@ -159,6 +159,22 @@ def _builders() -> dict[str, tuple[str, Callable[[], m.Message]]]:
         "BoxMap": ("10 boxes, 3 robots", lambda: m.BoxMap(
             stamp=STAMP, seq=77, source="coordinator", boxes=tuple(fused(i) for i in range(10)),
             robots_alive=robot_ids, robots_gone=())),
+        "Goal": ("a box by where it is", lambda: m.Goal(
+            stamp=0.0, seq=9, source="goal-cli", goal_id="g1", near=(3.0, 2.0),
+            pose=m.Pose2D(x=5.5, y=2.0, theta=0.0))),
+        "GoalStatus": ("a team of 2 pushing", lambda: m.GoalStatus(
+            stamp=STAMP, seq=12, source="coordinator", goal_id="g1", state="pushing",
+            box_id="t1", pose=m.Pose2D(x=5.5, y=2.0, theta=0.0), robots=robot_ids[:2],
+            needs_robots=2, error_m=1.2, heading_error_deg=3.0)),
+        "Task": ("slot 1 of 2", lambda: m.Task(
+            stamp=STAMP, seq=5, source="coordinator", robot_id="r2", goal_id="g1", box_id="t1",
+            box_pose=m.Pose2D(x=3.0, y=2.0, theta=0.0),
+            box_size=m.BoxSize(box_type="1x0_5", length_m=1.0, width_m=0.5),
+            target=m.Pose2D(x=5.5, y=2.0, theta=0.0), team=robot_ids[:2], slot=1)),
+        "TaskProgress": ("pushing, 1 box kind", lambda: m.TaskProgress(
+            **robot, goal_id="g1", box_id="t1", phase="push", box_seen=True,
+            box_pose=m.Pose2D(x=3.4, y=2.0, theta=0.01), push_force_n=78.48,
+            box_loads_n={"1x0_5": 24.525})),
     }
 
 
