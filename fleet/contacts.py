@@ -27,6 +27,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 from protocol import messages as m
+from world_sim.scene import box_corners as scene_box_corners
 from world_sim.world import inside_polygon as world_inside_polygon
 
 WALL_RADIUS_M = 0.01  # world_sim.world.WALL_RADIUS_M: walls are segments this thick (radius)
@@ -81,12 +82,9 @@ def inside_polygon(p: Point, points) -> bool:
 
 
 def box_corners(pose, length_m: float, width_m: float) -> list[Point]:
-    """The footprint corners of a box at ``pose`` (map), counter-clockwise from (+L/2, -W/2)."""
-    x, y, t = pose
-    c, s = math.cos(t), math.sin(t)
-    hl, hw = length_m / 2, width_m / 2
-    return [(x + c * u - s * v, y + s * u + c * v)
-            for u, v in ((hl, -hw), (hl, hw), (-hl, hw), (-hl, -hw))]
+    """The footprint corners of a box at ``pose`` (map), counter-clockwise from (+L/2, -W/2)
+    (world_sim/scene.py's, as plain tuples for the scalar geometry here)."""
+    return [tuple(p) for p in scene_box_corners(pose, length_m, width_m).tolist()]
 
 
 def point_rect_distance(p: Point, pose, length_m: float, width_m: float) -> float:
