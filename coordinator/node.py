@@ -61,7 +61,7 @@ from .dispatch_edge import DispatchEdge
 from .fusion import FusionConfig
 from .ordering import ObservationOrder
 from .store import State, StateError, StateStore
-from .tracks import TrackConfig
+from .tracks import TrackConfig, id_serial
 
 log = logging.getLogger("boxpush.coordinator")
 QUEUE_SIZE = 10_000
@@ -97,6 +97,9 @@ class CoordinatorNode:
             session, fleet, dispatcher, self._enqueue, self.errors,
             str(store.dir) if store is not None else None)
         self._map_for_dispatch = True
+        # Ids whose serial is below this are durable (saved); with no store every id is.
+        self._durable_below = core.manager.ids.next_serial if store is not None else None
+        self._held: set[str] = set()  # updated ids waiting for a save to succeed
 
     # --- Zenoh callbacks (short: enqueue, or read the snapshot) ---------------------------
 
@@ -228,7 +231,11 @@ class CoordinatorNode:
             self._save_dirty = True
         if self._save_dirty and now - self._last_save >= self.save_interval_s:
             self.save()
-        if ch:
+        if ch or self._held:
+            ch.updated |= self._held
+            ch.updated -= ch.removed
+            self._held = {i for i in ch.updated if not self._durable(i)}
+            ch.updated -= self._held
             self._publish_boxes(ch.updated, ch.removed)
         self._map_dirty |= bool(ch) or alive_changed
         if self._map_dirty and now - self._last_map >= self.map_interval_s:
@@ -334,6 +341,10 @@ class CoordinatorNode:
         self._map_dirty = False
         self._last_map = time.monotonic()
 
+    def _durable(self, box_id: str) -> bool:
+        """Whether a restart would keep ``box_id`` (never reissue it): only those are published."""
+        return self._durable_below is None or id_serial(box_id) < self._durable_below
+
     def state(self) -> State:
         tracks = tuple(sorted(self.core.tracks.values(), key=lambda t: t.serial))
         with self._lock:
@@ -345,11 +356,17 @@ class CoordinatorNode:
         self._last_save = time.monotonic()
         if self.store is None:
             return
+        state = self.state()
         try:
-            self.store.save(self.state())
+            self.store.save(state)
         except (OSError, StateError) as e:
             self.errors.add("save", e)
+            if self.errors.counts["save"] == 1:
+                log.error("cannot save the map (new box ids are held back until a save "
+                          "succeeds): %s", e)
             self._save_dirty = True
+            return
+        self._durable_below = state.next_serial
 
     def _log_stats(self) -> None:
         states = [t.state for t in self.core.tracks.values()]

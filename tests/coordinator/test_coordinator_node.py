@@ -180,3 +180,32 @@ def test_unreadable_state_is_a_clear_error(procs, router, tmp_path):
     p = procs.boxpush("bad", "coordinator", "--connect", router, "--state-dir", str(state))
     assert p.wait(20) == 2
     assert "map.json: tracks: missing" in procs.log("bad")
+
+
+def test_ids_wait_for_a_save_that_succeeds(procs, router, tmp_path):
+    """A box id is published only once it is saved: a restart can never issue it again."""
+    import shutil
+
+    state = tmp_path / "state"
+    p = _start(procs, router, state, "coord1")
+    blocker = state / "map.json"  # a directory where the file goes: every save fails
+    blocker.mkdir()
+    (blocker / "keep").write_text("")
+    with open_session(make_config(connect=[router], env={})) as s:
+        _publish(s, "r1", [(0.5 * k, ["A", "B"]) for k in range(1, 5)])
+        _wait_log(procs, "coord1", "cannot save the map")
+        time.sleep(1.0)
+        ok, _ = _get(s, keys.map_(FLEET))
+        assert ok and ok[0][1].boxes == (), ok
+        ok, _ = _get(s, keys.all_map_boxes(FLEET))
+        assert ok == []
+        shutil.rmtree(blocker)  # the disk is back: the held ids follow the next save
+        before = _confirmed(_map_until(s, lambda m: len(_confirmed(m)) == 2, timeout=5.0))
+    assert (state / "map.json").is_file()
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait(10)
+
+    _start(procs, router, state, "coord2")
+    with open_session(make_config(connect=[router], env={})) as s:
+        after = _confirmed(_map_until(s, lambda m: len(_confirmed(m)) == 2))
+    assert set(after) == set(before)
