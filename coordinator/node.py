@@ -181,11 +181,11 @@ class CoordinatorNode:
         self._decl.append(s.declare_queryable(keys.map_(f), self._on_map_query, complete=True))
         self._decl.append(s.declare_queryable(keys.all_map_boxes(f), self._on_box_query,
                                               complete=True))
+        if self.dispatch is not None:  # before the token: a goal put waits for that token
+            self.dispatch.start()
         self._decl.append(s.liveliness().declare_token(keys.alive(f, "coordinator", self.ident)))
         self._publish_boxes(set(self.core.tracks), set())
         self._map_dirty = True
-        if self.dispatch is not None:
-            self.dispatch.start()
         log.info("coordinator %s up: fleet %s, %d boxes restored, state %s", self.ident, f,
                  len(self.core.tracks), self.store.path if self.store else "not persisted")
 

@@ -14,8 +14,9 @@ of the two; the target ``--pose X Y`` (map, m) with ``--heading-deg`` (default 0
 ``--tolerance-deg 180`` accepts any heading). ``cancel`` puts a Goal with ``cancel`` set. ``load SCENARIO`` puts every ``[[goals]]`` of a
 scenario file, each naming its box by where the scenario starts it (what ``boxpush fleet`` and
 the compose service ``goals`` do at start). All three
-wait up to ``--timeout`` seconds for a subscriber (the coordinator's dispatcher) and put the goal
-anyway; they exit 0 when one was there, 1 when nobody was listening. ``list`` gets
+wait up to ``--timeout`` seconds for the coordinator's dispatcher (a coordinator's liveliness
+token and a subscriber: a mere reader of every key is not enough) and put the goal anyway; they
+exit 0 when it was there, 1 when it was not. ``list`` gets
 ``goals/*/status`` and prints one row per goal (id, state, box, robots, errors, reason); it exits
 1 when nobody answered and no coordinator is alive. A bad argument is one line on stderr and
 exit code 2 (never a traceback).
@@ -150,24 +151,30 @@ def describe(goal: m.Goal) -> str:
 
 
 def put_goal(session: zenoh.Session, fleet: str, goal: m.Goal, timeout_s: float) -> bool:
-    """Put ``goal`` on ``goals/<id>``, after waiting up to ``timeout_s`` for a subscriber;
-    whether one was there."""
+    """Put ``goal`` on ``goals/<id>``, after waiting up to ``timeout_s`` for a coordinator to be
+    alive and for a subscriber; whether both were there. A subscriber alone is not enough: a
+    recorder or any reader of ``boxpush/<fleet>/**`` matches too, and a goal put before the
+    dispatcher listens is lost. The dispatcher subscribes before its coordinator declares its
+    liveliness token, so a live token means the goal reaches it."""
     pub = MessagePublisher(session, keys.goal(fleet, goal.goal_id), m.Goal,
                            congestion_control=zenoh.CongestionControl.BLOCK)
     try:
         deadline = time.monotonic() + timeout_s
-        while not pub.matched and time.monotonic() < deadline:
-            time.sleep(0.02)
-        matched = pub.matched
+        ready = False
+        while not ready and time.monotonic() < deadline:
+            ready = pub.matched and bool(coordinators_alive(
+                session, fleet, max(0.05, min(0.5, deadline - time.monotonic()))))
+            if not ready:
+                time.sleep(0.02)
         pub.put(goal)
-        return matched
+        return ready
     finally:
         pub.undeclare()
 
 
 def put_goals(session: zenoh.Session, fleet: str, scenario, timeout_s: float = 30.0) -> int:
     """Put every goal of ``scenario`` (a Scenario); each waits up to ``timeout_s`` for the
-    dispatcher to subscribe. The number put while a subscriber was there."""
+    dispatcher (:func:`put_goal`). The number put while it was there."""
     from world_sim.scenario import goal_message
 
     heard = 0
@@ -248,9 +255,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"put {len(sc.goals)} goals of {args.scenario}: "
               + ", ".join(g.goal_id for g in sc.goals))
         if heard < len(sc.goals):
-            print(f"nobody subscribed to {keys.all_goals(args.fleet)} for "
-                  f"{len(sc.goals) - heard} of them (waited {args.timeout:g} s each): is the "
-                  "coordinator running?", file=sys.stderr)
+            print(f"no coordinator was alive and subscribed to {keys.all_goals(args.fleet)} "
+                  f"for {len(sc.goals) - heard} of them (waited {args.timeout:g} s each): is "
+                  "the coordinator running?", file=sys.stderr)
             return 1
         return 0
     if args.action in ("put", "cancel"):
@@ -260,8 +267,8 @@ def run(args: argparse.Namespace) -> int:
             heard = put_goal(session, args.fleet, goal, args.timeout)
         print(f"{describe(goal)}: put on {key}")
         if not heard:
-            print(f"nobody subscribes to {key} (waited {args.timeout:g} s): is the coordinator "
-                  "running?", file=sys.stderr)
+            print(f"no coordinator was alive and subscribed to {key} (waited "
+                  f"{args.timeout:g} s): is the coordinator running?", file=sys.stderr)
             return 1
         return 0
     errors: list[str] = []

@@ -28,10 +28,16 @@ def session(router):
     return open_session(make_config(connect=[router], env={}))
 
 
-def received(s, key):
-    """A queue of (key, payload) for every sample on ``key``, and its subscriber."""
+_TOKENS: list = []
+
+
+def received(s, key, fleet="default"):
+    """A queue of (key, payload) for every sample on ``key``, and its subscriber, with the
+    liveliness token of a coordinator (a goal is put only while one is alive)."""
     q: queue.Queue = queue.Queue()
     sub = s.declare_subscriber(key, lambda x: q.put((str(x.key_expr), x.payload.to_bytes())))
+    token = s.liveliness().declare_token(keys.alive(fleet, "coordinator", "coordinator"))
+    _TOKENS.append(token)  # held until the session closes
     return q, sub
 
 
@@ -62,7 +68,7 @@ def test_put_reaches_a_subscriber_as_a_valid_goal(router):
 
 def test_cancel_puts_a_goal_with_cancel_set(router):
     with session(router) as s:
-        got, sub = received(s, keys.goal("other", "g1"))
+        got, sub = received(s, keys.goal("other", "g1"), "other")
         res = boxpush("goal", "cancel", "g1", "--fleet", "other", "--connect", router)
         key, payload = got.get(timeout=20)
         sub.undeclare()
@@ -76,8 +82,21 @@ def test_put_with_nobody_listening_says_so(router):
     res = boxpush("goal", "put", "g1", "--box", "t1", "--pose", "1", "1", "--timeout", "0.5",
                   "--connect", router)
     assert res.returncode == 1
-    assert "nobody subscribes to boxpush/default/goals/g1" in res.stderr
+    assert "no coordinator was alive and subscribed to boxpush/default/goals/g1" in res.stderr
     assert "Traceback" not in res.stderr
+
+
+def test_a_reader_of_every_key_is_not_the_dispatcher(router):
+    """A recorder or a watch on boxpush/<fleet>/** matches goals/<id> too: a goal put while only
+    such a reader listens (no coordinator alive) says so, as it would be lost."""
+    with session(router) as s:
+        got, sub = queue.Queue(), s.declare_subscriber(
+            keys.everything("default"), lambda x: got.put(str(x.key_expr)))
+        res = boxpush("goal", "put", "g1", "--box", "t1", "--pose", "1", "1", "--timeout", "1",
+                      "--connect", router)
+        sub.undeclare()
+    assert res.returncode == 1, res.stdout
+    assert "no coordinator was alive" in res.stderr
 
 
 def status(gid, state, **kw):
