@@ -1,0 +1,1 @@
+"""The live web view of a running fleet: ``boxpush view`` (docs/view.md)."""
