@@ -15,6 +15,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "router": ("fleet.router", "run a Zenoh router (a Python session in router mode)"),
     "fleet": ("fleet.launch", "run the whole fleet locally: router, world, coordinator, robots"),
     "watch": ("fleet.watch", "print decoded boxpush messages live"),
+    "view": ("viewer.view", "serve a live web page of the fleet: robots, map boxes, goals, "
+                            "scans and camera frames"),
     "map": ("fleet.mapquery", "ask the coordinator for the shared box map once"),
     "goal": ("fleet.goal_cli", "ask the fleet to move a box (put), see the goals (list), "
                                "withdraw one (cancel)"),
