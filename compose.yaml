@@ -6,6 +6,7 @@
 #   boxpush watch --connect tcp/127.0.0.1:7447
 # Settings, from the environment or an .env file beside this file:
 #   BOXPUSH_ROUTER_PORT  host port of the router (default 7447)
+#   BOXPUSH_VIEW_PORT    host port of the live web page, `docker compose up view` (default 8765)
 #   BOXPUSH_FLEET        fleet name, the second key chunk (default "default")
 #   BOXPUSH_SCENARIO     scenario file inside the image (default scenarios/default.toml)
 #   BOXPUSH_LOG          log level of every role (default INFO)
@@ -129,6 +130,18 @@ services:
         condition: service_started
       robot-r3:
         condition: service_started
+
+  view:
+    <<: *boxpush
+    # The live web page (docs/view.md), started on its own: `docker compose up -d view`, then
+    # open http://127.0.0.1:8765/ on the host. It listens on every interface inside its
+    # container; the port is published on 127.0.0.1 only. It reads the fleet like any client and
+    # starts nothing; the scenario gives the arena and obstacles it draws.
+    command: ["view", "--http", "0.0.0.0:8765",
+              "--scenario", "${BOXPUSH_SCENARIO:-scenarios/default.toml}"]
+    ports:
+      - "127.0.0.1:${BOXPUSH_VIEW_PORT:-8765}:8765"
+    depends_on: *after-router
 
 volumes:
   coordinator-state:

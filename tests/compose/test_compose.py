@@ -39,6 +39,7 @@ FLEET = "default"
 ROBOTS = ("r1", "r2", "r3")
 SERVICES = {"router", "world", "coordinator", "robot-r1", "robot-r2", "robot-r3", "fleet"}
 ONE_SHOT = {"robot-configs", "goals"}  # write the robots' files / put the goals, exit 0
+ON_DEMAND = {"view"}  # the live web page: `up view`, not a part of `up fleet`
 UP_TIMEOUT_S = 600.0  # a cold build downloads the dependencies once
 CONVERGE_TIMEOUT_S = 240.0
 POS_TOL_M = 0.15
@@ -283,7 +284,7 @@ def test_compose_file_is_offline_and_local():
     assert out.returncode == 0, out.stderr
     conf = json.loads(out.stdout)
     services = conf["services"]
-    assert set(services) == SERVICES | ONE_SHOT
+    assert set(services) == SERVICES | ONE_SHOT | ON_DEMAND
     for name, s in services.items():
         assert "image" not in s, name
         assert s.get("build", {}).get("dockerfile") == "Dockerfile", name
@@ -293,6 +294,12 @@ def test_compose_file_is_offline_and_local():
     assert [(p["host_ip"], p["target"], p["published"]) for p in ports] == [
         ("127.0.0.1", 7447, "17447")]  # the host port follows BOXPUSH_ROUTER_PORT
     assert services["coordinator"]["volumes"][0]["type"] == "volume"
+    view = services["view"]
+    assert [(p["host_ip"], p["target"], p["published"]) for p in view["ports"]] == [
+        ("127.0.0.1", 8765, "8765")]
+    assert view["command"][:3] == ["view", "--http", "0.0.0.0:8765"]
+    assert view["environment"]["BOXPUSH_CONNECT"] == "tcp/router:7447"
+    assert view["depends_on"]["router"]["condition"] == "service_healthy"
     assert services["coordinator"]["depends_on"]["router"]["condition"] == "service_healthy"
     assert services["fleet"]["depends_on"]["coordinator"]["condition"] == "service_healthy"
     for name in SERVICES - {"router"}:
