@@ -9,7 +9,8 @@ Keys read (``<f>`` the fleet), each decoded with protocol.codec.decode against t
 key carries; a payload that does not decode is counted (``on_rejected``), never fatal:
 
 * ``world/clock`` (sim time), ``robots/*/pose``, ``robots/*/status``, ``robots/*/task``;
-* ``map`` and ``map/boxes/*`` (a delete there retires a box), ``goals/*`` and ``goals/*/status``;
+* ``map`` and ``map/boxes/*`` (a delete there retires a box), ``goals/*/status`` (not the goals
+  themselves: see :func:`feed_keys`);
 * ``world/robots/*/scan`` and ``world/robots/*/camera``: the camera through a ring buffer
   (the newest frames; a slow decoder drops old ones instead of holding the session up).
 
@@ -95,7 +96,10 @@ def feed_keys(fleet: str) -> dict[str, dict[str, type[m.Message]]]:
         keys.all_robots(fleet, "task"): {"task": m.TaskProgress},
         keys.map_(fleet): {"map": m.BoxMap},
         keys.all_map_boxes(fleet): {"map_box": m.FusedBox},
-        f"{keys.ROOT}/{fleet}/goals/**": {"goal": m.Goal, "goal_status": m.GoalStatus},
+        # Statuses only: a subscriber on goals/<id> would count as the dispatcher for a
+        # `boxpush goal put` that waits for one (fleet/goal_cli.py put_goal), and its goal could
+        # then be put before the coordinator listens. A GoalStatus carries the target too.
+        keys.all_goal_status(fleet): {"goal_status": m.GoalStatus},
         f"{keys.ROOT}/{fleet}/world/robots/*/scan": {"scan": m.Scan},
     }
 

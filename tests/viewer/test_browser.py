@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 import pytest
 
+from fleet.goal_cli import query_goals
 from fleet.mapquery import query_map
 from protocol import keys
 from protocol import messages as m
@@ -161,6 +162,17 @@ def check_map(page, session) -> None:
     assert {r["state"] for r in rows(page, "boxes")} <= set(m.TRACK_STATES)
 
 
+def check_goals(page, session) -> None:
+    """The scenario's four goals, each in the state the dispatcher answers for it."""
+    def page_matches_goals():
+        want = {g.goal_id: g.state for g in query_goals(session, "default", 3.0)}
+        got = {r["goalId"]: r["state"] for r in rows(page, "goals")}
+        return len(want) == 4 and got == want and got
+
+    got = wait_for("the page's goals are the dispatcher's", page_matches_goals, 60, every_s=0.5)
+    assert set(got) == {"g-b1", "g-b2", "g-b3", "g-b4"} and set(got.values()) <= set(m.GOAL_STATES)
+
+
 def check_moving(page) -> None:
     """Robots move (real time): a robot's row changes pose (1 cm, or 1 deg as it turns) while
     we look."""
@@ -229,6 +241,8 @@ def test_the_page_shows_the_fleet_live(fleet_and_view, procs):
                 check_map(page, session)
                 print(f"the map's boxes on the page: {time.monotonic() - t0:.1f} s "
                       f"({page.title()!r})")
+                check_goals(page, session)
+                print(f"the goals on the page: {time.monotonic() - t0:.1f} s")
                 check_moving(page)
                 print(f"a robot moved: {time.monotonic() - t0:.1f} s")
                 check_selection(page, "r2")
