@@ -25,6 +25,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
                      "write a simulated robot's own configuration file from a scenario"),
     "calibrate": ("fleet.calibrate", "learn the label colours from a running world's camera "
                                      "frames; write the robots' calibration file"),
+    "record": ("recording.record", "record every boxpush message into an MCAP file (raw msgpack "
+                                   "per key, and Foxglove views)"),
+    "replay": ("recording.replay", "publish a recording's raw messages again, paced by sim time"),
     "paper": ("robots.paper", "reproduce the 2008 paper's worked example (two laser points -> box)"),
 }
 
@@ -39,6 +42,8 @@ BENCHES: dict[str, tuple[str, str]] = {
     "fleet": ("bench.fleet", "real processes: robots held at realtime factor 1, sim speed at 0"),
     "localise": ("bench.localise", "how well each robot knows where it is: pose error, NEES, "
                                    "jumps, kidnap recovery, time per scan"),
+    "record": ("bench.record", "real processes: boxpush record beside a fleet: messages lost "
+                               "(by seq), its CPU, file size"),
     "push": ("bench.push", "goals delivered within tolerance, time to deliver, contacts, "
                            "planning cost per tick, pushing force"),
 }
