@@ -60,7 +60,7 @@ from protocol import messages as m
 
 ELLIPSE_CONFIDENCE = 0.95
 ELLIPSE_K = math.sqrt(-2.0 * math.log(1.0 - ELLIPSE_CONFIDENCE))  # chi2(2) quantile, sqrt
-ELLIPSE_POINTS = 36
+ELLIPSE_POINTS = 32
 BOX_HEIGHT_M = 0.5  # boxpush boxes' default height; the map does not carry heights
 UNSIZED_BOX_M = 0.2
 FACE_SLAB_M = 0.02
@@ -110,22 +110,33 @@ def stamp_ns(stamp_s: float) -> int:
     return int(round(stamp_s * 1e9))
 
 
-def ellipse_axes(P: np.ndarray) -> tuple[float, float, float]:
-    """The 1-sigma semi-axes ``(major, minor)`` of a 2x2 position covariance and the major
-    axis's angle from x (rad). Negative eigenvalues (rounding) count as 0."""
-    P = np.asarray(P, dtype=float)[:2, :2]
-    w, V = np.linalg.eigh(0.5 * (P + P.T))
-    w = np.clip(w, 0.0, None)
-    return math.sqrt(w[1]), math.sqrt(w[0]), math.atan2(V[1, 1], V[0, 1])
+def ellipse_axes(P) -> tuple[float, float, float]:
+    """The 1-sigma semi-axes ``(major, minor)`` of a position covariance (its upper-left 2x2)
+    and the major axis's angle from x (rad), in closed form: the eigenvalues of
+    ``[[a, b], [b, c]]`` are ``(a + c) / 2 +- sqrt(((a - c) / 2)^2 + b^2)``, the major axis at
+    ``atan2(2 b, a - c) / 2``. Negative eigenvalues (rounding) count as 0."""
+    a, b, c = float(P[0][0]), 0.5 * (float(P[0][1]) + float(P[1][0])), float(P[1][1])
+    mid, half = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
+    return (math.sqrt(max(mid + half, 0.0)), math.sqrt(max(mid - half, 0.0)),
+            0.5 * math.atan2(2.0 * b, a - c))
 
 
-def ellipse_points(P: np.ndarray, k: float = ELLIPSE_K, n: int = ELLIPSE_POINTS) -> np.ndarray:
-    """``n`` points (n x 2, about the origin) on the ellipse ``x^T P^-1 x = k^2``."""
+_CIRCLE = [(math.cos(t), math.sin(t))
+           for t in (2.0 * math.pi * i / ELLIPSE_POINTS for i in range(ELLIPSE_POINTS))]
+
+
+def ellipse_xy(P, k: float = ELLIPSE_K, x0: float = 0.0, y0: float = 0.0) -> list[tuple]:
+    """:data:`ELLIPSE_POINTS` points ``(x, y)`` on the ellipse ``d^T P^-1 d = k^2`` about
+    ``(x0, y0)`` (``d`` the offset)."""
     a, b, phi = ellipse_axes(P)
-    t = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
     c, s = math.cos(phi), math.sin(phi)
-    u, v = k * a * np.cos(t), k * b * np.sin(t)
-    return np.column_stack([c * u - s * v, s * u + c * v])
+    ka, kb = k * a, k * b
+    return [(x0 + c * ka * u - s * kb * v, y0 + s * ka * u + c * kb * v) for u, v in _CIRCLE]
+
+
+def ellipse_points(P, k: float = ELLIPSE_K) -> np.ndarray:
+    """The points of :func:`ellipse_xy` about the origin, as an n x 2 array."""
+    return np.array(ellipse_xy(P, k))
 
 
 def box_corners(x: float, y: float, theta: float, length_m: float, width_m: float) -> np.ndarray:
@@ -157,7 +168,8 @@ def _colour(rgba) -> fm.Color:
     return fm.Color(r=r, g=g, b=b, a=a)
 
 
-def _loop(points: np.ndarray, z: float, rgba, thickness: float = 0.02) -> fm.LinePrimitive:
+def _loop(points, z: float, rgba, thickness: float = 0.02) -> fm.LinePrimitive:
+    """A closed line through ``points`` (pairs of floats, or an n x 2 array)."""
     pts = [fm.Point3(x=float(px), y=float(py), z=z) for px, py in points]
     return fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineLoop, pose=_pose(0.0, 0.0, 0.0),
                             thickness=thickness, scale_invariant=False, points=pts,
@@ -169,8 +181,8 @@ def _text(x: float, y: float, z: float, text: str, rgba=(1.0, 1.0, 1.0, 1.0)) ->
                             scale_invariant=True, color=_colour(rgba), text=text)
 
 
-def _ellipse_line(x: float, y: float, P: np.ndarray) -> fm.LinePrimitive:
-    return _loop(ellipse_points(P) + (x, y), 0.01, ELLIPSE)
+def _ellipse_line(x: float, y: float, P) -> fm.LinePrimitive:
+    return _loop(ellipse_xy(P, ELLIPSE_K, x, y), 0.01, ELLIPSE)
 
 
 def _transform(stamp: float, parent: str, child: str, x: float, y: float, theta: float,
@@ -315,8 +327,8 @@ def goal_entity(goal_id: str, state: str, pose: m.Pose2D, tolerance_m: float, st
                 size: tuple[float, float] | None, box_id: str = "") -> fm.SceneEntity:
     """A goal's target: tolerance circle, heading line, the box outline if ``size``, text."""
     rgba = GOAL_COLOURS.get(state, GOAL_COLOURS["requested"])
-    circle = ellipse_points(np.eye(2) * tolerance_m ** 2, k=1.0)  # radius tolerance_m
-    lines = [_loop(circle + (pose.x, pose.y), 0.01, rgba)]
+    circle = ellipse_xy(((tolerance_m ** 2, 0.0), (0.0, tolerance_m ** 2)), 1.0, pose.x, pose.y)
+    lines = [_loop(circle, 0.01, rgba)]
     ahead = 0.4 if size is None else 0.5 * size[0] + 0.2
     head = (pose.x + ahead * math.cos(pose.theta), pose.y + ahead * math.sin(pose.theta))
     lines.append(fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip,

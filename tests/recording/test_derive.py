@@ -42,10 +42,14 @@ def test_ellipse_axes_are_the_covariance_eigenvalues():
     for _ in range(20):
         A = rng.normal(size=(2, 2))
         P = A @ A.T + 1e-4 * np.eye(2)
-        pts = d.ellipse_points(P, k=2.0, n=720)
-        r = np.hypot(pts[:, 0], pts[:, 1])
         lo, hi = np.sqrt(np.linalg.eigvalsh(P))
-        assert_allclose([r.max(), r.min()], [2.0 * hi, 2.0 * lo], rtol=1e-4)
+        a, b, phi = d.ellipse_axes(P)
+        assert_allclose([a, b], [hi, lo], rtol=1e-9)
+        major = np.array([math.cos(phi), math.sin(phi)])
+        assert_allclose(P @ major, hi ** 2 * major, atol=1e-9)  # an eigenvector
+        pts = d.ellipse_points(P, k=2.0)
+        r = np.hypot(pts[:, 0], pts[:, 1])
+        assert_allclose([r.max(), r.min()], [2.0 * hi, 2.0 * lo], rtol=1e-9)  # on the axes
         # every point is on x^T P^-1 x = k^2
         q = np.einsum("ij,jk,ik->i", pts, np.linalg.inv(P), pts)
         assert_allclose(q, 4.0, rtol=1e-9)
@@ -82,7 +86,7 @@ def test_robot_pose_pose_tf_and_ellipse():
     r = np.hypot(pts[:, 0], pts[:, 1])
     # axis-aligned: semi-axes k * 0.2 along x and k * 0.1 along y
     assert r.max() == pytest.approx(d.ELLIPSE_K * 0.2, rel=1e-6)
-    assert r.min() == pytest.approx(d.ELLIPSE_K * 0.1, rel=1e-2)
+    assert r.min() == pytest.approx(d.ELLIPSE_K * 0.1, rel=1e-9)
     assert abs(pts[np.argmax(r), 1]) < 1e-9
 
 
