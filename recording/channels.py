@@ -41,7 +41,8 @@ from foxglove import messages as fm
 from protocol import codec, keys
 from protocol import messages as m
 
-from .derive import DERIVED_KINDS, Derived, Deriver, stamp_ns, topic_of
+from .derive import (DERIVED_KINDS, GOALS, MAP_BOXES, TRUTH, Derived, Deriver,
+                     stamp_ns, topic_of)
 from .header import BadHeader, read_header
 from .jsonschema import DRAFT, schema_bytes
 
@@ -117,10 +118,112 @@ class _Key:
     channel: foxglove.Channel
     schema: str | None  # what the key carries (None: not a boxpush message key)
     kind: str | None
-    ident: str | None
     derive: bool  # a kind recording/derive.py turns into something
+
+
+@dataclass
+class _Pace:
     period_s: float = 0.0  # least sim time between two messages derived (0: every one)
     next_s: float = -1.0  # sim time from which the next message is derived
+    topic: str | None = None  # the first derived topic of the key's messages
+
+
+def first_topic(kind: str | None, ident: str | None) -> str | None:
+    """The derived topic whose sinks decide whether a key's messages are derived."""
+    if kind in ("pose", "scan", "camera"):
+        return topic_of(ident, kind)
+    return {"map": MAP_BOXES, "map_box": MAP_BOXES, "goal": GOALS, "goal_status": GOALS,
+            "truth": TRUTH}.get(kind)
+
+
+class Views:
+    """The derived channels in ``context``: decoded boxpush messages in, Foxglove messages out
+    on typed channels (one per topic, created at its first message), rate-limited per key.
+
+    :meth:`wants` says whether a key's next message is worth decoding (its first derived topic
+    has a sink, and the key's rate allows); :meth:`log` derives and logs one decoded message;
+    :meth:`deleted` a Zenoh delete. The recorder (:class:`Channels`) and the live Foxglove server
+    of ``boxpush view`` (viewer/foxglove_sink.py) both use one."""
+
+    def __init__(self, context: foxglove.Context, *, derived_hz: float = 10.0,
+                 camera_hz: float = 2.0, counts: "Counts | None" = None) -> None:
+        self.context = context
+        self.period_s = 1.0 / derived_hz if derived_hz > 0 else 0.0
+        self.camera_period_s = 1.0 / camera_hz if camera_hz > 0 else None
+        self.deriver = Deriver(images=self.camera_period_s is not None)
+        self.counts = counts if counts is not None else Counts()
+        self._pace: dict[str, _Pace] = {}
+        self._channels: dict[str, object] = {}
+        self._lock = threading.Lock()
+
+    def derives(self, kind: str | None) -> bool:
+        """Whether messages of this key kind become anything."""
+        return kind in DERIVED_KINDS and not (kind == "camera" and self.camera_period_s is None)
+
+    def _pace_of(self, key: str) -> _Pace:
+        p = self._pace.get(key)
+        if p is None:
+            try:
+                k = keys.parse(key)
+                kind, ident = k.kind, k.ident
+            except keys.KeyError_:
+                kind = ident = None
+            period = self.camera_period_s if kind == "camera" else self.period_s
+            p = self._pace[key] = _Pace(period or 0.0, -1.0, first_topic(kind, ident))
+        return p
+
+    def wants(self, key: str, stamp: float) -> bool:
+        """Whether this key's message stamped ``stamp`` is worth decoding and deriving."""
+        p = self._pace_of(key)
+        if p.next_s - 2 * p.period_s <= stamp < p.next_s:  # (a clock gone back: derive)
+            return False
+        ch = self._channels.get(p.topic)
+        return True if ch is None else ch.has_sinks()
+
+    def log(self, key: str, msg: m.Message, paced: bool = True) -> None:
+        """Derive ``msg`` (decoded, from ``key``) and log what it gives, if :meth:`wants` it
+        (``paced=False``: whatever the key's rate, e.g. the newest map again for a viewer that
+        just subscribed)."""
+        if paced:
+            if not self.wants(key, msg.stamp):
+                return
+            pace = self._pace[key]
+            pace.next_s = msg.stamp + pace.period_s - 1e-6  # 1 us of slack: 0.1 s apart
+        try:
+            out = self.deriver.derive(key, msg)
+        except Exception as e:  # a drawing bug must not stop the stream: counted, logged
+            self.counts.derive_failed += 1
+            if self.counts.derive_failed <= 3:
+                log.exception("deriving from %s failed: %s", key, e)
+            return
+        self._log(out)
+
+    def deleted(self, key: str, stamp: float) -> None:
+        """A Zenoh delete on ``key`` (a map box's becomes a deletion on /map/boxes)."""
+        self._log(self.deriver.deleted(key, stamp))
+
+    def _log(self, out: list[Derived]) -> None:
+        for d in out:
+            ch = self._channels.get(d.topic)
+            if ch is None:
+                with self._lock:
+                    ch = self._channels.get(d.topic)
+                    if ch is None:
+                        ch = self._channels[d.topic] = TYPED_CHANNELS[type(d.message)](
+                            d.topic, context=self.context)
+            ch.log(d.message, log_time=d.log_time_ns)
+            self.counts.derived[d.topic.rsplit("/", 1)[-1]] += 1
+
+    @property
+    def topics(self) -> list[str]:
+        return sorted(self._channels)
+
+    def close(self) -> None:
+        for ch in list(self._channels.values()):
+            try:
+                ch.close()
+            except Exception:
+                pass
 
 
 class Channels:
@@ -130,12 +233,10 @@ class Channels:
                  derived_hz: float = 10.0, camera_hz: float = 2.0) -> None:
         self.context = context
         self.derive = derive
-        self.period_s = 1.0 / derived_hz if derived_hz > 0 else 0.0
-        self.camera_period_s = 1.0 / camera_hz if camera_hz > 0 else None
-        self.deriver = Deriver(images=self.camera_period_s is not None)
         self.counts = Counts()
+        self.views = Views(context, derived_hz=derived_hz, camera_hz=camera_hz,
+                           counts=self.counts)
         self._keys: dict[str, _Key] = {}
-        self._derived: dict[str, object] = {}
         self._lock = threading.Lock()
 
     @property
@@ -151,20 +252,16 @@ class Channels:
             if k is not None:
                 return k
             try:
-                parsed = keys.parse(key)
-                kind, ident = parsed.kind, parsed.ident
+                kind = keys.parse(key).kind
             except keys.KeyError_:
-                kind = ident = None
+                kind = None
             carried = KIND_SCHEMA.get(kind) if kind else None
             name = carried or named or ANY_SCHEMA
             data = schema_bytes(name) if name != ANY_SCHEMA else ANY_SCHEMA_DATA
             ch = foxglove.Channel(key, schema=foxglove.Schema(name=name, encoding="jsonschema",
                                                               data=data),
                                   message_encoding=MESSAGE_ENCODING, context=self.context)
-            derive = kind in DERIVED_KINDS and not (kind == "camera"
-                                                    and self.camera_period_s is None)
-            period = self.camera_period_s if kind == "camera" else self.period_s
-            k = self._keys[key] = _Key(ch, carried, kind, ident, derive, period or 0.0)
+            k = self._keys[key] = _Key(ch, carried, kind, self.views.derives(kind))
             return k
 
     def record(self, key: str, payload: bytes) -> None:
@@ -191,13 +288,13 @@ class Channels:
         c.bytes += len(payload)
         k.channel.log(payload, log_time=stamp_ns(t))
         if h is not None and k.derive and self.derive:
-            self._derive(key, k, payload, h.stamp)
+            self._derive(key, payload, h.stamp)
 
     def deleted(self, key: str) -> None:
         """A Zenoh delete on ``key``: counted; a map box's is a deletion on /map/boxes."""
         self.counts.deletes += 1
         if self.derive:
-            self._log_derived(self.deriver.deleted(key, self.counts.last_stamp or 0.0))
+            self.views.deleted(key, self.counts.last_stamp or 0.0)
 
     def _log_error(self, key: str, why: str) -> None:
         n = sum(self.counts.malformed.values())
@@ -207,22 +304,8 @@ class Channels:
 
     # --- derived ----------------------------------------------------------------------------
 
-    def _first_topic(self, k: _Key) -> str | None:
-        if k.kind in ("pose", "scan", "camera"):
-            return topic_of(k.ident, k.kind)
-        return {"map": "/map/boxes", "map_box": "/map/boxes", "goal": "/goals",
-                "goal_status": "/goals", "truth": "/truth"}.get(k.kind)
-
-    def wants(self, k: _Key, stamp: float) -> bool:
-        """Whether this key's next message is worth decoding for its derived channels."""
-        if k.next_s - 2 * k.period_s <= stamp < k.next_s:  # (a clock gone back: derive)
-            return False
-        topic = self._first_topic(k)
-        ch = self._derived.get(topic)
-        return True if ch is None else ch.has_sinks()
-
-    def _derive(self, key: str, k: _Key, payload: bytes, stamp: float) -> None:
-        if not self.wants(k, stamp):
+    def _derive(self, key: str, payload: bytes, stamp: float) -> None:
+        if not self.views.wants(key, stamp):
             return
         try:
             msg = codec.decode(payload)
@@ -231,30 +314,11 @@ class Channels:
             if self.counts.derive_failed <= 3:
                 log.warning("payload on %s has a valid header but does not decode: %s", key, e)
             return
-        k.next_s = stamp + k.period_s - 1e-6  # 1 us of slack: stamps 0.1 s apart at 10 Hz
-        try:
-            out = self.deriver.derive(key, msg)
-        except Exception as e:  # a drawing bug must not stop the recording: counted, logged
-            self.counts.derive_failed += 1
-            if self.counts.derive_failed <= 3:
-                log.exception("deriving from %s failed: %s", key, e)
-            return
-        self._log_derived(out)
-
-    def _log_derived(self, out: list[Derived]) -> None:
-        for d in out:
-            ch = self._derived.get(d.topic)
-            if ch is None:
-                with self._lock:
-                    ch = self._derived.get(d.topic)
-                    if ch is None:
-                        ch = self._derived[d.topic] = TYPED_CHANNELS[type(d.message)](
-                            d.topic, context=self.context)
-            ch.log(d.message, log_time=d.log_time_ns)
-            self.counts.derived[d.topic.rsplit("/", 1)[-1]] += 1
+        self.views.log(key, msg)
 
     def close(self) -> None:
-        for ch in list(self._derived.values()) + [k.channel for k in self._keys.values()]:
+        self.views.close()
+        for ch in [k.channel for k in self._keys.values()]:
             try:
                 ch.close()
             except Exception:

@@ -86,10 +86,12 @@ class StateSink:
         pass
 
 
-def feed_keys(fleet: str) -> dict[str, dict[str, type[m.Message]]]:
+def feed_keys(fleet: str, truth: bool = False) -> dict[str, dict[str, type[m.Message]]]:
     """Key expression -> (key kind -> message type) of every stream the feed reads, but the
-    camera frames (:func:`camera_key`)."""
-    return {
+    camera frames (:func:`camera_key`); ``truth`` adds the world's truth (the Foxglove server
+    shows it, as a recording does)."""
+    extra = {keys.truth(fleet): {"truth": m.Truth}} if truth else {}
+    return extra | {
         keys.clock(fleet): {"clock": m.Clock},
         keys.all_robots(fleet, "pose"): {"pose": m.RobotPose},
         keys.all_robots(fleet, "status"): {"status": m.RobotStatus},
@@ -113,15 +115,17 @@ class Feed:
     every message to each sink in turn. :meth:`prime` asks for the map and goal statuses once;
     :meth:`close` undeclares everything and closes the sinks (the session stays the caller's)."""
 
-    def __init__(self, session: zenoh.Session, fleet: str, sinks: list[Sink]) -> None:
+    def __init__(self, session: zenoh.Session, fleet: str, sinks: list[Sink],
+                 truth: bool = False) -> None:
         self.session, self.fleet, self.sinks = session, fleet, list(sinks)
+        self.truth = truth
         self.errors = ErrorCounter(log)
         self._subs: list[zenoh.Subscriber] = []
         self._camera_thread: threading.Thread | None = None
         self._closing = threading.Event()
 
     def start(self) -> None:
-        for expr, kinds in feed_keys(self.fleet).items():
+        for expr, kinds in feed_keys(self.fleet, self.truth).items():
             self._subs.append(self.session.declare_subscriber(
                 expr, lambda s, kinds=kinds: self._on_sample(s, kinds)))
         cam = self.session.declare_subscriber(camera_key(self.fleet),
@@ -220,8 +224,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"where the page is served (default {DEFAULT_HTTP})")
     parser.add_argument("--foxglove", type=host_port, nargs="?", const=DEFAULT_FOXGLOVE,
                         metavar="HOST:PORT",
-                        help=f"also serve a Foxglove WebSocket there (no value: "
-                             f"{DEFAULT_FOXGLOVE}); not wired yet: only logged")
+                        help=f"also serve the fleet to Foxglove (its WebSocket protocol) there; "
+                             f"no value: {DEFAULT_FOXGLOVE} (docs/view.md)")
     parser.add_argument("--scenario", default=os.environ.get("BOXPUSH_SCENARIO",
                                                              str(DEFAULT_SCENARIO)),
                         help="scenario TOML file: the arena and obstacles drawn "
@@ -231,13 +235,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build_sinks(args: argparse.Namespace, state: FleetState) -> list[Sink]:
-    """Every consumer of the decoded stream: the page's state, and the Foxglove server once it
-    exists (it goes here, as one more Sink built from ``args.foxglove``)."""
+    """Every consumer of the decoded stream: the page's state, and with ``--foxglove`` the
+    Foxglove WebSocket server (viewer/foxglove_sink.py)."""
     sinks: list[Sink] = [StateSink(state)]
     if args.foxglove is not None:
+        from .foxglove_sink import FoxgloveSink
+
         host, port = args.foxglove
-        log.warning("--foxglove %s:%d: the Foxglove WebSocket server is not wired yet; serving "
-                    "the web page only", host, port)
+        fox = FoxgloveSink(host, port, args.fleet)
+        log.info("Foxglove WebSocket server on %s", fox.url)
+        print(f"boxpush view: Foxglove on {fox.url}", flush=True)
+        sinks.append(fox)
     return sinks
 
 
@@ -256,14 +264,18 @@ def run(args: argparse.Namespace) -> int:
     if not args.rate_hz > 0:
         raise SetupError(f"--rate-hz {args.rate_hz}: must be > 0")
     state = FleetState(args.fleet)
-    sinks = build_sinks(args, state)
     host, port = args.http
     server = WebServer(state, scene, host, port, rate_hz=args.rate_hz)
     server.start()  # first: a port in use is an error before any Zenoh session is opened
+    try:
+        sinks = build_sinks(args, state)
+    except BaseException:
+        server.stop()
+        raise
     feed = None
     try:
         with open_session(config_from_args(args)) as session:
-            feed = Feed(session, args.fleet, sinks)
+            feed = Feed(session, args.fleet, sinks, truth=args.foxglove is not None)
             try:
                 feed.start()
                 print(f"boxpush view: {server.url} (fleet {args.fleet})", flush=True)
@@ -271,8 +283,11 @@ def run(args: argparse.Namespace) -> int:
                 stop.wait()
             finally:
                 server.stop()
-                feed.close()
+                feed.close()  # closes the sinks too
     finally:
         server.stop()
+        if feed is None:  # the session never opened
+            for sink in sinks:
+                sink.close()
     log.info("stopped (%d payloads rejected)", feed.errors.total if feed else 0)
     return 0
