@@ -25,6 +25,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
                      "write a simulated robot's own configuration file from a scenario"),
     "calibrate": ("fleet.calibrate", "learn the label colours from a running world's camera "
                                      "frames; write the robots' calibration file"),
+    "certs": ("fleet.certs", "make a secured fleet's CA, certificates, passwords and router ACL "
+                             "(offline)"),
     "paper": ("robots.paper", "reproduce the 2008 paper's worked example (two laser points -> box)"),
 }
 
