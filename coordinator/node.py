@@ -396,7 +396,7 @@ class CoordinatorNode:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, identity="coordinator")
     name = lambda s: keys.check_name(s, "coordinator id")  # noqa: E731
     parser.add_argument("--id", default="coordinator", type=name,
                         help="coordinator id (liveliness key, message source)")

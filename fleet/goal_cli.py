@@ -118,7 +118,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     for p in (put, ls, cancel, load):
         p.add_argument("--timeout", type=_seconds, default=3.0, metavar="S",
                        help="seconds to wait for the dispatcher")
-        add_zenoh_arguments(p)
+        add_zenoh_arguments(p, identity="goals")
 
 
 def goal_from_args(args: argparse.Namespace, seq: int | None = None) -> m.Goal:

@@ -13,6 +13,23 @@ Configuration, in order of precedence (later wins):
 Multicast scouting is off unless the config file turns it on. A client waits up to
 ``--connect-timeout`` seconds (``BOXPUSH_CONNECT_TIMEOUT``, default 30) for its router, so a role
 started before its router waits for it rather than failing at once.
+
+A secured fleet (docs/security.md) adds one identity's credentials, each from its flag, else its
+environment variable, else the credentials directory (``--credentials DIR`` /
+``BOXPUSH_CREDENTIALS``, written by ``boxpush certs``) for identity ``--identity`` /
+``BOXPUSH_IDENTITY`` (default: the command's own, e.g. ``reader`` for ``boxpush watch``):
+
+* ``--tls-ca`` / ``BOXPUSH_TLS_CA`` (``DIR/ca.crt``), ``--tls-cert`` / ``BOXPUSH_TLS_CERT``
+  (``DIR/<identity>.crt``), ``--tls-key`` / ``BOXPUSH_TLS_KEY`` (``DIR/<identity>.key``): TLS
+  with mutual authentication; endpoints are then ``tls/`` ones (default
+  ``tls/127.0.0.1:7447``) and no other link protocol is used;
+* ``--user`` / ``BOXPUSH_USER`` (the identity) and its password: ``--password-file FILE``, else
+  ``BOXPUSH_PASSWORD``, else ``BOXPUSH_PASSWORD_FILE``, else ``DIR/<identity>.password``;
+* a router also takes ``--users`` / ``BOXPUSH_USERS_FILE`` (``DIR/router.users``, the usrpwd
+  dictionary) and ``--acl`` / ``BOXPUSH_ACL`` (``DIR/acl.json5``, its ``access_control``).
+
+A secured process is a client or a router, never a peer (the router's ACL only holds for its
+clients). A named file that is missing is an error naming it.
 """
 
 from __future__ import annotations
@@ -29,6 +46,8 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
 from typing import TypeVar
 
 import zenoh
@@ -41,6 +60,7 @@ from .messages import Message
 log = logging.getLogger("boxpush.session")
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_TLS_ENDPOINT = "tls/127.0.0.1:7447"
 MODES = ("client", "peer", "router")
 M = TypeVar("M", bound=Message)
 
@@ -62,12 +82,15 @@ def _seconds(text: str) -> float:
     return v
 
 
-def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "client") -> None:
-    """Add the Zenoh and fleet options every role shares."""
+def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "client",
+                        identity: str = "reader") -> None:
+    """Add the Zenoh, security and fleet options every role shares; ``identity`` is the one
+    this command takes from a credentials directory unless told otherwise."""
     g = parser.add_argument_group("zenoh")
     g.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help=f"endpoint(s) to connect to, repeatable or comma-separated "
-                        f"(env BOXPUSH_CONNECT; default {DEFAULT_ENDPOINT})")
+                        f"(env BOXPUSH_CONNECT; default {DEFAULT_ENDPOINT}, "
+                        f"{DEFAULT_TLS_ENDPOINT} when secured)")
     g.add_argument("--listen", action="append", metavar="ENDPOINT",
                    help="endpoint(s) to listen on (env BOXPUSH_LISTEN)")
     g.add_argument("--mode", choices=MODES, default=default_mode,
@@ -77,9 +100,153 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "cl
     g.add_argument("--connect-timeout", type=_seconds, metavar="S",
                    default=os.environ.get("BOXPUSH_CONNECT_TIMEOUT", "30"),
                    help="seconds a client waits for its router at start (default 30)")
+    s = parser.add_argument_group("security (docs/security.md)")
+    s.add_argument("--credentials", metavar="DIR",
+                   help="credentials directory written by `boxpush certs` "
+                        "(env BOXPUSH_CREDENTIALS)")
+    s.add_argument("--identity", metavar="NAME", type=lambda v: check_name(v, "identity"),
+                   help=f"whose credentials to take from DIR (env BOXPUSH_IDENTITY; "
+                        f"default {identity})")
+    s.add_argument("--tls-ca", metavar="FILE", help="CA certificate (env BOXPUSH_TLS_CA)")
+    s.add_argument("--tls-cert", metavar="FILE",
+                   help="this process's certificate (env BOXPUSH_TLS_CERT)")
+    s.add_argument("--tls-key", metavar="FILE",
+                   help="this process's private key (env BOXPUSH_TLS_KEY)")
+    s.add_argument("--user", metavar="NAME", help="usrpwd user name (env BOXPUSH_USER)")
+    s.add_argument("--password-file", metavar="FILE",
+                   help="file holding the password (env BOXPUSH_PASSWORD, or the file named "
+                        "by BOXPUSH_PASSWORD_FILE)")
+    if default_mode == "router":
+        s.add_argument("--users", metavar="FILE",
+                       help="usrpwd dictionary, user:password lines (env BOXPUSH_USERS_FILE)")
+        s.add_argument("--acl", metavar="FILE",
+                       help="access_control section, JSON5 (env BOXPUSH_ACL)")
+    parser.set_defaults(default_identity=identity)
     parser.add_argument("--fleet", default=os.environ.get("BOXPUSH_FLEET", DEFAULT_FLEET),
                         type=lambda s: check_name(s, "fleet name"),
                         help="fleet name, the second key chunk (env BOXPUSH_FLEET)")
+
+
+@dataclass(frozen=True)
+class Credentials:
+    """One identity's files in a secured fleet (paths; the password itself). A router uses
+    ``cert``/``key`` to listen, a client to connect; ``users_file`` and ``acl_file`` are the
+    router's."""
+
+    ca: str | None = None
+    cert: str | None = None
+    key: str | None = None
+    user: str | None = None
+    password: str | None = None
+    users_file: str | None = None
+    acl_file: str | None = None
+
+    @property
+    def tls(self) -> bool:
+        return bool(self.ca or self.cert or self.key)
+
+    @property
+    def secured(self) -> bool:
+        return self.tls or bool(self.user or self.password or self.users_file or self.acl_file)
+
+
+def _readable(path: str, what: str) -> str:
+    p = Path(path)
+    if not p.is_file():
+        raise SetupError(f"{what} {path}: no such file")
+    if not os.access(p, os.R_OK):
+        raise SetupError(f"{what} {path}: not readable")
+    return str(p)
+
+
+def resolve_credentials(
+    *,
+    credentials_dir: str | None = None,
+    identity: str | None = None,
+    default_identity: str = "reader",
+    ca: str | None = None,
+    cert: str | None = None,
+    key: str | None = None,
+    user: str | None = None,
+    password_file: str | None = None,
+    users_file: str | None = None,
+    acl_file: str | None = None,
+    router: bool = False,
+    env: dict[str, str] | None = None,
+) -> Credentials:
+    """The credentials from flags, the environment and a credentials directory (module doc);
+    every file named is checked to exist. Empty Credentials when nothing asks for security."""
+    env = os.environ if env is None else env
+    folder = credentials_dir or env.get("BOXPUSH_CREDENTIALS") or None
+    ident = identity or env.get("BOXPUSH_IDENTITY") or default_identity
+    check_name(ident, "identity")
+    if folder is not None and not Path(folder).is_dir():
+        raise SetupError(f"credentials directory {folder}: no such directory "
+                         "(write one with `boxpush certs DIR`)")
+
+    def pick(flag, var, name):
+        v = flag or env.get(var) or None
+        if v is None and folder is not None and name is not None:
+            v = str(Path(folder) / name)
+        return v
+
+    ca = pick(ca, "BOXPUSH_TLS_CA", "ca.crt")
+    cert = pick(cert, "BOXPUSH_TLS_CERT", f"{ident}.crt")
+    key = pick(key, "BOXPUSH_TLS_KEY", f"{ident}.key")
+    user = user or env.get("BOXPUSH_USER") or (ident if folder is not None else None)
+    users_file = pick(users_file, "BOXPUSH_USERS_FILE", "router.users" if router else None)
+    acl_file = pick(acl_file, "BOXPUSH_ACL", "acl.json5" if router else None)
+    if ca or cert or key:
+        for path, what in ((ca, "--tls-ca (CA certificate)"), (cert, "--tls-cert (certificate)"),
+                           (key, "--tls-key (private key)")):
+            if path is None:
+                raise SetupError(f"TLS needs a CA certificate, a certificate and a key: "
+                                 f"{what} is missing")
+            _readable(path, what.split(" ")[0])
+    password = None
+    pw_path = password_file or None
+    if pw_path is None:
+        password = env.get("BOXPUSH_PASSWORD") or None
+        if password is None:
+            pw_path = pick(None, "BOXPUSH_PASSWORD_FILE", f"{ident}.password")
+    if pw_path is not None:
+        try:
+            password = Path(_readable(pw_path, "password file")).read_text().strip()
+        except OSError as e:
+            raise SetupError(f"password file {pw_path}: {e.strerror or e}") from None
+        if not password:
+            raise SetupError(f"password file {pw_path}: empty")
+    creds = Credentials(ca, cert, key, user, password, users_file, acl_file)
+    if bool(user) != bool(password):
+        raise SetupError("--user needs a password (--password-file, BOXPUSH_PASSWORD) and a "
+                         "password needs --user")
+    if users_file:
+        _readable(users_file, "--users (usrpwd dictionary)")
+    if acl_file:
+        _readable(acl_file, "--acl (access control)")
+    return creds
+
+
+def _apply_credentials(conf: zenoh.Config, creds: Credentials, router: bool) -> None:
+    if creds.tls:
+        conf.insert_json5("transport/link/protocols", '["tls"]')
+        side = "listen" if router else "connect"
+        conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(creds.ca))
+        conf.insert_json5(f"transport/link/tls/{side}_certificate", json.dumps(creds.cert))
+        conf.insert_json5(f"transport/link/tls/{side}_private_key", json.dumps(creds.key))
+        conf.insert_json5("transport/link/tls/enable_mtls", "true")
+    if creds.user:
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(creds.user))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(creds.password))
+    if router and creds.users_file:
+        conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(creds.users_file))
+    if router and creds.acl_file:
+        try:
+            conf.insert_json5("access_control", Path(creds.acl_file).read_text())
+        except (OSError, zenoh.ZError, ValueError) as e:
+            why = re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(e)).strip()
+            raise SetupError(f"--acl {creds.acl_file}: not a Zenoh access_control section "
+                             f"({why})") from None
 
 
 def make_config(
@@ -90,11 +257,17 @@ def make_config(
     config_file: str | None = None,
     connect_timeout_s: float = 30.0,
     env: dict[str, str] | None = None,
+    credentials: Credentials | None = None,
 ) -> zenoh.Config:
     """Build a zenoh.Config from explicit values and the environment (see module doc)."""
     env = os.environ if env is None else env
     if mode not in MODES:
         raise SetupError(f"mode must be one of {MODES}, got {mode!r}")
+    creds = credentials or Credentials()
+    if creds.secured and mode == "peer":
+        raise SetupError("a secured session is a client (or a router), not a peer: the "
+                         "router's access control holds only for its clients")
+    default = DEFAULT_TLS_ENDPOINT if creds.tls else DEFAULT_ENDPOINT
     path = config_file or env.get("ZENOH_CONFIG")
     if path:
         try:
@@ -106,14 +279,20 @@ def make_config(
     conf.insert_json5("mode", json.dumps(mode))
     connect = _split(connect) or _split([env.get("BOXPUSH_CONNECT", "")])
     if not connect and mode != "router" and not path:
-        connect = [DEFAULT_ENDPOINT]
+        connect = [default]
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
     listen = _split(listen) or _split([env.get("BOXPUSH_LISTEN", "")])
     if not listen and mode == "router" and not path:
-        listen = [DEFAULT_ENDPOINT]
+        listen = [default]
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
+    if creds.tls:
+        plain = [e for e in connect + listen if not e.startswith("tls/")]
+        if plain:
+            raise SetupError(f"endpoint {plain[0]}: a secured session uses tls/ endpoints "
+                             f"(e.g. {DEFAULT_TLS_ENDPOINT})")
+    _apply_credentials(conf, creds, mode == "router")
     if json.loads(conf.get_json("scouting/multicast/enabled")) is None:
         conf.insert_json5("scouting/multicast/enabled", "false")
     timeout_ms = int(max(0.0, connect_timeout_s) * 1000)
@@ -122,13 +301,32 @@ def make_config(
     return conf
 
 
-def config_from_args(args: argparse.Namespace) -> zenoh.Config:
+def credentials_from_args(args: argparse.Namespace, identity: str | None = None,
+                          env: dict[str, str] | None = None) -> Credentials:
+    """The credentials the flags and the environment give (``identity``, if given, stands in
+    for ``--identity``)."""
+    return resolve_credentials(
+        credentials_dir=getattr(args, "credentials", None),
+        identity=identity or getattr(args, "identity", None),
+        default_identity=getattr(args, "default_identity", "reader"),
+        ca=getattr(args, "tls_ca", None), cert=getattr(args, "tls_cert", None),
+        key=getattr(args, "tls_key", None), user=getattr(args, "user", None),
+        password_file=getattr(args, "password_file", None),
+        users_file=getattr(args, "users", None), acl_file=getattr(args, "acl", None),
+        router=getattr(args, "mode", "client") == "router", env=env)
+
+
+def config_from_args(args: argparse.Namespace, identity: str | None = None,
+                     env: dict[str, str] | None = None) -> zenoh.Config:
+    """The session config of a command's flags (``env``: instead of ``os.environ``)."""
     return make_config(
         mode=args.mode,
         connect=args.connect,
         listen=args.listen,
         config_file=args.config,
         connect_timeout_s=args.connect_timeout,
+        env=env,
+        credentials=credentials_from_args(args, identity, env),
     )
 
 
@@ -146,6 +344,9 @@ def open_session(conf: zenoh.Config) -> Iterator[zenoh.Session]:
         why = re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(e)).strip()
         hint = ("is the port free?" if router else
                 "is a router running there? start one with `boxpush router` or pass --connect")
+        if json.loads(conf.get_json("transport/link/tls/root_ca_certificate")) and not router:
+            hint += ("; secured: are this identity's certificate (signed by the router's CA), "
+                     "key and password the router's?")
         raise SetupError(f"cannot open a zenoh session on {where}: {why} ({hint})") from None
     try:
         yield session

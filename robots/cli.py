@@ -1,5 +1,6 @@
 """``boxpush robot ROBOT_CONFIG [ROBOT_CONFIG ...]`` (or ``--id ID --start x,y,theta``): a robot
-process (several robots share one process and one Zenoh session when several files are given).
+process (several robots share one process and one Zenoh session when several files are given;
+secured, each robot has its own session and identity, docs/security.md).
 
 A robot knows only what its own configuration file says of it (robots/config.py: start pose,
 nominal wheels, what it believes of its calibration and laser noise, footprint, the box
@@ -12,6 +13,7 @@ apply, and the wheel separation comes from the encoder messages.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import logging
 import math
@@ -21,8 +23,8 @@ import threading
 from protocol import keys
 from protocol import messages as m
 from protocol.errors import SetupError
-from protocol.session import (Shutdown, add_zenoh_arguments, config_from_args, open_session,
-                              setup_logging)
+from protocol.session import (Shutdown, add_zenoh_arguments, config_from_args,
+                              credentials_from_args, open_session, setup_logging)
 
 from . import config as robot_config
 from . import label_calibration
@@ -42,7 +44,7 @@ def _pose(text: str) -> tuple[float, float, float]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, identity="the robot id")
     parser.add_argument("robot_configs", nargs="*", metavar="ROBOT_CONFIG",
                         help="the robot's own configuration file (robots/config.py); several "
                              "run several robots in this one process, each with its own worker, "
@@ -124,6 +126,22 @@ def make_core(desc: robot_config.RobotDescription, detector, seed: int | None, f
     return make
 
 
+def session_configs(args: argparse.Namespace, ids: list[str]) -> list:
+    """The Zenoh configs for this process's robots: one shared session when not secured; when
+    secured, one session per robot, each with its own identity (the robot id, from
+    ``--credentials DIR``), since the router's ACL lets each identity speak only for itself."""
+    creds = {rid: credentials_from_args(args, None if args.identity else rid) for rid in ids}
+    if not any(c.secured for c in creds.values()):
+        return [config_from_args(args)]
+    if len(ids) > 1:
+        shared = {(c.cert, c.user) for c in creds.values()}
+        if len(shared) < len(ids):
+            raise SetupError(f"{len(ids)} robots in one secured process need one identity each "
+                             "(each its own session): give --credentials DIR without --identity, "
+                             "--tls-cert, --tls-key or --user (nor their BOXPUSH_* variables)")
+    return [config_from_args(args, None if args.identity else rid) for rid in ids]
+
+
 def run(args: argparse.Namespace) -> int:
     from .node import RobotNode
 
@@ -133,11 +151,14 @@ def run(args: argparse.Namespace) -> int:
     makers = {d.id: make_core(d, detector_for(d, src, args.calibration), args.seed, bool(src))
               for d, src in robots}
     ids = list(makers)
+    confs = session_configs(args, ids)
     stop = Shutdown().install()
-    with open_session(config_from_args(args)) as session:
+    with contextlib.ExitStack() as sessions:
         nodes = []
         try:
-            for rid in ids:
+            for i, rid in enumerate(ids):
+                if i < len(confs):  # one session for all, or one each
+                    session = sessions.enter_context(open_session(confs[i]))
                 nodes.append(RobotNode(session, args.fleet, rid, makers[rid], paced=args.paced,
                                        delay_s=delays[rid]))
                 log.info("robot %s up (%s%s)", rid, "paced" if args.paced else "not paced",

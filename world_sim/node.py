@@ -108,7 +108,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--test-commands", action="store_true",
                         help="tests only: obey Teleport messages on world/test/teleport (kidnap "
                              "a robot at a given sim time)")
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, identity="world")
 
 
 def _camera_targets(specs: list[str], sc: scenario_mod.Scenario) -> list[tuple[str, Path]]:
