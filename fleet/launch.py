@@ -9,6 +9,15 @@ left behind.
 
 ``--attach`` starts nothing: it watches a system that runs elsewhere (the compose ``fleet``
 service does this).
+
+``--secure`` (docs/security.md) first makes the fleet's credentials with ``boxpush certs`` (in
+``--credentials DIR``, else ``<state-dir>/credentials``; kept there if already made), then starts
+the router on ``tls/127.0.0.1:<port>`` with mTLS, usrpwd and the ACL generated for the robots it
+runs, and every child with ``--credentials DIR``, so each takes its own identity (the world
+``world``, the coordinator ``coordinator``, each robot its id; with ``--robots-per-process`` K > 1
+each robot in a process opens its own session with its own identity). This process watches and
+puts the scenario's goals as ``goals``. The children get none of the ``BOXPUSH_*`` security
+variables of this environment.
 """
 
 from __future__ import annotations
@@ -28,7 +37,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from protocol.errors import SetupError
-from protocol.session import Shutdown, add_zenoh_arguments, config_from_args, open_session
+from protocol.session import (Shutdown, add_zenoh_arguments, config_from_args,
+                              credentials_from_args, open_session)
 
 from .goal_cli import put_goals
 from .observer import Observer
@@ -39,7 +49,7 @@ log = logging.getLogger("boxpush.fleet")
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from world_sim.scenario import DEFAULT_SCENARIO
 
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, identity="goals")
     parser.add_argument("--scenario", default=os.environ.get("BOXPUSH_SCENARIO",
                                                              str(DEFAULT_SCENARIO)),
                         help="scenario TOML file (env BOXPUSH_SCENARIO)")
@@ -64,8 +74,39 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "are written there from the scenario (`boxpush robot-config`). "
                              "Default: written into a temp dir")
     parser.add_argument("--robots-per-process", type=int, default=1, metavar="K",
-                        help="run K robots in each robot process (one Zenoh session each); "
-                             "fewer processes fit more robots on a small machine")
+                        help="run K robots in each robot process (one Zenoh session each, or "
+                             "one per robot with --secure); fewer processes fit more robots on "
+                             "a small machine")
+    parser.add_argument("--secure", action="store_true",
+                        help="TLS with client certificates, passwords and the router's ACL: "
+                             "credentials made in --credentials DIR (default "
+                             "<state-dir>/credentials) if not there, one identity per process")
+
+
+# The security settings a child must not inherit: each gets its own from --credentials.
+SECURITY_VARIABLES = ("BOXPUSH_CREDENTIALS", "BOXPUSH_IDENTITY", "BOXPUSH_TLS_CA",
+                      "BOXPUSH_TLS_CERT", "BOXPUSH_TLS_KEY", "BOXPUSH_USER", "BOXPUSH_PASSWORD",
+                      "BOXPUSH_PASSWORD_FILE", "BOXPUSH_USERS_FILE", "BOXPUSH_ACL")
+
+
+def child_environment() -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k not in SECURITY_VARIABLES}
+    return {**env, "PYTHONUNBUFFERED": "1"}
+
+
+def secure_credentials(folder: Path, fleet: str, robot_ids: list[str]) -> Path:
+    """The fleet's credentials in ``folder`` (`boxpush certs`: made if missing, kept if there;
+    the ACL always for these robots)."""
+    from protocol import acl, keys
+
+    from .certs import make_credentials
+
+    try:
+        desc = acl.FleetDescription(fleet, tuple(robot_ids))
+    except keys.KeyError_ as e:
+        raise SetupError(str(e)) from None
+    make_credentials(folder, desc)
+    return folder
 
 
 def robot_configs(scenario, robot_ids, folder: Path) -> dict[str, Path]:
@@ -126,7 +167,7 @@ class Children:
                 stdin=subprocess.DEVNULL, preexec_fn=die_with_parent,
                 # Own process group: a Ctrl-C at the terminal reaches only the fleet, which
                 # takes its report first and then ends the children itself.
-                start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                start_new_session=True, env=child_environment())
         child = Child(name, proc, path)
         self.items.append(child)
         return child
@@ -204,22 +245,34 @@ def run(args: argparse.Namespace) -> int:
             raise SetupError(f"--robots {args.robots}: the scenario has {len(robot_ids)} robots")
         robot_ids = robot_ids[: args.robots]
 
+    if args.attach and args.secure and not credentials_from_args(args).secured:
+        raise SetupError("--attach --secure: give this process's credentials (--credentials "
+                         "DIR, docs/security.md)")
     children = None
     tmp = None
+    secured: list[str] = []
     if not args.attach:
         if not _port_free(args.port):
             raise SetupError(f"port {args.port} on 127.0.0.1 is in use: pass --port or stop "
                              "whatever listens there")
-        endpoint = f"tcp/127.0.0.1:{args.port}"
+        endpoint = f"{'tls' if args.secure else 'tcp'}/127.0.0.1:{args.port}"
         args.connect = [endpoint]
         tmp = Path(tempfile.mkdtemp(prefix="boxpush-fleet-"))
         log_dir = Path(args.log_dir or tmp / "logs")
         log_dir.mkdir(parents=True, exist_ok=True)
         state_dir = args.state_dir or str(tmp / "state")
-        common = ["--connect", endpoint, "--fleet", args.fleet]
+        if args.secure:
+            cred_dir = Path(args.credentials or Path(state_dir) / "credentials")
+            secure_credentials(cred_dir, args.fleet, robot_ids)
+            secured = ["--credentials", str(cred_dir)]
+            args.credentials, args.identity = str(cred_dir), None
+            for name in ("tls_ca", "tls_cert", "tls_key", "user", "password_file"):
+                setattr(args, name, None)  # this process is `goals`, from DIR alone
+        common = ["--connect", endpoint, "--fleet", args.fleet, *secured]
         configs = robot_configs(scenario, robot_ids, Path(args.robot_configs or tmp / "robots"))
         children = Children(log_dir)
-        children.start("router", "router", "--listen", endpoint, "--fleet", args.fleet)
+        children.start("router", "router", "--listen", endpoint, "--fleet", args.fleet,
+                       *secured)
         children.start("coordinator", "coordinator", "--state-dir", state_dir, *common)
         k = args.robots_per_process
         for group in (robot_ids[i:i + k] for i in range(0, len(robot_ids), k)):
@@ -227,7 +280,8 @@ def run(args: argparse.Namespace) -> int:
             children.start("robot-" + "-".join(group), "robot", *files, *common)
     crashed: list[dict] = []
     try:
-        with open_session(config_from_args(args)) as session:
+        conf = config_from_args(args, env=child_environment() if secured else None)
+        with open_session(conf) as session:
             obs = Observer(session, args.fleet, scenario=scenario)
             if children is not None:
                 # The world starts after the observer subscribed (so the report counts every
@@ -244,7 +298,8 @@ def run(args: argparse.Namespace) -> int:
                 if scenario.goals and not args.no_goals:
                     put_goals(session, args.fleet, scenario, timeout_s=60.0)
                 if not args.quiet:
-                    print(f"fleet: {len(robot_ids)} robots on {endpoint}; logs in {log_dir}",
+                    how = f" (secured, credentials in {secured[1]})" if secured else ""
+                    print(f"fleet: {len(robot_ids)} robots on {endpoint}{how}; logs in {log_dir}",
                           file=sys.stderr, flush=True)
             last_print = 0.0
             while not stop.is_set():
