@@ -179,7 +179,8 @@ def resolve_credentials(
     env = os.environ if env is None else env
     folder = credentials_dir or env.get("BOXPUSH_CREDENTIALS") or None
     ident = identity or env.get("BOXPUSH_IDENTITY") or default_identity
-    check_name(ident, "identity")
+    if folder is not None:
+        check_name(ident, "identity")
     if folder is not None and not Path(folder).is_dir():
         raise SetupError(f"credentials directory {folder}: no such directory "
                          "(write one with `boxpush certs DIR`)")

@@ -134,8 +134,8 @@ def session_configs(args: argparse.Namespace, ids: list[str]) -> list:
     if not any(c.secured for c in creds.values()):
         return [config_from_args(args)]
     if len(ids) > 1:
-        shared = {(c.cert, c.user) for c in creds.values()}
-        if len(shared) < len(ids):
+        certs, users = {c.cert for c in creds.values()}, {c.user for c in creds.values()}
+        if min(len(certs), len(users)) < len(ids):
             raise SetupError(f"{len(ids)} robots in one secured process need one identity each "
                              "(each its own session): give --credentials DIR without --identity, "
                              "--tls-cert, --tls-key or --user (nor their BOXPUSH_* variables)")
