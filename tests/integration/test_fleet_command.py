@@ -82,3 +82,27 @@ def test_a_crashed_child_is_named_and_everything_stops(tmp_path):
     assert "robot-r2 exited" in err
     time.sleep(0.5)
     assert children_of(port) == []
+
+
+def test_secure_run_reports_boxes_as_the_plain_fleet_does(tmp_path):
+    """`--secure`: credentials made in the state directory, a TLS router with the ACL, each
+    child with its own identity; the same map as the plain fleet."""
+    port = free_port()
+    state = tmp_path / "state"
+    logs = tmp_path / "logs"
+    p = start_fleet(port, "--secure", "--duration", "30", "--realtime-factor", "0", "--json",
+                    "--state-dir", str(state), "--log-dir", str(logs))
+    out, err = finish(p, 180)
+    assert p.returncode == 0, err[-3000:]
+    rep = json.loads(out)
+    assert rep["sim_time_s"] >= 30 and rep["crashed"] == [] and rep["settled"] is True
+    assert rep["n_true_boxes"] == 4 and rep["missed_truth"] == [] and rep["unmatched_boxes"] == []
+    assert all(b["state"] == "confirmed" and b["error_m"] < 0.02 for b in rep["boxes"]), rep
+    assert sum(r["observations"] for r in rep["robots"].values()) >= 8
+    assert f"tls/127.0.0.1:{port} (secured" in err
+    creds = state / "credentials"
+    assert (creds / "r3.key").stat().st_mode & 0o077 == 0
+    assert json.loads((creds / "fleet.json").read_text())["robots"] == ["r1", "r2", "r3"]
+    router_log = (logs / "router.log").read_text()
+    assert "secured: TLS with client certificates" in router_log and "access control" in router_log
+    assert children_of(port) == []
