@@ -4,7 +4,8 @@ Writes into DIR (created mode 0700), with ``cryptography`` and nothing on the ne
 
 * ``ca.crt`` / ``ca.key``: the fleet's certificate authority (ECDSA P-256, self-signed);
 * ``<identity>.crt`` / ``<identity>.key``: one per identity (protocol/acl.py: ``router``,
-  ``world``, ``coordinator``, every robot id, ``reader``, ``goals``), common name = identity,
+  ``world``, ``coordinator``, every robot id, ``reader``, ``goals``, and each ``--readers``
+  name, a third party that may only read), common name = identity,
   signed by the CA. The router's certificate names ``router``, ``localhost``, ``127.0.0.1``
   and every ``--router-host`` (verify_name_on_connect stays on); the others are client
   certificates;
@@ -51,6 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     who.add_argument("--scenario", default=os.environ.get("BOXPUSH_SCENARIO"), metavar="FILE",
                      help="take the robot ids from this scenario (env BOXPUSH_SCENARIO; "
                           "default scenarios/default.toml)")
+    parser.add_argument("--readers", metavar="NAME,...", default="",
+                        help="extra read-only identities (third parties: subscribe and query "
+                             "only, each its own certificate and password)")
     parser.add_argument("--router-host", action="append", default=[], metavar="NAME",
                         help="another DNS name or IP address the router is reached by "
                              "(repeatable; router, localhost and 127.0.0.1 always are)")
@@ -273,6 +277,7 @@ def make_credentials(folder: Path, fleet: acl.FleetDescription, *, force: bool =
                (json.dumps(acl.access_control(fleet), indent=1) + "\n").encode(), 0o644)
         _write(folder / FLEET_FILE, (json.dumps({"fleet": fleet.fleet,
                                                  "robots": list(fleet.robots),
+                                                 "readers": list(fleet.readers),
                                                  "identities": list(fleet.identities)},
                                                 indent=1) + "\n").encode(), 0o644)
     except OSError as e:
@@ -283,7 +288,8 @@ def make_credentials(folder: Path, fleet: acl.FleetDescription, *, force: bool =
 
 def run(args: argparse.Namespace) -> int:
     try:
-        desc = acl.FleetDescription(args.fleet, robot_ids(args.robots, args.scenario))
+        desc = acl.FleetDescription(args.fleet, robot_ids(args.robots, args.scenario),
+                                    tuple(r.strip() for r in args.readers.split(",") if r.strip()))
     except keys.KeyError_ as e:
         raise SetupError(str(e)) from None
     folder = Path(args.dir)

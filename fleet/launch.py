@@ -96,13 +96,17 @@ def child_environment() -> dict[str, str]:
 
 def secure_credentials(folder: Path, fleet: str, robot_ids: list[str]) -> Path:
     """The fleet's credentials in ``folder`` (`boxpush certs`: made if missing, kept if there;
-    the ACL always for these robots)."""
+    the ACL always for these robots, and for the third-party readers made there before)."""
     from protocol import acl, keys
 
-    from .certs import make_credentials
+    from .certs import FLEET_FILE, make_credentials
 
     try:
-        desc = acl.FleetDescription(fleet, tuple(robot_ids))
+        readers = tuple(json.loads((folder / FLEET_FILE).read_text()).get("readers", ()))
+    except (OSError, ValueError, AttributeError):
+        readers = ()
+    try:
+        desc = acl.FleetDescription(fleet, tuple(robot_ids), readers)
     except keys.KeyError_ as e:
         raise SetupError(str(e)) from None
     make_credentials(folder, desc)

@@ -48,25 +48,29 @@ class Grant:
 
 @dataclass(frozen=True)
 class FleetDescription:
-    """What the ACL is generated from: the fleet name and its robot ids."""
+    """What the ACL is generated from: the fleet name, its robot ids, and the names of extra
+    read-only identities (third parties, each with its own certificate and password)."""
 
     fleet: str
     robots: tuple[str, ...]
+    readers: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         keys.check_name(self.fleet, "fleet name")
-        for r in self.robots:
-            keys.check_name(r, "robot id")
-            if r in RESERVED:
-                raise keys.KeyError_(f"robot id {r!r} is an identity name of its own "
-                                     f"({', '.join(RESERVED)}): rename the robot")
-        if len(set(self.robots)) != len(self.robots):
-            raise keys.KeyError_(f"robot ids repeat: {', '.join(self.robots)}")
+        for what, names in (("robot id", self.robots), ("reader name", self.readers)):
+            for r in names:
+                keys.check_name(r, what)
+                if r in RESERVED:
+                    raise keys.KeyError_(f"{what} {r!r} is an identity name of its own "
+                                         f"({', '.join(RESERVED)}): pick another")
+        names = self.robots + self.readers
+        if len(set(names)) != len(names):
+            raise keys.KeyError_(f"identity names repeat: {', '.join(names)}")
 
     @property
     def identities(self) -> tuple[str, ...]:
-        """Every identity the fleet needs, roles first, then robots, then tools."""
-        return ROLE_IDENTITIES + self.robots + TOOL_IDENTITIES
+        """Every identity the fleet needs, roles first, then robots, then tools and readers."""
+        return ROLE_IDENTITIES + self.robots + TOOL_IDENTITIES + self.readers
 
 
 def grants(fleet: FleetDescription) -> dict[str, Grant]:
@@ -94,6 +98,8 @@ def grants(fleet: FleetDescription) -> dict[str, Grant]:
         "goals": Grant(put=(keys.all_goals(f),), subscribe=read_all.subscribe,
                        query=read_all.query, watch_alive=read_all.watch_alive),
     }
+    for name in fleet.readers:
+        out[name] = read_all
     for r in fleet.robots:
         out[r] = Grant(
             put=(f"{p}/robots/{r}/**",),

@@ -126,3 +126,12 @@ def test_command_takes_the_scenario_robots(tmp_path, capsys):
     assert "9 made" in capsys.readouterr().out
     assert cli.main(["certs", str(tmp_path), "--fleet", "f9"]) == 0
     assert "0 made (-), 9 kept" in capsys.readouterr().out
+
+
+def test_a_third_party_reader_gets_its_own_identity_with_the_readers_grant(tmp_path):
+    fleet = acl.FleetDescription("f1", ("r1",), readers=("lab",))
+    certs.make_credentials(tmp_path, fleet)
+    assert _cn(_cert(tmp_path / "lab.crt")) == "lab"
+    assert acl.grants(fleet)["lab"] == acl.grants(fleet)["reader"]
+    with pytest.raises(ValueError, match="reader name 'goals' is an identity name"):
+        acl.FleetDescription("f1", ("r1",), readers=("goals",))
