@@ -22,6 +22,12 @@ for every robot's ack of the stamp, fusion, publication) and scan -> map update 
 their counts. All three are measured from outside, at this subscriber, so they include the
 router hops.
 
+``--tls`` compares plain TCP with a secured fleet (docs/security.md: TLS with client
+certificates, usrpwd and the router's ACL, each process its own identity) on the same machine
+and from this same process: ``--runs`` runs of each, interleaved (plain, TLS, then TLS, plain,
+...), so drift in the machine's load falls on both alike; it reports each path's median over the
+runs of their p50 and p99 and the ratio TLS / plain (``--duration`` 30 s sim unless given).
+
 ``--busy N`` starts N CPU-bound processes (``python -c "while True: pass"``) beside the system
 for the whole run. Every child this bench starts (busy processes included) is ended by pid,
 SIGTERM then SIGKILL, also on an error or Ctrl-C, and the kernel sends it SIGTERM if this process
@@ -55,7 +61,7 @@ import numpy as np
 
 # Imported here, not in the forked child: an import between fork and exec could block on a lock
 # a Zenoh callback thread held at the fork.
-from fleet.launch import die_with_parent
+from fleet.launch import SECURITY_VARIABLES, die_with_parent
 
 TARGETS_MS = {"p50": 5.0, "p99": 20.0}
 # Measured from outside before the current change (the issue's figures).
@@ -72,12 +78,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument("--scenario", default=str(DEFAULT_SCENARIO), metavar="FILE",
                         help="scenario TOML (default scenarios/default.toml)")
-    parser.add_argument("--duration", type=float, default=120.0, metavar="SIM_S",
-                        help="sim seconds to run (default 120)")
+    parser.add_argument("--duration", type=float, default=None, metavar="SIM_S",
+                        help="sim seconds to run (default 120; 30 per run with --tls)")
     parser.add_argument("--realtime-factor", type=float, default=1.0, metavar="X",
                         help="the world's realtime factor (default 1; 0 = as fast as possible)")
     parser.add_argument("--busy", type=int, default=0, metavar="N",
                         help="CPU-bound busy processes to run beside the system (default 0)")
+    parser.add_argument("--tls", action="store_true",
+                        help="compare plain TCP with a secured fleet (TLS, mTLS, usrpwd, ACL): "
+                             "interleaved runs, medians and the ratio")
+    parser.add_argument("--runs", type=int, default=3, metavar="N",
+                        help="with --tls: runs of each transport (default 3)")
     parser.add_argument("--json", action="store_true", help="print a JSON document")
 
 
@@ -165,7 +176,7 @@ class Children:
     def start(self, name: str, role: str, argv: list[str]) -> Child:
         path = self.log_dir / f"{name}.log"
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        for k in ("ZENOH_CONFIG", "BOXPUSH_CONNECT", "BOXPUSH_LISTEN"):
+        for k in ("ZENOH_CONFIG", "BOXPUSH_CONNECT", "BOXPUSH_LISTEN", *SECURITY_VARIABLES):
             env.pop(k, None)
         env.setdefault("BOXPUSH_LOG", "INFO")
         with open(path, "ab") as out:
@@ -325,15 +336,18 @@ class BenchError(RuntimeError):
 def run_system(scenario: str | Path, *, realtime_factor: float, duration_s: float, busy: int = 0,
                latency: bool = False, warmup_s: float = 1.0, wall_cap_s: float | None = None,
                start_timeout_s: float = 240.0, fleet: str = FLEET,
-               robots_per_process: int = 1, world_args=(), attach=None) -> SystemRun:
+               robots_per_process: int = 1, world_args=(), attach=None,
+               secure: bool = False) -> SystemRun:
     """Start the busy processes, a router, this process's recorder, the coordinator, the robots
     and, once every one of them is up, the world; run to ``duration_s`` sim seconds (or the wall
     cap), read every child's CPU time, end every child (by pid, also on an error or Ctrl-C).
     ``res.children`` lists their pids and start times afterwards. ``world_args`` are added to
     the world's command line; ``attach(session)``, if given, is called with this process's
     session before any role starts (to subscribe or publish beside the recorder), its result
-    kept in ``res.attached`` and closed (if it has ``close``) before the session."""
-    from protocol.session import make_config, open_session
+    kept in ``res.attached`` and closed (if it has ``close``) before the session. ``secure``
+    runs it as ``boxpush fleet --secure`` does: credentials made in the run's temp dir, a TLS
+    router with the fleet's ACL, each process its own identity (this one ``goals``)."""
+    from protocol.session import make_config, open_session, resolve_credentials
     from fleet.launch import robot_configs
     from world_sim.scenario import load
 
@@ -351,16 +365,24 @@ def run_system(scenario: str | Path, *, realtime_factor: float, duration_s: floa
         for i in range(busy):
             kids.start(f"busy-{i + 1}", "busy", [sys.executable, "-c", BUSY_CODE])
         port = free_port()
-        ep = f"tcp/127.0.0.1:{port}"
-        common = ["--connect", ep, "--fleet", fleet]
+        ep = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
+        secured, creds = [], None
+        if secure:
+            from fleet.launch import secure_credentials
+
+            folder = secure_credentials(tmp / "credentials", fleet, robot_ids)
+            secured = ["--credentials", str(folder)]
+            creds = resolve_credentials(credentials_dir=str(folder), identity="goals", env={})
+        common = ["--connect", ep, "--fleet", fleet, *secured]
         t_launch = time.monotonic()
-        kids.boxpush("router", "router", "router", "--listen", ep, "--fleet", fleet)
+        kids.boxpush("router", "router", "router", "--listen", ep, "--fleet", fleet, *secured)
         deadline = time.monotonic() + 30.0
         while not _port_open(port):
             if kids.dead() or time.monotonic() > deadline:
                 raise BenchError(f"the router did not come up on {ep}")
             time.sleep(0.05)
-        with open_session(make_config(connect=[ep], connect_timeout_s=20.0, env={})) as session:
+        with open_session(make_config(connect=[ep], connect_timeout_s=20.0, env={},
+                                      credentials=creds)) as session:
             rec = res.recorder = Recorder(session, fleet, robot_ids, latency)
             if attach is not None:
                 res.attached = attach(session)
@@ -583,12 +605,166 @@ def system_doc(res: SystemRun) -> dict:
 
 
 def measure(scenario: str | Path, duration_s: float = 120.0, realtime_factor: float = 1.0,
-            busy: int = 0) -> dict:
+            busy: int = 0, secure: bool = False) -> dict:
     res = run_system(scenario, realtime_factor=realtime_factor, duration_s=duration_s, busy=busy,
-                     latency=True)
+                     latency=True, secure=secure)
     doc = {**system_doc(res), **latencies(res.recorder), "cpu_count": os.cpu_count(),
-           "targets_ms": TARGETS_MS, "previous_ms": PREVIOUS_MS}
+           "targets_ms": TARGETS_MS, "previous_ms": PREVIOUS_MS, "secure": secure}
     return doc
+
+
+TRANSPORTS = ("plain", "tls")
+PING_SIZES = (100, 16384)  # bytes: an ack or a clock tick; about a scan with its headers x 4
+PING_COUNT = 400
+
+
+def ping_pong(secure: bool, sizes=PING_SIZES, count: int = PING_COUNT,
+              fleet: str = FLEET) -> dict:
+    """Round trips through a router child over one transport, as the pacing handshake makes
+    them: the world's session puts a tick on ``world/robots/r1/tick``, robot r1's session (its
+    own identity when secured) answers on ``robots/r1/ack`` from its callback, and the world's
+    subscriber takes the time. Both sessions are in this process. Wall ms per size: p50, p99."""
+    from protocol import keys
+    from protocol.session import make_config, open_session, resolve_credentials
+
+    tmp = Path(tempfile.mkdtemp(prefix="boxpush-ping-"))
+    kids = Children(tmp / "logs")
+    try:
+        port = free_port()
+        ep = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
+        secured, creds = [], {"world": None, "r1": None}
+        if secure:
+            from fleet.launch import secure_credentials
+
+            folder = secure_credentials(tmp / "credentials", fleet, ["r1"])
+            secured = ["--credentials", str(folder)]
+            creds = {i: resolve_credentials(credentials_dir=str(folder), identity=i, env={})
+                     for i in creds}
+        kids.boxpush("router", "router", "router", "--listen", ep, "--fleet", fleet, *secured)
+        deadline = time.monotonic() + 30.0
+        while not _port_open(port):
+            if kids.dead() or time.monotonic() > deadline:
+                raise BenchError(f"the router did not come up on {ep}")
+            time.sleep(0.05)
+        conf = {i: make_config(connect=[ep], connect_timeout_s=20.0, env={}, credentials=c)
+                for i, c in creds.items()}
+        out = {}
+        with open_session(conf["world"]) as world, open_session(conf["r1"]) as robot:
+            tick, ack = keys.tick(fleet, "r1"), keys.ack(fleet, "r1")
+            echo_pub = robot.declare_publisher(ack)
+            robot.declare_subscriber(tick, lambda s: echo_pub.put(s.payload))
+            got = threading.Event()
+            world.declare_subscriber(ack, lambda _s: got.set())
+            pub = world.declare_publisher(tick)
+            deadline = time.monotonic() + 10.0
+            while not (pub.matching_status.matching and echo_pub.matching_status.matching):
+                if time.monotonic() > deadline:
+                    raise BenchError(f"ping: the two sessions never matched on {ep}")
+                time.sleep(0.02)
+            for size in sizes:
+                payload, rtts, lost = bytes(size), [], 0
+                for i in range(count + 20):  # the first 20 warm up
+                    got.clear()
+                    t0 = time.perf_counter()
+                    pub.put(payload)
+                    if not got.wait(1.0):
+                        lost += 1
+                        continue
+                    if i >= 20:
+                        rtts.append(time.perf_counter() - t0)
+                out[str(size)] = {**_stats(rtts), "lost": lost}
+        return out
+    finally:
+        kids.stop_all()
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _median(values: list) -> float | None:
+    vs = [v for v in values if v is not None]
+    return float(np.median(vs)) if vs else None
+
+
+def compare_tls(scenario: str | Path, runs: int = 3, duration_s: float = 30.0,
+                realtime_factor: float = 1.0, busy: int = 0, progress=None) -> dict:
+    """``runs`` runs over plain TCP and as many secured, interleaved (plain, tls, tls, plain,
+    ...); per path the median over runs of each run's p50 and p99, and TLS / plain."""
+    order = [t for i in range(runs) for t in (TRANSPORTS if i % 2 == 0 else TRANSPORTS[::-1])]
+    docs, pings = [], []
+    for n, transport in enumerate(order, start=1):
+        if progress:
+            progress(f"run {n}/{len(order)}: {transport}, round trips then the fleet")
+        pings.append(ping_pong(transport == "tls"))
+        docs.append(measure(scenario, duration_s, realtime_factor, busy, transport == "tls"))
+    round_trips = []
+    for size in map(str, PING_SIZES):
+        row = {"bytes": int(size)}
+        for t in TRANSPORTS:
+            mine = [p[size] for p, o in zip(pings, order) if o == t]
+            row[t] = {"p50_ms": _median([m["p50_ms"] for m in mine]),
+                      "p99_ms": _median([m["p99_ms"] for m in mine]),
+                      "n": sum(m["n"] for m in mine), "lost": sum(m["lost"] for m in mine)}
+        for q in ("p50_ms", "p99_ms"):
+            a, b = row["plain"][q], row["tls"][q]
+            row[f"ratio_{q[:3]}"] = b / a if a and b is not None else None
+        round_trips.append(row)
+    rows = []
+    for path in PATHS:
+        row = {"path": path}
+        for t in TRANSPORTS:
+            mine = [next(r for r in d["rows"] if r["path"] == path) for d in docs
+                    if d["secure"] == (t == "tls")]
+            row[t] = {"p50_ms": _median([r["p50_ms"] for r in mine]),
+                      "p99_ms": _median([r["p99_ms"] for r in mine]),
+                      "n": sum(r["n"] for r in mine)}
+        for q in ("p50_ms", "p99_ms"):
+            a, b = row["plain"][q], row["tls"][q]
+            row[f"ratio_{q[:3]}"] = b / a if a and b is not None else None
+        rows.append(row)
+    return {"scenario": str(scenario), "runs": runs, "duration_s": duration_s,
+            "realtime_factor": realtime_factor, "busy": busy, "order": order, "rows": rows,
+            "round_trips": round_trips, "ping_count": PING_COUNT,
+            "crashed": [c for d in docs for c in d["crashed"]],
+            "per_run": [{"transport": t, "rows": d["rows"], "loadavg_start": d["loadavg_start"],
+                         "truncated": d["truncated"]} for t, d in zip(order, docs)],
+            "cpu_count": os.cpu_count()}
+
+
+def tls_table(doc: dict) -> str:
+    lines = [f"boxpush bench latency --tls: {Path(doc['scenario']).name}, {doc['runs']} runs of "
+             f"each transport of {doc['duration_s']:g} s sim at realtime factor "
+             f"{doc['realtime_factor']:g}, interleaved ({' '.join(doc['order'])})",
+             "plain: TCP, no authentication; tls: TLS with client certificates, usrpwd, ACL",
+             "medians over the runs of each run's p50 and p99, wall ms",
+             "",
+             f"{'path':<20}{'plain p50':>10}{'tls p50':>9}{'ratio':>7}"
+             f"{'plain p99':>11}{'tls p99':>9}{'ratio':>7}",
+             "-" * 73]
+
+    def ratio(v):
+        return f"{v:7.2f}" if v is not None else f"{'-':>7}"
+    for r in doc["round_trips"]:
+        lost = r["plain"]["lost"] + r["tls"]["lost"]
+        lines.append(f"{'tick -> ack ' + str(r['bytes']) + ' B':<20}"
+                     f"{_ms(r['plain']['p50_ms']):>10}{_ms(r['tls']['p50_ms']):>9}"
+                     f"{ratio(r['ratio_p50'])}{_ms(r['plain']['p99_ms']):>11}"
+                     f"{_ms(r['tls']['p99_ms']):>9}{ratio(r['ratio_p99'])}"
+                     + (f"  ({lost} lost)" if lost else ""))
+    for r in doc["rows"]:
+        lines.append(f"{r['path']:<20}{_ms(r['plain']['p50_ms']):>10}{_ms(r['tls']['p50_ms']):>9}"
+                     f"{ratio(r['ratio_p50'])}{_ms(r['plain']['p99_ms']):>11}"
+                     f"{_ms(r['tls']['p99_ms']):>9}{ratio(r['ratio_p99'])}")
+    lines += ["", f"tick -> ack: {doc['ping_count']} round trips per size and run, world and "
+                  "robot sessions in this process through a router child; the paths below: "
+                  "the fleet, measured as `boxpush bench latency` does",
+              "each run, scan -> map p50 / p99 ms:"]
+    for run in doc["per_run"]:
+        r = next(x for x in run["rows"] if x["path"] == "scan -> map")
+        lines.append(f"       {run['transport']:<6} {_ms(r['p50_ms'])} {_ms(r['p99_ms'])}  "
+                     f"(n {r['n']}, load {run['loadavg_start'][0]:.2f})"
+                     + ("  STOPPED at the wall cap" if run["truncated"] else ""))
+    for cr in doc["crashed"]:
+        lines.append(f"CRASHED: {cr['name']} (exit code {cr['returncode']})")
+    return "\n".join(lines)
 
 
 def _ms(v) -> str:
@@ -659,8 +835,12 @@ def sigterm_as_interrupt() -> None:
 def run(args: argparse.Namespace) -> int:
     from protocol.errors import SetupError
 
+    if args.duration is None:
+        args.duration = 30.0 if args.tls else 120.0
     if not args.duration > 0:
         raise SetupError("--duration must be > 0")
+    if args.runs < 1:
+        raise SetupError("--runs must be >= 1")
     if args.realtime_factor < 0:
         raise SetupError("--realtime-factor must be >= 0")
     if args.busy < 0:
@@ -673,9 +853,14 @@ def run(args: argparse.Namespace) -> int:
         raise SetupError(f"scenario {args.scenario}: {e}") from None
     sigterm_as_interrupt()
     try:
-        doc = measure(args.scenario, args.duration, args.realtime_factor, args.busy)
+        if args.tls:
+            doc = compare_tls(args.scenario, args.runs, args.duration, args.realtime_factor,
+                              args.busy, progress=lambda t: print(f"bench: {t}", file=sys.stderr,
+                                                                  flush=True))
+        else:
+            doc = measure(args.scenario, args.duration, args.realtime_factor, args.busy)
     except BenchError as e:
         print(f"boxpush bench latency: {e}", file=sys.stderr)
         return 1
-    print(json.dumps(doc, indent=2) if args.json else table(doc))
+    print(json.dumps(doc, indent=2) if args.json else tls_table(doc) if args.tls else table(doc))
     return 1 if doc["crashed"] else 0

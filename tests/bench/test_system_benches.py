@@ -111,3 +111,20 @@ def test_generated_scenario_has_n_robots_one_box_model_and_room(n):
     gaps = [((ax - bx) ** 2 + (ay - by) ** 2) ** 0.5
             for i, (ax, ay) in enumerate(items) for bx, by in items[i + 1:]]
     assert min(gaps) > 1.5
+
+
+@pytest.mark.integration
+def test_latency_bench_compares_tls_with_plain_tcp():
+    doc = bench_json("latency", "--tls", "--runs", "1", "--duration", "8", timeout=240)
+    assert doc["order"] == ["plain", "tls"] and doc["crashed"] == []
+    assert [r["path"] for r in doc["rows"]] == list(latency_bench.PATHS)
+    for r in doc["round_trips"]:
+        for t in ("plain", "tls"):
+            assert r[t]["n"] == doc["ping_count"] and r[t]["lost"] == 0
+            assert 0 < r[t]["p50_ms"] <= r[t]["p99_ms"]
+        assert r["ratio_p50"] == pytest.approx(r["tls"]["p50_ms"] / r["plain"]["p50_ms"])
+    scan_map = next(r for r in doc["rows"] if r["path"] == "scan -> map")
+    assert scan_map["plain"]["n"] > 0 and scan_map["tls"]["n"] > 0
+    assert [run["transport"] for run in doc["per_run"]] == doc["order"]
+    text = latency_bench.tls_table(doc)
+    assert "tick -> ack 100 B" in text and "scan -> map" in text
