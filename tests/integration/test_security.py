@@ -533,8 +533,31 @@ def test_evil_robot_never_reaches_the_map(secured_router, creds, sessions, tmp_p
         assert all("evil" not in b.robots for b in bm.boxes)
         log = procs.log("coordinator")
         assert "robot_id" in log  # r1's key with robot_id evil: counted as rejected
+        # The tools, with their own identities: map as reader, goal as goals; a reader's goal
+        # goes nowhere.
+        sec = ["--credentials", str(creds), "--connect", secured_router, "--fleet", FLEET]
+        out = _boxpush("map", "--json", *sec)
+        assert out.returncode == 0 and json.loads(out.stdout)["boxes"][0]["robots"] == ["r1"], out
+        box = json.loads(out.stdout)["boxes"][0]["box_id"]
+        out = _boxpush("goal", "put", "g1", "--box", box, "--pose", "4", "2", *sec)
+        assert out.returncode == 0, out
+        out = _boxpush("goal", "put", "g2", "--box", box, "--pose", "4", "2", "--timeout", "1",
+                       "--identity", "reader", *sec)
+        assert out.returncode == 1 and "nobody subscribes" in out.stderr, out
+        out = _boxpush("goal", "list", "--json", *sec)
+        assert [g["goal_id"] for g in json.loads(out.stdout)] == ["g1"], out
     finally:
         procs.stop_all()
+
+
+def _boxpush(*args: str):
+    import subprocess
+    import sys
+
+    from support import REPO, child_env
+
+    return subprocess.run([sys.executable, "-m", "fleet.cli", *args], capture_output=True,
+                          text=True, timeout=60, cwd=REPO, env=child_env())
 
 
 # --- the plain-Zenoh subscriber of docs/protocol.md, secured ---------------------------------
