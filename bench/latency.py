@@ -27,6 +27,9 @@ certificates, usrpwd and the router's ACL, each process its own identity) on the
 and from this same process: ``--runs`` runs of each, interleaved (plain, TLS, then TLS, plain,
 ...), so drift in the machine's load falls on both alike; it reports each path's median over the
 runs of their p50 and p99 and the ratio TLS / plain (``--duration`` 30 s sim unless given).
+Before them, the transport alone: tick -> ack round trips (the pacing handshake) between two
+sessions of this process through a plain and a secured router, both up, one round trip over
+each in turn.
 
 ``--busy N`` starts N CPU-bound processes (``python -c "while True: pass"``) beside the system
 for the whole run. Every child this bench starts (busy processes included) is ended by pid,
@@ -42,6 +45,7 @@ The launcher here (:func:`run_system`) is shared with ``boxpush bench fleet``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -614,65 +618,91 @@ def measure(scenario: str | Path, duration_s: float = 120.0, realtime_factor: fl
 
 
 TRANSPORTS = ("plain", "tls")
-PING_SIZES = (100, 16384)  # bytes: an ack or a clock tick; about a scan with its headers x 4
-PING_COUNT = 400
+PING_SIZES = (100, 16384)  # bytes: an ack or a clock tick; a scan with room to spare
+PING_COUNT = 1000
 
 
-def ping_pong(secure: bool, sizes=PING_SIZES, count: int = PING_COUNT,
-              fleet: str = FLEET) -> dict:
-    """Round trips through a router child over one transport, as the pacing handshake makes
-    them: the world's session puts a tick on ``world/robots/r1/tick``, robot r1's session (its
-    own identity when secured) answers on ``robots/r1/ack`` from its callback, and the world's
-    subscriber takes the time. Both sessions are in this process. Wall ms per size: p50, p99."""
-    from protocol import keys
-    from protocol.session import make_config, open_session, resolve_credentials
+def _ping_router(kids: Children, tmp: Path, secure: bool, fleet: str):
+    """A router child over one transport and the world's and robot r1's session configs."""
+    from protocol.session import make_config, resolve_credentials
+
+    port = free_port()
+    ep = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
+    secured, creds = [], {"world": None, "r1": None}
+    if secure:
+        from fleet.launch import secure_credentials
+
+        folder = secure_credentials(tmp / "credentials", fleet, ["r1"])
+        secured = ["--credentials", str(folder)]
+        creds = {i: resolve_credentials(credentials_dir=str(folder), identity=i, env={})
+                 for i in creds}
+    kids.boxpush(f"router-{'tls' if secure else 'plain'}", "router", "router", "--listen", ep,
+                 "--fleet", fleet, *secured)
+    deadline = time.monotonic() + 30.0
+    while not _port_open(port):
+        if kids.dead() or time.monotonic() > deadline:
+            raise BenchError(f"the router did not come up on {ep}")
+        time.sleep(0.05)
+    return ep, {i: make_config(connect=[ep], connect_timeout_s=20.0, env={}, credentials=c)
+                for i, c in creds.items()}
+
+
+class _Pinger:
+    """The pacing handshake between two sessions of this process: the world's puts a tick on
+    ``world/robots/r1/tick``, robot r1's answers on ``robots/r1/ack`` from its callback."""
+
+    def __init__(self, world, robot, fleet: str, ep: str) -> None:
+        from protocol import keys
+
+        tick, ack = keys.tick(fleet, "r1"), keys.ack(fleet, "r1")
+        self.echo = robot.declare_publisher(ack)
+        self.subs = [robot.declare_subscriber(tick, lambda s: self.echo.put(s.payload))]
+        self.got = threading.Event()
+        self.subs.append(world.declare_subscriber(ack, lambda _s: self.got.set()))
+        self.pub = world.declare_publisher(tick)
+        deadline = time.monotonic() + 10.0
+        while not (self.pub.matching_status.matching and self.echo.matching_status.matching):
+            if time.monotonic() > deadline:
+                raise BenchError(f"round trips: the two sessions never matched on {ep}")
+            time.sleep(0.02)
+
+    def once(self, payload: bytes) -> float | None:
+        """One round trip, wall s (None: no answer within 1 s)."""
+        self.got.clear()
+        t0 = time.perf_counter()
+        self.pub.put(payload)
+        return time.perf_counter() - t0 if self.got.wait(1.0) else None
+
+
+def round_trips(sizes=PING_SIZES, count: int = PING_COUNT, fleet: str = FLEET) -> dict:
+    """Tick -> ack round trips through a plain and a secured router child, both up at once,
+    one round trip over each in turn (the order swapped every time), so both see the same
+    machine. Per size and transport: p50, p99 (wall ms) and how many got no answer."""
+    from protocol.session import open_session
 
     tmp = Path(tempfile.mkdtemp(prefix="boxpush-ping-"))
     kids = Children(tmp / "logs")
     try:
-        port = free_port()
-        ep = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
-        secured, creds = [], {"world": None, "r1": None}
-        if secure:
-            from fleet.launch import secure_credentials
-
-            folder = secure_credentials(tmp / "credentials", fleet, ["r1"])
-            secured = ["--credentials", str(folder)]
-            creds = {i: resolve_credentials(credentials_dir=str(folder), identity=i, env={})
-                     for i in creds}
-        kids.boxpush("router", "router", "router", "--listen", ep, "--fleet", fleet, *secured)
-        deadline = time.monotonic() + 30.0
-        while not _port_open(port):
-            if kids.dead() or time.monotonic() > deadline:
-                raise BenchError(f"the router did not come up on {ep}")
-            time.sleep(0.05)
-        conf = {i: make_config(connect=[ep], connect_timeout_s=20.0, env={}, credentials=c)
-                for i, c in creds.items()}
-        out = {}
-        with open_session(conf["world"]) as world, open_session(conf["r1"]) as robot:
-            tick, ack = keys.tick(fleet, "r1"), keys.ack(fleet, "r1")
-            echo_pub = robot.declare_publisher(ack)
-            robot.declare_subscriber(tick, lambda s: echo_pub.put(s.payload))
-            got = threading.Event()
-            world.declare_subscriber(ack, lambda _s: got.set())
-            pub = world.declare_publisher(tick)
-            deadline = time.monotonic() + 10.0
-            while not (pub.matching_status.matching and echo_pub.matching_status.matching):
-                if time.monotonic() > deadline:
-                    raise BenchError(f"ping: the two sessions never matched on {ep}")
-                time.sleep(0.02)
+        routers = {t: _ping_router(kids, tmp, t == "tls", fleet) for t in TRANSPORTS}
+        with contextlib.ExitStack() as stack:
+            pingers = {}
+            for t, (ep, confs) in routers.items():
+                world = stack.enter_context(open_session(confs["world"]))
+                robot = stack.enter_context(open_session(confs["r1"]))
+                pingers[t] = _Pinger(world, robot, fleet, ep)
+            out = {}
             for size in sizes:
-                payload, rtts, lost = bytes(size), [], 0
+                payload = bytes(size)
+                rtts = {t: [] for t in TRANSPORTS}
+                lost = dict.fromkeys(TRANSPORTS, 0)
                 for i in range(count + 20):  # the first 20 warm up
-                    got.clear()
-                    t0 = time.perf_counter()
-                    pub.put(payload)
-                    if not got.wait(1.0):
-                        lost += 1
-                        continue
-                    if i >= 20:
-                        rtts.append(time.perf_counter() - t0)
-                out[str(size)] = {**_stats(rtts), "lost": lost}
+                    for t in (TRANSPORTS if i % 2 == 0 else TRANSPORTS[::-1]):
+                        dt = pingers[t].once(payload)
+                        if dt is None:
+                            lost[t] += 1
+                        elif i >= 20:
+                            rtts[t].append(dt)
+                out[str(size)] = {t: {**_stats(rtts[t]), "lost": lost[t]} for t in TRANSPORTS}
         return out
     finally:
         kids.stop_all()
@@ -689,24 +719,20 @@ def compare_tls(scenario: str | Path, runs: int = 3, duration_s: float = 30.0,
     """``runs`` runs over plain TCP and as many secured, interleaved (plain, tls, tls, plain,
     ...); per path the median over runs of each run's p50 and p99, and TLS / plain."""
     order = [t for i in range(runs) for t in (TRANSPORTS if i % 2 == 0 else TRANSPORTS[::-1])]
-    docs, pings = [], []
-    for n, transport in enumerate(order, start=1):
-        if progress:
-            progress(f"run {n}/{len(order)}: {transport}, round trips then the fleet")
-        pings.append(ping_pong(transport == "tls"))
-        docs.append(measure(scenario, duration_s, realtime_factor, busy, transport == "tls"))
-    round_trips = []
-    for size in map(str, PING_SIZES):
-        row = {"bytes": int(size)}
-        for t in TRANSPORTS:
-            mine = [p[size] for p, o in zip(pings, order) if o == t]
-            row[t] = {"p50_ms": _median([m["p50_ms"] for m in mine]),
-                      "p99_ms": _median([m["p99_ms"] for m in mine]),
-                      "n": sum(m["n"] for m in mine), "lost": sum(m["lost"] for m in mine)}
+    if progress:
+        progress(f"round trips: {PING_COUNT} per size over each transport, alternating")
+    rt = []
+    for size, by in round_trips().items():
+        row = {"bytes": int(size), **by}
         for q in ("p50_ms", "p99_ms"):
             a, b = row["plain"][q], row["tls"][q]
             row[f"ratio_{q[:3]}"] = b / a if a and b is not None else None
-        round_trips.append(row)
+        rt.append(row)
+    docs = []
+    for n, transport in enumerate(order, start=1):
+        if progress:
+            progress(f"fleet run {n}/{len(order)}: {transport}")
+        docs.append(measure(scenario, duration_s, realtime_factor, busy, transport == "tls"))
     rows = []
     for path in PATHS:
         row = {"path": path}
@@ -722,7 +748,7 @@ def compare_tls(scenario: str | Path, runs: int = 3, duration_s: float = 30.0,
         rows.append(row)
     return {"scenario": str(scenario), "runs": runs, "duration_s": duration_s,
             "realtime_factor": realtime_factor, "busy": busy, "order": order, "rows": rows,
-            "round_trips": round_trips, "ping_count": PING_COUNT,
+            "round_trips": rt, "ping_count": PING_COUNT,
             "crashed": [c for d in docs for c in d["crashed"]],
             "per_run": [{"transport": t, "rows": d["rows"], "loadavg_start": d["loadavg_start"],
                          "truncated": d["truncated"]} for t, d in zip(order, docs)],
@@ -753,10 +779,11 @@ def tls_table(doc: dict) -> str:
         lines.append(f"{r['path']:<20}{_ms(r['plain']['p50_ms']):>10}{_ms(r['tls']['p50_ms']):>9}"
                      f"{ratio(r['ratio_p50'])}{_ms(r['plain']['p99_ms']):>11}"
                      f"{_ms(r['tls']['p99_ms']):>9}{ratio(r['ratio_p99'])}")
-    lines += ["", f"tick -> ack: {doc['ping_count']} round trips per size and run, world and "
-                  "robot sessions in this process through a router child; the paths below: "
-                  "the fleet, measured as `boxpush bench latency` does",
-              "each run, scan -> map p50 / p99 ms:"]
+    lines += ["", f"tick -> ack: {doc['ping_count']} round trips per size over each transport, "
+                  "one over each in turn (world and robot sessions in this process, a plain and "
+                  "a secured router child); the other paths: the fleet's runs, as `boxpush "
+                  "bench latency` measures them",
+              "each fleet run, scan -> map p50 / p99 ms:"]
     for run in doc["per_run"]:
         r = next(x for x in run["rows"] if x["path"] == "scan -> map")
         lines.append(f"       {run['transport']:<6} {_ms(r['p50_ms'])} {_ms(r['p99_ms'])}  "
