@@ -13,11 +13,12 @@ ENV PYTHONUNBUFFERED=1 \
     PIP_ROOT_USER_ACTION=ignore \
     BOXPUSH_LOG=INFO
 
-# An unprivileged user, and the state directories it owns (the coordinator's, and the robots'
-# configuration files; a named volume mounted there starts with this owner).
+# An unprivileged user, and the state directories it owns (the coordinator's, the robots'
+# configuration files, the fleet's credentials; a named volume mounted there starts with this
+# owner).
 RUN groupadd --gid 10001 boxpush \
     && useradd --uid 10001 --gid 10001 --home-dir /app --no-create-home --shell /usr/sbin/nologin boxpush \
-    && mkdir -p /app /var/lib/boxpush/robots \
+    && mkdir -p /app /var/lib/boxpush/robots /var/lib/boxpush/credentials \
     && chown -R boxpush:boxpush /var/lib/boxpush
 
 WORKDIR /app

@@ -1,9 +1,13 @@
 # The whole boxpush fleet in containers: `docker compose up fleet` (docs/compose.md).
 #
 # One image, built from ./Dockerfile for every service (no registry: nothing is pulled, no
-# `image:` key). Each service runs one role; they meet at the Zenoh router `router:7447`. The
-# router's port is published on 127.0.0.1 only, so a user on the host can run
-#   boxpush watch --connect tcp/127.0.0.1:7447
+# `image:` key). Each service runs one role; they meet at the Zenoh router `router:7447`.
+# Secured (docs/security.md): the one-shot `certs` service makes the fleet's CA, one certificate,
+# key and password per identity and the router's ACL into the `credentials` volume; the router
+# takes TLS with client certificates only, and every service connects with its own identity.
+# The router's port is published on 127.0.0.1 only; from the host (docs/compose.md):
+#   docker compose cp certs:/var/lib/boxpush/credentials ./credentials
+#   boxpush watch --credentials ./credentials --connect tls/127.0.0.1:7447
 # Settings, from the environment or an .env file beside this file:
 #   BOXPUSH_ROUTER_PORT  host port of the router (default 7447)
 #   BOXPUSH_FLEET        fleet name, the second key chunk (default "default")
@@ -21,8 +25,11 @@ x-boxpush: &boxpush
   stop_signal: SIGTERM
   stop_grace_period: 5s
   restart: "no"
+  volumes:
+    - credentials:/etc/boxpush/credentials:ro
   environment: &env
-    BOXPUSH_CONNECT: tcp/router:7447
+    BOXPUSH_CONNECT: tls/router:7447
+    BOXPUSH_CREDENTIALS: /etc/boxpush/credentials
     BOXPUSH_CONNECT_TIMEOUT: "60"
     BOXPUSH_FLEET: ${BOXPUSH_FLEET:-default}
     BOXPUSH_SCENARIO: ${BOXPUSH_SCENARIO:-scenarios/default.toml}
@@ -33,12 +40,23 @@ x-after-router: &after-router
     condition: service_healthy
 
 services:
+  certs:
+    <<: *boxpush
+    # Makes the credentials of the fleet's identities (kept on a later `up`), then exits.
+    command: ["certs", "/var/lib/boxpush/credentials", "--robots", "r1,r2,r3"]
+    volumes:
+      - credentials:/var/lib/boxpush/credentials
+
   router:
     <<: *boxpush
-    command: ["router", "--listen", "tcp/0.0.0.0:7447"]
+    command: ["router", "--listen", "tls/0.0.0.0:7447"]
     environment:
       BOXPUSH_FLEET: ${BOXPUSH_FLEET:-default}
       BOXPUSH_LOG: ${BOXPUSH_LOG:-INFO}
+      BOXPUSH_CREDENTIALS: /etc/boxpush/credentials
+    depends_on:
+      certs:
+        condition: service_completed_successfully
     ports:
       - "127.0.0.1:${BOXPUSH_ROUTER_PORT:-7447}:7447"
     healthcheck:
@@ -64,6 +82,7 @@ services:
     command: ["coordinator", "--state-dir", "/var/lib/boxpush"]
     volumes:
       - coordinator-state:/var/lib/boxpush
+      - credentials:/etc/boxpush/credentials:ro
     depends_on: *after-router
     healthcheck:
       # Healthy once the coordinator answers a query for the map.
@@ -87,6 +106,7 @@ services:
     command: ["robot", "/etc/boxpush/robots/r1.toml"]
     volumes:
       - robot-configs:/etc/boxpush/robots:ro
+      - credentials:/etc/boxpush/credentials:ro
     depends_on:
       <<: *after-router
       robot-configs:
@@ -133,3 +153,4 @@ services:
 volumes:
   coordinator-state:
   robot-configs:
+  credentials:

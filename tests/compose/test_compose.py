@@ -5,7 +5,8 @@ with the reason, except under ``CI=true``, where that is a failure: ``.ci/run`` 
 machine with tests/compose/prepare.sh first.
 
 Each run uses its own compose project and a free host port for the router, subscribes over Zenoh
-from the host (client mode, tcp/127.0.0.1:PORT, multicast scouting off) and always ends with
+from the host (client mode, tls/127.0.0.1:PORT as the ``reader`` identity with the credentials
+copied out of the ``certs`` service, multicast scouting off) and always ends with
 ``docker compose down -v --remove-orphans``. Poses are in the map frame, metres and radians.
 """
 
@@ -28,7 +29,9 @@ import pytest
 from protocol import keys
 from protocol import messages as m
 from protocol.frames import angle_diff
-from protocol.session import ErrorCounter, make_config, open_session, subscribe
+from protocol.errors import SetupError
+from protocol.session import (ErrorCounter, make_config, open_session, resolve_credentials,
+                              subscribe)
 from support import free_port
 
 pytestmark = pytest.mark.compose
@@ -38,7 +41,7 @@ COMPOSE_FILE = REPO / "compose.yaml"
 FLEET = "default"
 ROBOTS = ("r1", "r2", "r3")
 SERVICES = {"router", "world", "coordinator", "robot-r1", "robot-r2", "robot-r3", "fleet"}
-ONE_SHOT = {"robot-configs", "goals"}  # write the robots' files / put the goals, exit 0
+ONE_SHOT = {"certs", "robot-configs", "goals"}  # credentials / robots' files / goals, exit 0
 UP_TIMEOUT_S = 600.0  # a cold build downloads the dependencies once
 CONVERGE_TIMEOUT_S = 240.0
 POS_TOL_M = 0.15
@@ -101,6 +104,16 @@ class Compose:
 
     def run(self, *args: str, timeout: float = 120.0):
         return _run(self.argv(*args), timeout=timeout, env=self.env)
+
+    def host_conf(self, dest: Path, identity: str = "reader"):
+        """A host-side client config: the fleet's credentials copied out of the `certs`
+        service into ``dest``, TLS to the published port as ``identity``."""
+        if not (dest / "ca.crt").exists():
+            out = self.run("cp", "certs:/var/lib/boxpush/credentials", str(dest), timeout=60)
+            assert out.returncode == 0, f"docker compose cp failed: {out.stderr}"
+        creds = resolve_credentials(credentials_dir=str(dest), identity=identity, env={})
+        return make_config(mode="client", connect=[f"tls/127.0.0.1:{self.router_port}"],
+                           connect_timeout_s=30.0, env={}, credentials=creds)
 
     def logs(self, tail: int = 40) -> str:
         try:
@@ -232,11 +245,9 @@ def judge(bm: m.BoxMap | None, truth: m.Truth | None) -> Verdict:
     return Verdict(not bad and len(found) >= MIN_BOXES, len(found), detail)
 
 
-def watch_until_converged(port: int, deadline_s: float) -> tuple[Verdict, HostView, float]:
+def watch_until_converged(conf, deadline_s: float) -> tuple[Verdict, HostView, float]:
     """Watch the fleet through the published router port until ``judge`` passes or time is up."""
     view = HostView()
-    conf = make_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"],
-                       connect_timeout_s=30.0, env={})
     t0 = time.monotonic()
     verdict = Verdict(False, 0, "nothing received")
     with open_session(conf) as session:
@@ -296,7 +307,16 @@ def test_compose_file_is_offline_and_local():
     assert services["coordinator"]["depends_on"]["router"]["condition"] == "service_healthy"
     assert services["fleet"]["depends_on"]["coordinator"]["condition"] == "service_healthy"
     for name in SERVICES - {"router"}:
-        assert services[name]["environment"]["BOXPUSH_CONNECT"] == "tcp/router:7447", name
+        assert services[name]["environment"]["BOXPUSH_CONNECT"] == "tls/router:7447", name
+    assert services["router"]["command"] == ["router", "--listen", "tls/0.0.0.0:7447"]
+    assert services["router"]["depends_on"]["certs"]["condition"] == \
+        "service_completed_successfully"
+    for name in SERVICES | {"goals"}:  # secured: each its own identity from the credentials
+        s = services[name]
+        assert s["environment"]["BOXPUSH_CREDENTIALS"] == "/etc/boxpush/credentials", name
+        assert any(v["source"] == "credentials" and v["target"] == "/etc/boxpush/credentials"
+                   and v.get("read_only") for v in s["volumes"]), name
+        assert "--identity" not in s["command"] and "--tls-cert" not in s["command"], name
     for rid in ROBOTS:  # a robot runs from its own file, which the one-shot service wrote
         robot = services[f"robot-{rid}"]
         assert robot["command"] == ["robot", f"/etc/boxpush/robots/{rid}.toml"]
@@ -306,7 +326,7 @@ def test_compose_file_is_offline_and_local():
 
 
 @pytest.mark.timeout(UP_TIMEOUT_S + CONVERGE_TIMEOUT_S + 300)
-def test_compose_fleet_map_converges_to_truth(compose):
+def test_compose_fleet_map_converges_to_truth(compose, tmp_path):
     """`up -d --build fleet`; from the host the fused map converges; every container stops cleanly."""
     up = compose.run("up", "-d", "--build", "--wait", "--wait-timeout", "180", "fleet",
                      timeout=UP_TIMEOUT_S)
@@ -315,12 +335,18 @@ def test_compose_fleet_map_converges_to_truth(compose):
     assert states == {**{s: "running" for s in SERVICES}, **{s: "exited" for s in ONE_SHOT}}, \
         f"{states}\n{compose.logs()}"
 
-    verdict, view, took = watch_until_converged(compose.router_port, CONVERGE_TIMEOUT_S)
+    conf = compose.host_conf(tmp_path / "credentials")
+    verdict, view, took = watch_until_converged(conf, CONVERGE_TIMEOUT_S)
     assert verdict.ok, (f"the map did not converge within {CONVERGE_TIMEOUT_S:.0f} s: "
                         f"{verdict.detail}\n{compose.logs()}")
     assert set(view.poses) >= set(ROBOTS), f"poses only from {sorted(view.poses)}"
     assert view.errors.total == 0, f"payloads rejected on the host: {dict(view.errors.counts)}"
     print(f"converged after {took:.1f} s: {verdict.detail}")
+    plain = make_config(mode="client", connect=[f"tcp/127.0.0.1:{compose.router_port}"],
+                        connect_timeout_s=2.0, env={})
+    with pytest.raises(SetupError, match="cannot open a zenoh session"):
+        with open_session(plain):
+            pass  # plain TCP, no credentials: the secured router lets nobody in
 
     t0 = time.monotonic()
     stop = compose.run("stop", "--timeout", str(STOP_GRACE_S), timeout=120)
@@ -332,7 +358,7 @@ def test_compose_fleet_map_converges_to_truth(compose):
     print(f"docker compose stop took {stop_s:.1f} s")
 
 
-def test_compose_with_a_pushing_scenario_delivers_its_goals(compose_push):
+def test_compose_with_a_pushing_scenario_delivers_its_goals(compose_push, tmp_path):
     """BOXPUSH_SCENARIO=scenarios/push.toml: the goals service puts its four goals, the robots
     push the boxes there; from the host every goal's status reads delivered and the truth
     agrees within the tolerances."""
@@ -344,8 +370,7 @@ def test_compose_with_a_pushing_scenario_delivers_its_goals(compose_push):
     from world_sim.scenario import load
 
     sc = load(REPO / "scenarios" / "push.toml")
-    conf = make_config(mode="client", connect=[f"tcp/127.0.0.1:{c.router_port}"],
-                       connect_timeout_s=30.0, env={})
+    conf = c.host_conf(tmp_path / "credentials")
     view = HostView()
     statuses: list[m.GoalStatus] = []
     t0 = time.monotonic()
