@@ -158,17 +158,27 @@ def others(secured_router, creds):
 
 
 @pytest.fixture(scope="module", autouse=True)
-def report_counts():
+def report_counts(request):
+    """The matrix's counts, on the terminal whether or not output is captured."""
     yield
+    reporter = request.config.pluginmanager.get_plugin("terminalreporter")
     if COUNTS:
         total = sum(COUNTS.values(), collections.Counter())
         lines = [f"  {op:<12s} {c['cases']:4d} cases: {c['allowed']:3d}/{c['allowed_cases']:3d} "
                  f"allowed delivered, {c['denied']:3d}/{c['denied_cases']:3d} forbidden denied"
                  for op, c in COUNTS.items()]
-        print("\nACL matrix (identity x key x operation):\n" + "\n".join(lines)
-              + f"\n  {'total':<12s} {total['cases']:4d} cases: {total['allowed']}/"
-                f"{total['allowed_cases']} allowed delivered, {total['denied']}/"
-                f"{total['denied_cases']} forbidden denied")
+        text = ("ACL matrix (identity x key x operation):\n" + "\n".join(lines)
+                + f"\n  {'total':<12s} {total['cases']:4d} cases: {total['allowed']}/"
+                  f"{total['allowed_cases']} allowed delivered, {total['denied']}/"
+                  f"{total['denied_cases']} forbidden denied")
+        capture = request.config.pluginmanager.get_plugin("capturemanager")
+        with capture.global_and_fixture_disabled() if capture else contextlib.nullcontext():
+            if reporter is not None:
+                reporter.write_line("")
+                for line in text.splitlines():
+                    reporter.write_line(line)
+            else:
+                print(text)
 
 
 def check(op: str, cases: list[tuple[str, str]], delivered: set[tuple[str, str]]) -> None:
