@@ -22,6 +22,15 @@ for every robot's ack of the stamp, fusion, publication) and scan -> map update 
 their counts. All three are measured from outside, at this subscriber, so they include the
 router hops.
 
+``--tls`` compares plain TCP with a secured fleet (docs/security.md: TLS with client
+certificates, usrpwd and the router's ACL, each process its own identity) on the same machine
+and from this same process: ``--runs`` runs of each, interleaved (plain, TLS, then TLS, plain,
+...), so drift in the machine's load falls on both alike; it reports each path's median over the
+runs of their p50 and p99 and the ratio TLS / plain (``--duration`` 30 s sim unless given).
+Before them, the transport alone: tick -> ack round trips (the pacing handshake) between two
+sessions of this process through a plain and a secured router, both up, one round trip over
+each in turn.
+
 ``--busy N`` starts N CPU-bound processes (``python -c "while True: pass"``) beside the system
 for the whole run. Every child this bench starts (busy processes included) is ended by pid,
 SIGTERM then SIGKILL, also on an error or Ctrl-C, and the kernel sends it SIGTERM if this process
@@ -36,6 +45,7 @@ The launcher here (:func:`run_system`) is shared with ``boxpush bench fleet``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -55,7 +65,7 @@ import numpy as np
 
 # Imported here, not in the forked child: an import between fork and exec could block on a lock
 # a Zenoh callback thread held at the fork.
-from fleet.launch import die_with_parent
+from fleet.launch import SECURITY_VARIABLES, die_with_parent
 
 TARGETS_MS = {"p50": 5.0, "p99": 20.0}
 # Measured from outside before the current change (the issue's figures).
@@ -72,12 +82,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument("--scenario", default=str(DEFAULT_SCENARIO), metavar="FILE",
                         help="scenario TOML (default scenarios/default.toml)")
-    parser.add_argument("--duration", type=float, default=120.0, metavar="SIM_S",
-                        help="sim seconds to run (default 120)")
+    parser.add_argument("--duration", type=float, default=None, metavar="SIM_S",
+                        help="sim seconds to run (default 120; 30 per run with --tls)")
     parser.add_argument("--realtime-factor", type=float, default=1.0, metavar="X",
                         help="the world's realtime factor (default 1; 0 = as fast as possible)")
     parser.add_argument("--busy", type=int, default=0, metavar="N",
                         help="CPU-bound busy processes to run beside the system (default 0)")
+    parser.add_argument("--tls", action="store_true",
+                        help="compare plain TCP with a secured fleet (TLS, mTLS, usrpwd, ACL): "
+                             "interleaved runs, medians and the ratio")
+    parser.add_argument("--runs", type=int, default=3, metavar="N",
+                        help="with --tls: runs of each transport (default 3)")
     parser.add_argument("--json", action="store_true", help="print a JSON document")
 
 
@@ -165,7 +180,7 @@ class Children:
     def start(self, name: str, role: str, argv: list[str]) -> Child:
         path = self.log_dir / f"{name}.log"
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        for k in ("ZENOH_CONFIG", "BOXPUSH_CONNECT", "BOXPUSH_LISTEN"):
+        for k in ("ZENOH_CONFIG", "BOXPUSH_CONNECT", "BOXPUSH_LISTEN", *SECURITY_VARIABLES):
             env.pop(k, None)
         env.setdefault("BOXPUSH_LOG", "INFO")
         with open(path, "ab") as out:
@@ -325,15 +340,18 @@ class BenchError(RuntimeError):
 def run_system(scenario: str | Path, *, realtime_factor: float, duration_s: float, busy: int = 0,
                latency: bool = False, warmup_s: float = 1.0, wall_cap_s: float | None = None,
                start_timeout_s: float = 240.0, fleet: str = FLEET,
-               robots_per_process: int = 1, world_args=(), attach=None) -> SystemRun:
+               robots_per_process: int = 1, world_args=(), attach=None,
+               secure: bool = False) -> SystemRun:
     """Start the busy processes, a router, this process's recorder, the coordinator, the robots
     and, once every one of them is up, the world; run to ``duration_s`` sim seconds (or the wall
     cap), read every child's CPU time, end every child (by pid, also on an error or Ctrl-C).
     ``res.children`` lists their pids and start times afterwards. ``world_args`` are added to
     the world's command line; ``attach(session)``, if given, is called with this process's
     session before any role starts (to subscribe or publish beside the recorder), its result
-    kept in ``res.attached`` and closed (if it has ``close``) before the session."""
-    from protocol.session import make_config, open_session
+    kept in ``res.attached`` and closed (if it has ``close``) before the session. ``secure``
+    runs it as ``boxpush fleet --secure`` does: credentials made in the run's temp dir, a TLS
+    router with the fleet's ACL, each process its own identity (this one ``goals``)."""
+    from protocol.session import make_config, open_session, resolve_credentials
     from fleet.launch import robot_configs
     from world_sim.scenario import load
 
@@ -351,16 +369,24 @@ def run_system(scenario: str | Path, *, realtime_factor: float, duration_s: floa
         for i in range(busy):
             kids.start(f"busy-{i + 1}", "busy", [sys.executable, "-c", BUSY_CODE])
         port = free_port()
-        ep = f"tcp/127.0.0.1:{port}"
-        common = ["--connect", ep, "--fleet", fleet]
+        ep = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
+        secured, creds = [], None
+        if secure:
+            from fleet.launch import secure_credentials
+
+            folder = secure_credentials(tmp / "credentials", fleet, robot_ids)
+            secured = ["--credentials", str(folder)]
+            creds = resolve_credentials(credentials_dir=str(folder), identity="goals", env={})
+        common = ["--connect", ep, "--fleet", fleet, *secured]
         t_launch = time.monotonic()
-        kids.boxpush("router", "router", "router", "--listen", ep, "--fleet", fleet)
+        kids.boxpush("router", "router", "router", "--listen", ep, "--fleet", fleet, *secured)
         deadline = time.monotonic() + 30.0
         while not _port_open(port):
             if kids.dead() or time.monotonic() > deadline:
                 raise BenchError(f"the router did not come up on {ep}")
             time.sleep(0.05)
-        with open_session(make_config(connect=[ep], connect_timeout_s=20.0, env={})) as session:
+        with open_session(make_config(connect=[ep], connect_timeout_s=20.0, env={},
+                                      credentials=creds)) as session:
             rec = res.recorder = Recorder(session, fleet, robot_ids, latency)
             if attach is not None:
                 res.attached = attach(session)
@@ -583,12 +609,189 @@ def system_doc(res: SystemRun) -> dict:
 
 
 def measure(scenario: str | Path, duration_s: float = 120.0, realtime_factor: float = 1.0,
-            busy: int = 0) -> dict:
+            busy: int = 0, secure: bool = False) -> dict:
     res = run_system(scenario, realtime_factor=realtime_factor, duration_s=duration_s, busy=busy,
-                     latency=True)
+                     latency=True, secure=secure)
     doc = {**system_doc(res), **latencies(res.recorder), "cpu_count": os.cpu_count(),
-           "targets_ms": TARGETS_MS, "previous_ms": PREVIOUS_MS}
+           "targets_ms": TARGETS_MS, "previous_ms": PREVIOUS_MS, "secure": secure}
     return doc
+
+
+TRANSPORTS = ("plain", "tls")
+PING_SIZES = (100, 16384)  # bytes: an ack or a clock tick; a scan with room to spare
+PING_COUNT = 1000
+
+
+def _ping_router(kids: Children, tmp: Path, secure: bool, fleet: str):
+    """A router child over one transport and the world's and robot r1's session configs."""
+    from protocol.session import make_config, resolve_credentials
+
+    port = free_port()
+    ep = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
+    secured, creds = [], {"world": None, "r1": None}
+    if secure:
+        from fleet.launch import secure_credentials
+
+        folder = secure_credentials(tmp / "credentials", fleet, ["r1"])
+        secured = ["--credentials", str(folder)]
+        creds = {i: resolve_credentials(credentials_dir=str(folder), identity=i, env={})
+                 for i in creds}
+    kids.boxpush(f"router-{'tls' if secure else 'plain'}", "router", "router", "--listen", ep,
+                 "--fleet", fleet, *secured)
+    deadline = time.monotonic() + 30.0
+    while not _port_open(port):
+        if kids.dead() or time.monotonic() > deadline:
+            raise BenchError(f"the router did not come up on {ep}")
+        time.sleep(0.05)
+    return ep, {i: make_config(connect=[ep], connect_timeout_s=20.0, env={}, credentials=c)
+                for i, c in creds.items()}
+
+
+class _Pinger:
+    """The pacing handshake between two sessions of this process: the world's puts a tick on
+    ``world/robots/r1/tick``, robot r1's answers on ``robots/r1/ack`` from its callback."""
+
+    def __init__(self, world, robot, fleet: str, ep: str) -> None:
+        from protocol import keys
+
+        tick, ack = keys.tick(fleet, "r1"), keys.ack(fleet, "r1")
+        self.echo = robot.declare_publisher(ack)
+        self.subs = [robot.declare_subscriber(tick, lambda s: self.echo.put(s.payload))]
+        self.got = threading.Event()
+        self.subs.append(world.declare_subscriber(ack, lambda _s: self.got.set()))
+        self.pub = world.declare_publisher(tick)
+        deadline = time.monotonic() + 10.0
+        while not (self.pub.matching_status.matching and self.echo.matching_status.matching):
+            if time.monotonic() > deadline:
+                raise BenchError(f"round trips: the two sessions never matched on {ep}")
+            time.sleep(0.02)
+
+    def once(self, payload: bytes) -> float | None:
+        """One round trip, wall s (None: no answer within 1 s)."""
+        self.got.clear()
+        t0 = time.perf_counter()
+        self.pub.put(payload)
+        return time.perf_counter() - t0 if self.got.wait(1.0) else None
+
+
+def round_trips(sizes=PING_SIZES, count: int = PING_COUNT, fleet: str = FLEET) -> dict:
+    """Tick -> ack round trips through a plain and a secured router child, both up at once,
+    one round trip over each in turn (the order swapped every time), so both see the same
+    machine. Per size and transport: p50, p99 (wall ms) and how many got no answer."""
+    from protocol.session import open_session
+
+    tmp = Path(tempfile.mkdtemp(prefix="boxpush-ping-"))
+    kids = Children(tmp / "logs")
+    try:
+        routers = {t: _ping_router(kids, tmp, t == "tls", fleet) for t in TRANSPORTS}
+        with contextlib.ExitStack() as stack:
+            pingers = {}
+            for t, (ep, confs) in routers.items():
+                world = stack.enter_context(open_session(confs["world"]))
+                robot = stack.enter_context(open_session(confs["r1"]))
+                pingers[t] = _Pinger(world, robot, fleet, ep)
+            out = {}
+            for size in sizes:
+                payload = bytes(size)
+                rtts = {t: [] for t in TRANSPORTS}
+                lost = dict.fromkeys(TRANSPORTS, 0)
+                for i in range(count + 20):  # the first 20 warm up
+                    for t in (TRANSPORTS if i % 2 == 0 else TRANSPORTS[::-1]):
+                        dt = pingers[t].once(payload)
+                        if dt is None:
+                            lost[t] += 1
+                        elif i >= 20:
+                            rtts[t].append(dt)
+                out[str(size)] = {t: {**_stats(rtts[t]), "lost": lost[t]} for t in TRANSPORTS}
+        return out
+    finally:
+        kids.stop_all()
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _median(values: list) -> float | None:
+    vs = [v for v in values if v is not None]
+    return float(np.median(vs)) if vs else None
+
+
+def compare_tls(scenario: str | Path, runs: int = 3, duration_s: float = 30.0,
+                realtime_factor: float = 1.0, busy: int = 0, progress=None) -> dict:
+    """``runs`` runs over plain TCP and as many secured, interleaved (plain, tls, tls, plain,
+    ...); per path the median over runs of each run's p50 and p99, and TLS / plain."""
+    order = [t for i in range(runs) for t in (TRANSPORTS if i % 2 == 0 else TRANSPORTS[::-1])]
+    if progress:
+        progress(f"round trips: {PING_COUNT} per size over each transport, alternating")
+    rt = []
+    for size, by in round_trips().items():
+        row = {"bytes": int(size), **by}
+        for q in ("p50_ms", "p99_ms"):
+            a, b = row["plain"][q], row["tls"][q]
+            row[f"ratio_{q[:3]}"] = b / a if a and b is not None else None
+        rt.append(row)
+    docs = []
+    for n, transport in enumerate(order, start=1):
+        if progress:
+            progress(f"fleet run {n}/{len(order)}: {transport}")
+        docs.append(measure(scenario, duration_s, realtime_factor, busy, transport == "tls"))
+    rows = []
+    for path in PATHS:
+        row = {"path": path}
+        for t in TRANSPORTS:
+            mine = [next(r for r in d["rows"] if r["path"] == path) for d in docs
+                    if d["secure"] == (t == "tls")]
+            row[t] = {"p50_ms": _median([r["p50_ms"] for r in mine]),
+                      "p99_ms": _median([r["p99_ms"] for r in mine]),
+                      "n": sum(r["n"] for r in mine)}
+        for q in ("p50_ms", "p99_ms"):
+            a, b = row["plain"][q], row["tls"][q]
+            row[f"ratio_{q[:3]}"] = b / a if a and b is not None else None
+        rows.append(row)
+    return {"scenario": str(scenario), "runs": runs, "duration_s": duration_s,
+            "realtime_factor": realtime_factor, "busy": busy, "order": order, "rows": rows,
+            "round_trips": rt, "ping_count": PING_COUNT,
+            "crashed": [c for d in docs for c in d["crashed"]],
+            "per_run": [{"transport": t, "rows": d["rows"], "loadavg_start": d["loadavg_start"],
+                         "truncated": d["truncated"]} for t, d in zip(order, docs)],
+            "cpu_count": os.cpu_count()}
+
+
+def tls_table(doc: dict) -> str:
+    lines = [f"boxpush bench latency --tls: {Path(doc['scenario']).name}, {doc['runs']} runs of "
+             f"each transport of {doc['duration_s']:g} s sim at realtime factor "
+             f"{doc['realtime_factor']:g}, interleaved ({' '.join(doc['order'])})",
+             "plain: TCP, no authentication; tls: TLS with client certificates, usrpwd, ACL",
+             "medians over the runs of each run's p50 and p99, wall ms",
+             "",
+             f"{'path':<20}{'plain p50':>10}{'tls p50':>9}{'ratio':>7}"
+             f"{'plain p99':>11}{'tls p99':>9}{'ratio':>7}",
+             "-" * 73]
+
+    def ratio(v):
+        return f"{v:7.2f}" if v is not None else f"{'-':>7}"
+    for r in doc["round_trips"]:
+        lost = r["plain"]["lost"] + r["tls"]["lost"]
+        lines.append(f"{'tick -> ack ' + str(r['bytes']) + ' B':<20}"
+                     f"{_ms(r['plain']['p50_ms']):>10}{_ms(r['tls']['p50_ms']):>9}"
+                     f"{ratio(r['ratio_p50'])}{_ms(r['plain']['p99_ms']):>11}"
+                     f"{_ms(r['tls']['p99_ms']):>9}{ratio(r['ratio_p99'])}"
+                     + (f"  ({lost} lost)" if lost else ""))
+    for r in doc["rows"]:
+        lines.append(f"{r['path']:<20}{_ms(r['plain']['p50_ms']):>10}{_ms(r['tls']['p50_ms']):>9}"
+                     f"{ratio(r['ratio_p50'])}{_ms(r['plain']['p99_ms']):>11}"
+                     f"{_ms(r['tls']['p99_ms']):>9}{ratio(r['ratio_p99'])}")
+    lines += ["", f"tick -> ack: {doc['ping_count']} round trips per size over each transport, "
+                  "one over each in turn (world and robot sessions in this process, a plain and "
+                  "a secured router child); the other paths: the fleet's runs, as `boxpush "
+                  "bench latency` measures them",
+              "each fleet run, scan -> map p50 / p99 ms:"]
+    for run in doc["per_run"]:
+        r = next(x for x in run["rows"] if x["path"] == "scan -> map")
+        lines.append(f"       {run['transport']:<6} {_ms(r['p50_ms'])} {_ms(r['p99_ms'])}  "
+                     f"(n {r['n']}, load {run['loadavg_start'][0]:.2f})"
+                     + ("  STOPPED at the wall cap" if run["truncated"] else ""))
+    for cr in doc["crashed"]:
+        lines.append(f"CRASHED: {cr['name']} (exit code {cr['returncode']})")
+    return "\n".join(lines)
 
 
 def _ms(v) -> str:
@@ -659,8 +862,12 @@ def sigterm_as_interrupt() -> None:
 def run(args: argparse.Namespace) -> int:
     from protocol.errors import SetupError
 
+    if args.duration is None:
+        args.duration = 30.0 if args.tls else 120.0
     if not args.duration > 0:
         raise SetupError("--duration must be > 0")
+    if args.runs < 1:
+        raise SetupError("--runs must be >= 1")
     if args.realtime_factor < 0:
         raise SetupError("--realtime-factor must be >= 0")
     if args.busy < 0:
@@ -673,9 +880,14 @@ def run(args: argparse.Namespace) -> int:
         raise SetupError(f"scenario {args.scenario}: {e}") from None
     sigterm_as_interrupt()
     try:
-        doc = measure(args.scenario, args.duration, args.realtime_factor, args.busy)
+        if args.tls:
+            doc = compare_tls(args.scenario, args.runs, args.duration, args.realtime_factor,
+                              args.busy, progress=lambda t: print(f"bench: {t}", file=sys.stderr,
+                                                                  flush=True))
+        else:
+            doc = measure(args.scenario, args.duration, args.realtime_factor, args.busy)
     except BenchError as e:
         print(f"boxpush bench latency: {e}", file=sys.stderr)
         return 1
-    print(json.dumps(doc, indent=2) if args.json else table(doc))
+    print(json.dumps(doc, indent=2) if args.json else tls_table(doc) if args.tls else table(doc))
     return 1 if doc["crashed"] else 0

@@ -30,6 +30,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record": ("recording.record", "record every boxpush message into an MCAP file (raw msgpack "
                                    "per key, and Foxglove views)"),
     "replay": ("recording.replay", "publish a recording's raw messages again, paced by sim time"),
+    "certs": ("fleet.certs", "make a secured fleet's CA, certificates, passwords and router ACL "
+                             "(offline)"),
     "paper": ("robots.paper", "reproduce the 2008 paper's worked example (two laser points -> box)"),
 }
 
