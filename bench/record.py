@@ -15,7 +15,10 @@ Figures:
   recorder's code); lost is the difference; duplicates are repeated ``seq``;
 * **CPU**: the recorder's user + system seconds (/proc/<pid>/stat, every thread) over the wall
   time from the first tick at 1 s sim to the end of the run, as a share of one core (target
-  < 5 %); the other processes' too;
+  < 5 %); the other processes' too; Beside it runs a baseline, in the same run: a Python
+  Zenoh subscriber on the same keys that only takes each sample's key and bytes
+  (bench/bare_subscriber.py); the recorder's CPU is also given as a ratio to it, which the
+  machine's load moves far less than the share itself;
 * **file**: size, and MB per wall second of the recorder's life; messages per second.
 
 The machine is shared: the load average is printed with the figures.
@@ -141,6 +144,11 @@ def measure(scenario: str, duration_s: float, realtime_factor: float, record_arg
         rec = kids.boxpush("recorder", "coordinator", "record", str(out), *common, *record_args)
         _wait_for(lambda: "recording" in rec.log_path.read_text(errors="replace"), 60,
                   "the recorder", kids)
+        # The baseline, in the same run: a subscriber to the same keys that does nothing.
+        bare = kids.start("bare", "coordinator", [sys.executable, "-m", "bench.bare_subscriber",
+                                                  "--connect", ep, f"boxpush/{FLEET}/**"])
+        _wait_for(lambda: "ready" in bare.log_path.read_text(errors="replace"), 60,
+                  "the baseline subscriber", kids)
         rec_t0 = time.monotonic()
         with open_session(make_config(connect=[ep], connect_timeout_s=20.0, env={})) as session:
             heard = Recorder(session, FLEET, robot_ids, latency=False)
@@ -174,11 +182,14 @@ def measure(scenario: str, duration_s: float, realtime_factor: float, record_arg
         window = wall1 - wall0
         cpu = {c: round(cpu1[c] - cpu0[c], 3) for c in cpu1
                if cpu1.get(c) is not None and cpu0.get(c) is not None}
-        rec_cpu = cpu.get("recorder")
+        rec_cpu, bare_cpu = cpu.get("recorder"), cpu.get("bare")
         size = out.stat().st_size
         doc.update({
             "window_wall_s": window, "cpu_s": cpu,
             "recorder_core_share": None if rec_cpu is None else rec_cpu / window,
+            "baseline_core_share": None if bare_cpu is None else bare_cpu / window,
+            "recorder_over_baseline": (rec_cpu / bare_cpu if rec_cpu is not None and bare_cpu
+                                       else None),
             "recorder_returncode": rec.proc.returncode,
             "recorder_summary": rec.tail(1),
             "machine_busy": ((mach1[0] - mach0[0]) / (mach1[1] - mach0[1])
@@ -220,8 +231,13 @@ def table(doc: dict) -> str:
     share = doc["recorder_core_share"]
     lines.append(f"recorder CPU: {100 * share:.2f} % of one core over {doc['window_wall_s']:.1f} s "
                  f"wall (target < {100 * TARGET_CPU:g} %: {'met' if share < TARGET_CPU else 'NOT met'})")
+    base = doc.get("baseline_core_share")
+    if base is not None:
+        lines.append(f"baseline (a Python Zenoh subscriber on the same keys that only takes each "
+                     f"sample's bytes): {100 * base:.2f} % of one core; recorder / baseline "
+                     f"{doc['recorder_over_baseline']:.2f}")
     others = ", ".join(f"{k} {v / doc['window_wall_s']:.2f}" for k, v in sorted(doc["cpu_s"].items())
-                       if k != "recorder")
+                       if k not in ("recorder", "bare"))
     lines.append(f"others, cores: {others}")
     lines.append(f"file: {doc['file_bytes'] / 1e6:.1f} MB, {doc['mb_per_s']:.2f} MB/s over the "
                  f"recorder's {doc['recorder_wall_s']:.1f} s; "
