@@ -116,6 +116,22 @@ def children_of(port: int) -> list[int]:
             if f"127.0.0.1:{port}" in line and "fleet.cli" in line and " fleet " not in line]
 
 
+def end_fleet_children(port: int, timeout_s: float = 10.0) -> list[int]:
+    """After a `boxpush fleet` on ``port`` was stopped: wait for its children to end, SIGKILL
+    any left (by pid), and return the pids that had to be killed (a test asserts there were
+    none)."""
+    deadline = time.monotonic() + timeout_s
+    while children_of(port) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    left = children_of(port)
+    for pid in left:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    return left
+
+
 def start_fleet(port, *args):
     return subprocess.Popen(
         [sys.executable, "-m", "fleet.cli", "fleet", "--port", str(port), *args],

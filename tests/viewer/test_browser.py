@@ -23,7 +23,7 @@ from fleet.mapquery import query_map
 from protocol import keys
 from protocol import messages as m
 from protocol.session import ErrorCounter, make_config, open_session, subscribe
-from support import REPO, children_of, free_port, wait_port
+from support import REPO, end_fleet_children, free_port, wait_port
 
 pytestmark = pytest.mark.integration
 
@@ -120,15 +120,7 @@ def fleet_and_view(procs, tmp_path):
         yield endpoint, f"http://127.0.0.1:{hport}/", view, start_fleet
     finally:
         procs.stop_all()
-        deadline = time.monotonic() + 10
-        while children_of(zport) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        left = children_of(zport)
-        for pid in left:
-            try:
-                os.kill(pid, 9)
-            except ProcessLookupError:
-                pass
+        left = end_fleet_children(zport)
         assert not left, f"the fleet left children behind: {left}"
 
 

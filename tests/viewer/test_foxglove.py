@@ -6,7 +6,6 @@ publishes on Zenoh (a robot's pose at its stamp, the coordinator's boxes, a came
 from __future__ import annotations
 
 import logging
-import os
 import threading
 import time
 
@@ -19,7 +18,7 @@ from foxglove_client import first_messages
 from protocol import keys
 from protocol import messages as m
 from protocol.session import ErrorCounter, make_config, open_session, subscribe
-from support import REPO, children_of, free_port, wait_port
+from support import REPO, end_fleet_children, free_port, wait_port
 
 pytestmark = pytest.mark.integration
 
@@ -44,15 +43,7 @@ def fleet_with_foxglove(procs, tmp_path):
         yield endpoint, f"ws://127.0.0.1:{fport}", view
     finally:
         procs.stop_all()
-        deadline = time.monotonic() + 10
-        while children_of(zport) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        left = children_of(zport)
-        for pid in left:
-            try:
-                os.kill(pid, 9)
-            except ProcessLookupError:
-                pass
+        left = end_fleet_children(zport)
         assert not left, f"the fleet left children behind: {left}"
 
 
