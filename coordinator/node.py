@@ -50,6 +50,7 @@ from protocol.session import (
     add_zenoh_arguments,
     config_from_args,
     open_session,
+    serve_stats,
     setup_logging,
     subscribe,
 )
@@ -183,6 +184,8 @@ class CoordinatorNode:
                                               complete=True))
         if self.dispatch is not None:  # before the token: a goal put waits for that token
             self.dispatch.start()
+        self._decl.append(serve_stats(s, keys.stats(f, "coordinator", self.ident),
+                                      self.stats_doc))
         self._decl.append(s.liveliness().declare_token(keys.alive(f, "coordinator", self.ident)))
         self._publish_boxes(set(self.core.tracks), set())
         self._map_dirty = True
@@ -367,6 +370,14 @@ class CoordinatorNode:
             self._save_dirty = True
             return
         self._durable_below = state.next_serial
+
+    def stats_doc(self) -> dict:
+        """What ``get stats/coordinator/<id>`` answers: rejected payloads by kind, the input
+        queue's depth and the batches waiting for the robots' acks (read without the loop's
+        lock: a snapshot, not a consistent cut)."""
+        return {"rejected": self.errors.snapshot(),
+                "queues": {"input": self._q.qsize(), "order": self.order.pending},
+                "tracks": len(self.core.tracks), "batches": self.n_batches}
 
     def _log_stats(self) -> None:
         states = [t.state for t in self.core.tracks.values()]

@@ -16,6 +16,7 @@ DEFAULT_FLEET = "default"
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_-]{0,63}$")
 
 ROLES = ("router", "world", "robot", "coordinator")
+STATS_ROLES = ("world", "robot", "coordinator", "view")
 WORLD_ROBOT_TOPICS = ("encoders", "scan", "camera", "tick")
 ROBOT_TOPICS = ("cmd", "pose", "boxes", "status", "ack", "task")
 
@@ -192,6 +193,21 @@ def all_alive(fleet: str = DEFAULT_FLEET, role: str | None = None) -> str:
     return f"{_prefix(fleet)}/alive/{role}/*"
 
 
+# --- process statistics ----------------------------------------------------------------------
+
+
+def stats(fleet: str, role: str, ident: str) -> str:
+    """A process's counters, answered to ``get`` (JSON; protocol/session.py serve_stats):
+    ``boxpush/<fleet>/stats/<role>/<id>``."""
+    if role not in STATS_ROLES:
+        raise KeyError_(f"unknown stats role {role!r}; one of {STATS_ROLES}")
+    return f"{_prefix(fleet)}/stats/{role}/{check_name(ident, 'id')}"
+
+
+def all_stats(fleet: str = DEFAULT_FLEET) -> str:
+    return f"{_prefix(fleet)}/stats/*/*"
+
+
 def everything(fleet: str = DEFAULT_FLEET) -> str:
     return f"{_prefix(fleet)}/**"
 
@@ -206,7 +222,7 @@ class ParsedKey:
     ``kind`` is one of: ``clock``, ``truth``, ``teleport``, ``encoders``, ``scan``, ``camera``,
     ``tick``, ``cmd``, ``pose``, ``boxes``, ``status``, ``ack``, ``task`` (a robot's TaskProgress),
     ``map``, ``map_box``, ``goal``, ``goal_status``, ``task_order`` (the dispatcher's Task),
-    ``alive``.
+    ``alive``, ``stats``.
     ``ident``
     is the robot id, box id or liveliness id where the key has one; ``role`` is set for
     liveliness keys.
@@ -249,4 +265,6 @@ def parse(key: str) -> ParsedKey:
             return ParsedKey(fleet, "task_order", rid)
         case ["alive", role, ident] if role in ROLES:
             return ParsedKey(fleet, "alive", ident, role)
+        case ["stats", role, ident] if role in STATS_ROLES:
+            return ParsedKey(fleet, "stats", ident, role)
     raise KeyError_(f"unknown boxpush key: {key!r}")

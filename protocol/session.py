@@ -505,6 +505,44 @@ def subscribe(
     return session.declare_subscriber(key, _cb)
 
 
+STATS_ENCODING = "application/json"
+
+
+def serve_stats(session: zenoh.Session, key: str,
+                snapshot: Callable[[], dict]) -> zenoh.Queryable:
+    """Answer ``get`` on ``key`` (protocol.keys.stats) with ``snapshot()`` as JSON.
+
+    The document holds at least ``rejected``: the process's ErrorCounter by kind (a payload
+    that did not decode counted under its schema, e.g. ``boxpush.Scan``; other kinds are the
+    process's own refusals), and ``queues``: the depth of each of its internal queues now.
+    It is read, never published: nothing costs anything until someone asks (docs/protocol.md,
+    Statistics)."""
+
+    def _on_query(query: zenoh.Query) -> None:
+        try:
+            query.reply(key, json.dumps(snapshot(), sort_keys=True).encode(),
+                        encoding=zenoh.Encoding(STATS_ENCODING))
+        except Exception as e:  # a query must never end the session's thread
+            log.warning("stats query on %s failed: %s", key, e)
+        finally:
+            query.drop()
+
+    return session.declare_queryable(key, _on_query, complete=True)
+
+
+def query_stats(session: zenoh.Session, expr: str, timeout_s: float = 2.0) -> dict[str, dict]:
+    """Every stats document that answers ``get expr`` within ``timeout_s``, by key."""
+    out: dict[str, dict] = {}
+    for reply in session.get(expr, timeout=timeout_s):
+        if reply.ok is None:
+            continue
+        try:
+            out[str(reply.ok.key_expr)] = json.loads(reply.ok.payload.to_bytes())
+        except ValueError:
+            continue
+    return out
+
+
 def run_command(prog: str, run: Callable[[argparse.Namespace], int],
                 args: argparse.Namespace) -> int:
     """Run a command's ``run(args)``: a SetupError becomes a message and exit code 2, Ctrl-C

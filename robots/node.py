@@ -27,7 +27,7 @@ import zenoh
 
 from protocol import keys
 from protocol import messages as m
-from protocol.session import ErrorCounter, MessagePublisher, Shutdown, subscribe
+from protocol.session import ErrorCounter, MessagePublisher, Shutdown, serve_stats, subscribe
 
 from .core import RobotCore
 
@@ -81,8 +81,16 @@ class RobotNode:
                       lambda msg, _k: self._enqueue("map_box", msg), self.errors,
                       on_delete=lambda k: self._enqueue("map_gone", keys.parse(k).ident)),
         ]
+        self.subs.append(serve_stats(session, keys.stats(fleet, "robot", robot_id),
+                                     self.stats_doc))
         self.token = session.liveliness().declare_token(keys.alive(fleet, "robot", robot_id))
         self._ack()  # here, and paced or not, before the first sample
+
+    def stats_doc(self) -> dict:
+        """What ``get stats/robot/<id>`` answers: rejected payloads by kind and the depth of
+        the worker's queue."""
+        return {"rejected": self.errors.snapshot(), "queues": {"worker": self.q.qsize()},
+                "sim_time_s": self._done}
 
     def _enqueue(self, kind: str, msg: m.Message) -> None:
         try:

@@ -33,7 +33,7 @@ from protocol import codec, keys
 from protocol import messages as m
 from protocol.errors import SetupError
 from protocol.session import (ErrorCounter, Shutdown, add_zenoh_arguments, config_from_args,
-                              open_session, setup_logging)
+                              open_session, serve_stats, setup_logging)
 
 from .state import FleetState
 
@@ -116,8 +116,10 @@ class Feed:
     :meth:`close` undeclares everything and closes the sinks (the session stays the caller's)."""
 
     def __init__(self, session: zenoh.Session, fleet: str, sinks: list[Sink],
-                 truth: bool = False) -> None:
+                 truth: bool = False, ident: str = "view", queues=None) -> None:
         self.session, self.fleet, self.sinks = session, fleet, list(sinks)
+        self.ident = keys.check_name(ident, "view id")
+        self.queues = queues  # () -> {name: depth}, for the stats answer
         self.truth = truth
         self.errors = ErrorCounter(log)
         self._subs: list[zenoh.Subscriber] = []
@@ -134,6 +136,17 @@ class Feed:
         self._camera_thread = threading.Thread(target=self._drain_cameras, args=(cam,),
                                                name="view-camera", daemon=True)
         self._camera_thread.start()
+        self._subs.append(serve_stats(self.session, keys.stats(self.fleet, "view", self.ident),
+                                      self.stats_doc))
+
+    def stats_doc(self) -> dict:
+        """What ``get stats/view/<id>`` answers: rejected payloads by kind, and the queues
+        ``queues()`` names (the web pages' outboxes, viewer/web.py)."""
+        try:
+            queues = dict(self.queues()) if self.queues is not None else {}
+        except Exception:  # read from another thread: a set that changed size meanwhile
+            queues = {}
+        return {"rejected": self.errors.snapshot(), "queues": queues}
 
     def prime(self, timeout_s: float = 3.0) -> None:
         """The map and the goals' statuses as they stand (the coordinator answers ``get``)."""
@@ -232,6 +245,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(env BOXPUSH_SCENARIO; default: the one `boxpush fleet` runs)")
     parser.add_argument("--rate-hz", type=float, default=5.0,
                         help="most snapshots a second sent to a page")
+    parser.add_argument("--id", default="view", type=lambda s: keys.check_name(s, "view id"),
+                        help="this view's id: its stats key stats/view/<id> (default view)")
 
 
 def build_sinks(args: argparse.Namespace, state: FleetState) -> list[Sink]:
@@ -275,7 +290,8 @@ def run(args: argparse.Namespace) -> int:
     feed = None
     try:
         with open_session(config_from_args(args)) as session:
-            feed = Feed(session, args.fleet, sinks, truth=args.foxglove is not None)
+            feed = Feed(session, args.fleet, sinks, truth=args.foxglove is not None,
+                        ident=args.id, queues=server.outboxes)
             try:
                 feed.start()
                 print(f"boxpush view: {server.url} (fleet {args.fleet})", flush=True)

@@ -119,6 +119,14 @@ class WebServer:
         self._error: BaseException | None = None
         self._stopped: asyncio.Event | None = None
 
+    def outboxes(self) -> dict[str, int]:
+        """The pages' outboxes now: pages connected, snapshots and answers queued in them
+        (read from another thread: may raise if a page connects meanwhile)."""
+        clients = list(self.clients)
+        return {"pages": len(clients),
+                "outbox_snapshots": sum(c.snapshot is not None for c in clients),
+                "outbox_replies": sum(len(c.replies) for c in clients)}
+
     # --- life cycle (caller's thread) ------------------------------------------------------
 
     def start(self, timeout_s: float = 10.0) -> None:

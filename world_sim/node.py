@@ -56,6 +56,7 @@ from protocol.session import (
     add_zenoh_arguments,
     config_from_args,
     open_session,
+    serve_stats,
     setup_logging,
     subscribe,
 )
@@ -201,6 +202,8 @@ class WorldNode:
         if test_commands:
             self.subs.append(subscribe(session, keys.teleport(fleet), m.Teleport,
                                        self._on_teleport, self.errors, handler_error_log=log))
+        self.subs.append(serve_stats(session, keys.stats(fleet, "world", source),
+                                     self.stats_doc))
         self._marks: collections.deque[tuple[float, float]] = collections.deque(maxlen=256)
 
     # --- callbacks: check, then hand to the pacer under the lock --------------------------
@@ -393,6 +396,15 @@ class WorldNode:
             self.pub_truth.put(self.sampler.truth())
             log.info("holding at sim t=%.2f s until stopped", w.time)
             stop.wait()
+
+    def stats_doc(self) -> dict:
+        """What ``get stats/world/<id>`` answers: rejected payloads by kind, the wheel
+        commands waiting for their effect time, and the loop's counters."""
+        with self._cv:
+            pending = self.commands.pending()
+            counters = dict(self.stats)
+        return {"rejected": self.errors.snapshot(), "queues": {"commands": pending},
+                "sim_time_s": self.world.time, "counters": counters}
 
     def log_stats(self) -> None:
         log.info("sim t=%.2f s, factor %.2f, scans %d, frames %d (skipped %d), commands %d, "

@@ -159,6 +159,10 @@ class CommandQueue:
         self._pending.setdefault(rid, []).append(_Command(stamp, seq, left_m_s, right_m_s))
         return True
 
+    def pending(self) -> int:
+        """Commands queued, every robot together."""
+        return sum(len(c) for c in self._pending.values())
+
     def due(self, now: float) -> dict[str, tuple[float, float]]:
         """Per robot, the newest command whose effect time has come at sim time ``now``
         (stepping from ``now`` on); older ones it supersedes are discarded."""

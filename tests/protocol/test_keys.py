@@ -36,6 +36,8 @@ def test_unknown_topics_and_roles_rejected():
         keys.robot("default", "r1", "nope")
     with pytest.raises(keys.KeyError_):
         keys.alive("default", "nope", "x")
+    with pytest.raises(keys.KeyError_):
+        keys.stats("default", "router", "x")
 
 
 @pytest.mark.parametrize(
@@ -54,6 +56,8 @@ def test_unknown_topics_and_roles_rejected():
         (keys.map_("f"), keys.ParsedKey("f", "map")),
         (keys.map_box("f", "b1"), keys.ParsedKey("f", "map_box", "b1")),
         (keys.alive("f", "robot", "r1"), keys.ParsedKey("f", "alive", "r1", "robot")),
+        (keys.stats("f", "coordinator", "c1"), keys.ParsedKey("f", "stats", "c1", "coordinator")),
+        (keys.stats("f", "view", "v"), keys.ParsedKey("f", "stats", "v", "view")),
     ],
 )
 def test_parse_inverts_builders(key, parsed):

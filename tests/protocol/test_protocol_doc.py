@@ -38,6 +38,14 @@ def test_every_key_kind_is_documented():
         assert f"`{pattern}`" in text, pattern
 
 
+def test_the_stats_key_and_its_roles_are_documented():
+    text = DOC.read_text()
+    assert "`boxpush/<fleet>/stats/<role>/<id>`" in text
+    for role in keys.STATS_ROLES:
+        assert keys.parse(keys.stats("F", role, "I")).kind == "stats"
+        assert f"`{role}`" in text.split("### Statistics", 1)[1].split("###", 1)[0], role
+
+
 def _example() -> str:
     blocks = re.findall(r"```python\n(.*?)```", DOC.read_text(), re.S)
     [example] = [b for b in blocks if "import zenoh" in b]
