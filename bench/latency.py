@@ -204,8 +204,8 @@ class Children:
     def stop_all(self, timeout_s: float = 8.0) -> None:
         """SIGTERM every child still running (the world first, busy processes last), wait up
         to ``timeout_s``, then SIGKILL by pid whatever is left; reap them all."""
-        order = sorted(self.items, key=lambda c: ("world", "robot", "coordinator", "router",
-                                                  "busy").index(c.role))
+        order = sorted(self.items, key=lambda c: ("world", "view", "robot", "coordinator",
+                                                  "router", "busy").index(c.role))
         for c in order:
             if c.proc.poll() is None:
                 try:
