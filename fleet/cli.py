@@ -48,6 +48,8 @@ BENCHES: dict[str, tuple[str, str]] = {
                                    "jumps, kidnap recovery, time per scan"),
     "record": ("bench.record", "real processes: boxpush record beside a fleet: messages lost "
                                "(by seq), its CPU, file size"),
+    "fuzz": ("bench.fuzz", "real processes: malformed payloads on every subscribed key; every "
+                           "one counted, none crashes, the fleet still works"),
     "soak": ("bench.soak", "real processes flat out for N wall minutes: RSS and queue depth "
                            "slopes per process, seq gaps per key kind"),
     "push": ("bench.push", "goals delivered within tolerance, time to deliver, contacts, "
