@@ -12,6 +12,11 @@ Keys (``<f>`` is the fleet):
 * with a state directory, the goals are saved in ``DIR/goals.json`` on every change (written
   atomically), and a restarted coordinator resumes them.
 
+A goal refused before the dispatcher saw it (it did not decode, or its ``goal_id`` is not its
+key's) has its ``failed`` status put once on its key without a declared publisher, and only the
+newest ``MAX_REFUSED`` of them are kept to answer ``get``: malformed payloads on ever new goal
+ids cost neither a publisher each nor memory without bound. Their log lines are rate-limited.
+
 The loop thread owns the dispatcher; callbacks only decode and enqueue.
 """
 
@@ -20,6 +25,8 @@ from __future__ import annotations
 import json
 import logging
 import threading
+import time
+from collections import OrderedDict
 from pathlib import Path
 
 import zenoh
@@ -33,6 +40,8 @@ from .store import write_atomic
 
 log = logging.getLogger("boxpush.dispatch")
 GOALS_FILE = "goals.json"
+MAX_REFUSED = 1000  # refused goals' statuses kept to answer get (the newest)
+REFUSED_LOG_EVERY_S = 5.0
 
 
 class DispatchEdge:
@@ -49,7 +58,10 @@ class DispatchEdge:
         self._status_pubs: dict[str, MessagePublisher] = {}
         self._decl: list = []
         self._saved = ""
-        self._refused: list[msgs.GoalStatus] = []
+        self._refused: list[msgs.GoalStatus] = []  # to put on the next publish
+        self._refused_kept: OrderedDict[str, msgs.GoalStatus] = OrderedDict()
+        self._refused_logged = 0.0
+        self._refused_quiet = 0  # refused since the last log line
 
     @staticmethod
     def load(state_dir: str | None, source: str) -> Dispatcher:
@@ -88,7 +100,8 @@ class DispatchEdge:
     def _on_query(self, query: zenoh.Query) -> None:
         try:
             with self._lock:
-                hits = [g for g in self._statuses.values()
+                known = [*self._refused_kept.values(), *self._statuses.values()]
+                hits = [g for g in {g.goal_id: g for g in known}.values()
                         if zenoh.KeyExpr(keys.goal_status(self.fleet, g.goal_id)).intersects(
                             query.key_expr)]
             for g in hits:
@@ -120,7 +133,7 @@ class DispatchEdge:
 
     def publish(self, now: float) -> None:
         tasks, statuses = self.dispatcher.tick(now)
-        statuses, self._refused = list(statuses) + self._refused, []
+        refused, self._refused = self._refused, []
         for t in tasks:
             pub = self._task_pubs.get(t.robot_id)
             if pub is None:
@@ -139,8 +152,30 @@ class DispatchEdge:
             if before is None or before.state != g.state:
                 log.info("goal %s %s%s", g.goal_id, g.state, f": {g.reason}" if g.reason else "")
             pub.put(g)
+        for g in refused:
+            self._put_refused(g)
         if statuses:
             self.save()
+
+    def _put_refused(self, g: msgs.GoalStatus) -> None:
+        """A refused goal's status: put once, no publisher kept; the newest MAX_REFUSED kept
+        for queries (a later valid goal of that id is the dispatcher's again)."""
+        key = keys.goal_status(self.fleet, g.goal_id)
+        with self._lock:
+            before = self._refused_kept.pop(g.goal_id, None)
+            g = g.replace(seq=0 if before is None else before.seq + 1)
+            self._refused_kept[g.goal_id] = g
+            while len(self._refused_kept) > MAX_REFUSED:
+                self._refused_kept.popitem(last=False)
+        now = time.monotonic()
+        if now - self._refused_logged >= REFUSED_LOG_EVERY_S:
+            more = f" ({self._refused_quiet} more refused since the last line)" \
+                if self._refused_quiet else ""
+            log.info("goal %s failed: %s%s", g.goal_id, g.reason, more)
+            self._refused_logged, self._refused_quiet = now, 0
+        else:
+            self._refused_quiet += 1
+        self.session.put(key, codec.encode(g), encoding=zenoh.Encoding(codec.encoding_of(g)))
 
     def save(self) -> None:
         if self.path is None:
