@@ -5,10 +5,14 @@ per robot and, unless ``--no-view``, ``boxpush view``) runs ``--scenario`` at
 ``--realtime-factor`` (default 1). The keys come from protocol/subscriptions.py, the table a
 test holds against the processes' own subscribers: for every payload kind some process decodes,
 one concrete key (the first robot's id where a robot id goes, ``fuzz`` for a box or goal id).
-For each such key this bench publishes ``--per-key`` payloads (default 10,000) from
+Kinds whose key names a box or a goal (``map_box``, ``goal``, ``goal_status``) get a new id for
+every payload (``fuzz0``, ``fuzz1``, ...): whatever a process keeps per id must not grow with
+malformed payloads. For each such key this bench publishes ``--per-key`` payloads (default
+10,000) from
 bench/mutate.py, every one refused by ``protocol.codec.decode`` for that key's message type,
-interleaved across the keys, each key through its own publisher (reliable, congestion control
-``block``: none is dropped on the way), once the publisher matches every receiver.
+interleaved across the keys, reliably with congestion control ``block`` (none is dropped on the
+way): each fixed key through its own publisher, the new ids by ``session.put``, once a publisher
+on each key matches every receiver.
 
 **How the counts are read.** Every process answers ``get boxpush/<fleet>/stats/<role>/<id>``
 (docs/protocol.md, Statistics) with its rejected payloads by kind; a payload that does not
@@ -51,6 +55,7 @@ from .mutate import Tally, payloads
 from .soak import machine, rss_mb
 
 BUG_KINDS = ("handler", "worker", "sink")  # exceptions inside a process's own code
+NEW_IDS = ("map_box", "goal", "goal_status")  # a new box or goal id for every payload
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -188,10 +193,16 @@ def fuzz(scenario: str, per_key: int, *, realtime_factor: float = 1.0, seed: int
             sent_bytes: Counter = Counter()
             t0 = time.monotonic()
             last = t0
+            block = zenoh.CongestionControl.BLOCK
             for i in range(per_key):
                 for kind, gen in gens.items():
                     _name, p = next(gen)
-                    pubs[kind].put(p)
+                    if kind in NEW_IDS:
+                        f.session.put(subs.example_key(kind, f.fleet, f.robot_ids[0],
+                                                       name=f"fuzz{i}"),
+                                      p, congestion_control=block)
+                    else:
+                        pubs[kind].put(p)
                     sent[kind] += 1
                     sent_bytes[kind] += len(p)
                 if progress is not None and time.monotonic() - last >= 5.0:
@@ -249,7 +260,9 @@ def fuzz(scenario: str, per_key: int, *, realtime_factor: float = 1.0, seed: int
             all_counted &= ok
             rec[r.name] = {"counted": c, "latest_only": r.latest_only, "ok": ok}
         tl = tallies[kind]
-        per_key_doc[kind] = {"key": t["key"], "schema": t["cls"].SCHEMA, "sent": sent[kind],
+        key = (t["key"].replace("/goals/fuzz", "/goals/fuzz<i>")
+               .replace("/boxes/fuzz", "/boxes/fuzz<i>"))
+        per_key_doc[kind] = {"key": key, "schema": t["cls"].SCHEMA, "sent": sent[kind],
                              "bytes": sent_bytes[kind], "receivers": rec,
                              "mutations": dict(sorted(tl.yielded.items())),
                              "decode_errors": dict(sorted(tl.by_error.items())),
