@@ -30,7 +30,9 @@ the map updating (FusedBox or BoxMap messages, or the coordinator's fused batche
 Exceptions inside handlers (``handler``, ``worker``, ``sink`` counts) must not grow.
 
 Per key the report gives sent, counted per receiver, the run time; per process crashes and RSS
-before and after; per mutation what was sent; and what the generator left out as still valid.
+before, once half the payloads are sent, and after (a leak grows in the second half too; the
+allocator's and Zenoh's buffers reach their high-water mark in the first); per mutation what
+was sent; and what the generator left out as still valid.
 ``--per-key 300`` is the test suite's smoke (tests/bench/test_fuzz_bench.py).
 """
 
@@ -194,7 +196,10 @@ def fuzz(scenario: str, per_key: int, *, realtime_factor: float = 1.0, seed: int
             t0 = time.monotonic()
             last = t0
             block = zenoh.CongestionControl.BLOCK
+            rss_half = {}
             for i in range(per_key):
+                if i == per_key // 2:
+                    rss_half = {n: rss_mb(p) for n, p in pids.items()}
                 for kind, gen in gens.items():
                     _name, p = next(gen)
                     if kind in NEW_IDS:
@@ -282,7 +287,8 @@ def fuzz(scenario: str, per_key: int, *, realtime_factor: float = 1.0, seed: int
                "map_messages": map_msgs, "coordinator_batches": batches,
                "answering": sorted(final)}
     doc["after"] = working
-    doc["processes"] = {n: {"rss_mb_before": _r(rss0.get(n)), "rss_mb_after": _r(rss1.get(n)),
+    doc["processes"] = {n: {"rss_mb_before": _r(rss0.get(n)), "rss_mb_half": _r(rss_half.get(n)),
+                            "rss_mb_after": _r(rss1.get(n)),
                             "crashed": any(c["name"] == n for c in crashed),
                             "other_rejections": {k: v for k, v in got.get(n, Counter()).items()
                                                  if not k.startswith("boxpush.") and v}}
@@ -331,8 +337,9 @@ def table(doc: dict) -> str:
     lines.append(f"after: sim {a['sim_time_s'][0]} -> {a['sim_time_s'][1]} s, poses "
                  f"{a['poses_per_robot']}, map messages {a['map_messages']}, coordinator "
                  f"batches +{a['coordinator_batches']}")
-    lines.append("RSS MB before -> after: " + ", ".join(
-        f"{n} {p['rss_mb_before']} -> {p['rss_mb_after']}" for n, p in doc["processes"].items()))
+    lines.append("RSS MB before -> half sent -> after: " + ", ".join(
+        f"{n} {p['rss_mb_before']} -> {p['rss_mb_half']} -> {p['rss_mb_after']}"
+        for n, p in doc["processes"].items()))
     lines.append(f"crashed: {[c['name'] for c in doc['crashed']] or 'none'}; handler errors: "
                  f"{doc['handler_errors'] or 'none'}; codec escapes: {doc['escapes'] or 'none'}; "
                  f"all counted: {doc['all_counted']}; still working: {doc['still_working']}; "
