@@ -299,8 +299,9 @@ def table(doc: dict) -> str:
              f"{_f(doc.get('factor'))}); samples every {doc['sample_every_s']:g} s, fits after "
              f"{doc['warmup_s']:g} s",
              f"machine: {m['cpus']} CPUs ({m['cpu']}), Linux {m['kernel']}, Python {m['python']}, "
-             f"zenoh {m['zenoh']}; load average {' '.join(f'{x:.2f}' for x in doc['loadavg_start'])}"
-             f" at the start, {' '.join(f'{x:.2f}' for x in doc['loadavg_end'])} at the end",
+             f"zenoh {m['zenoh']}; load average "
+             f"{' '.join(f'{x:.2f}' for x in doc['loadavg_start'])} at the start, "
+             f"{' '.join(f'{x:.2f}' for x in doc['loadavg_end'])} at the end",
              "",
              f"{'process':<14} {'RSS start':>9} {'end':>8} {'max':>8} {'slope MB/h':>11} "
              f"{'+-':>6} {'flat <':>7}  verdict   queues (end/max, slope per h)"]
