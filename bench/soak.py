@@ -22,8 +22,10 @@ time in MB/hour with its standard error, fitted to the samples after ``--warmup`
 **flat** if at that rate the process would grow by less than 10 % of its start RSS in 24 h
 (``0.1 * rss_start / 24`` MB/h, e.g. 0.42 MB/h for 100 MB): a fleet left running for a day must
 not need a restart for memory. **growing** if the slope minus two standard errors is above the
-threshold, **unclear** otherwise (a short run cannot tell). Queue depths get the same fit, in
-items per hour, with their maximum.
+threshold, **unclear** otherwise (a short run cannot tell). The same fit over the second half of
+those samples (``slope_late``) tells a leak, whose slope stays, from the tail of the start-up
+and a one-off allocation (a step), whose slope falls to nothing. Queue depths get the whole
+fit, in items per hour, with their maximum.
 
 At the end every process must still be running and answering its stats key; ``ok`` says so.
 A short run (``--minutes 1``) is the test suite's smoke (tests/bench/test_soak_bench.py).
@@ -164,13 +166,17 @@ def summarise(samples: list[dict], warmup_s: float) -> dict:
             continue
         pts = [(s["t"] / 3600.0, s["rss"][name]) for s in fit if s["rss"].get(name) is not None]
         slope, se = fit_slope([p[0] for p in pts], [p[1] for p in pts])
+        late = pts[len(pts) // 2:]
+        slope2, se2 = fit_slope([p[0] for p in late], [p[1] for p in late])
         start = have[0][1]
         thr = threshold_mb_h(start)
         d = {"rss_mb_start": round(start, 2), "rss_mb_end": round(have[-1][1], 2),
              "rss_mb_max": round(max(v for _, v in have), 2),
              "rss_mb_at_warmup": round(pts[0][1], 2) if pts else None,
              "slope_mb_h": _r(slope), "slope_se_mb_h": _r(se), "threshold_mb_h": round(thr, 3),
-             "verdict": verdict(slope, se, thr), "samples": len(have), "queues": {}}
+             "verdict": verdict(slope, se, thr),
+             "slope_late_mb_h": _r(slope2), "slope_late_se_mb_h": _r(se2),
+             "verdict_late": verdict(slope2, se2, thr), "samples": len(have), "queues": {}}
         qnames = sorted({q for s in samples for q in s["queues"].get(name, {})})
         for q in qnames:
             qpts = [(s["t"] / 3600.0, s["queues"][name][q]) for s in fit
@@ -304,14 +310,16 @@ def table(doc: dict) -> str:
              f"{' '.join(f'{x:.2f}' for x in doc['loadavg_end'])} at the end",
              "",
              f"{'process':<14} {'RSS start':>9} {'end':>8} {'max':>8} {'slope MB/h':>11} "
-             f"{'+-':>6} {'flat <':>7}  verdict   queues (end/max, slope per h)"]
+             f"{'+-':>6} {'flat <':>7}  verdict   {'2nd half':>9} {'+-':>6}  verdict   "
+             "queues (end/max, slope per h)"]
     for name, p in doc["processes"].items():
         qs = ", ".join(f"{q} {v['end']}/{v['max']} ({_f(v['slope_per_h'], '{:+.1f}')})"
                        for q, v in p["queues"].items()) or "-"
         lines.append(f"{name:<14} {p['rss_mb_start']:>9.1f} {p['rss_mb_end']:>8.1f} "
                      f"{p['rss_mb_max']:>8.1f} {_f(p['slope_mb_h'], '{:+.2f}'):>11} "
                      f"{_f(p['slope_se_mb_h']):>6} {p['threshold_mb_h']:>7.2f}  "
-                     f"{p['verdict']:<9} {qs}")
+                     f"{p['verdict']:<9} {_f(p['slope_late_mb_h'], '{:+.2f}'):>9} "
+                     f"{_f(p['slope_late_se_mb_h']):>6}  {p['verdict_late']:<9} {qs}")
     lines += ["", f"{'key kind':<12} {'keys':>5} {'messages':>10} {'seq gaps':>9} "
                   f"{'steps back':>10} {'bad hdr':>8}"]
     for kind, k in doc["keys"].items():

@@ -55,8 +55,16 @@ def test_summarise_fits_after_the_warmup_only():
     d = soak.summarise(samples, warmup_s=100.0)["p"]
     assert d["rss_mb_start"] == 50.0 and d["slope_mb_h"] == pytest.approx(1.0, abs=1e-6)
     assert d["verdict"] == "growing"  # 1 MB/h against 10 % of 50 MB a day: 0.21 MB/h
+    assert d["slope_late_mb_h"] == pytest.approx(1.0, abs=1e-6) and d["verdict_late"] == "growing"
     assert d["queues"]["q"] == {"start": 3, "end": 3, "max": 3, "mean": 3.0,
                                 "slope_per_h": 0.0, "slope_se_per_h": 0.0}
+
+
+def test_a_step_then_flat_is_growing_overall_but_flat_late():
+    samples = [{"t": t, "rss": {"p": 100.0 if t < 300 else 120.0}, "queues": {}}
+               for t in range(0, 1800, 10)]
+    d = soak.summarise(samples, warmup_s=120.0)["p"]
+    assert d["verdict"] == "growing" and d["verdict_late"] == "flat"
 
 
 @pytest.mark.integration
