@@ -79,32 +79,38 @@ def grants(fleet: FleetDescription) -> dict[str, Grant]:
     p = f"{keys.ROOT}/{f}"
     read_all = Grant(subscribe=(f"{p}/**",), query=(f"{p}/**",),
                      watch_alive=(keys.all_alive(f),))
+    # A reader runs `boxpush view` too, which answers get on its own counters.
+    reader = Grant(subscribe=read_all.subscribe, query=read_all.query,
+                   answer=(f"{p}/stats/view/*",), watch_alive=read_all.watch_alive)
     out = {
         "router": Grant(),
         "world": Grant(
             put=(keys.clock(f), keys.truth(f), f"{p}/world/robots/**"),
             subscribe=(keys.all_robots(f, "cmd"), keys.all_robots(f, "ack"), keys.teleport(f)),
+            answer=(keys.stats(f, "world", "world"),),
             token=(keys.alive(f, "world", "world"),),
             watch_alive=(keys.all_alive(f),),
         ),
         "coordinator": Grant(
             put=(keys.map_(f), f"{p}/map/**", keys.all_goal_status(f), f"{p}/tasks/*"),
             subscribe=(f"{p}/robots/**", keys.all_goals(f), keys.clock(f)),
-            answer=(keys.map_(f), f"{p}/map/**", keys.all_goal_status(f)),
+            answer=(keys.map_(f), f"{p}/map/**", keys.all_goal_status(f),
+                    keys.stats(f, "coordinator", "coordinator")),
             token=(keys.alive(f, "coordinator", "coordinator"),),
             watch_alive=(keys.all_alive(f, "robot"),),
         ),
-        "reader": read_all,
+        "reader": reader,
         "goals": Grant(put=(keys.all_goals(f),), subscribe=read_all.subscribe,
                        query=read_all.query, watch_alive=read_all.watch_alive),
     }
     for name in fleet.readers:
-        out[name] = read_all
+        out[name] = reader
     for r in fleet.robots:
         out[r] = Grant(
             put=(f"{p}/robots/{r}/**",),
             subscribe=(f"{p}/world/robots/{r}/**", keys.clock(f), keys.map_(f),
                        keys.all_map_boxes(f), keys.task(f, r)),
+            answer=(keys.stats(f, "robot", r),),
             token=(keys.alive(f, "robot", r),),
         )
     return out
