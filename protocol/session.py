@@ -12,7 +12,10 @@ Configuration, in order of precedence (later wins):
 
 Multicast scouting is off unless the config file turns it on. A client waits up to
 ``--connect-timeout`` seconds (``BOXPUSH_CONNECT_TIMEOUT``, default 30) for its router, so a role
-started before its router waits for it rather than failing at once.
+started before its router waits for it rather than failing at once. A client with several
+``--connect`` endpoints (e.g. two routers of a mesh) is connected to one of them at a time, and
+when it loses that one it retries them all, every second at most (``CONNECT_RETRY``), so it goes
+over to the other router or back to a restarted one within about a second.
 
 A secured fleet (docs/security.md) adds one identity's credentials, each from its flag, else its
 environment variable, else the credentials directory (``--credentials DIR`` /
@@ -62,6 +65,9 @@ log = logging.getLogger("boxpush.session")
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_TLS_ENDPOINT = "tls/127.0.0.1:7447"
 MODES = ("client", "peer", "router")
+# Reconnection to a lost router or mesh neighbour: the first retry after 250 ms, then doubling up
+# to 1 s (zenoh's defaults are 1 s up to 4 s). A config file's connect/retry wins.
+CONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 M = TypeVar("M", bound=Message)
 
 
@@ -296,6 +302,10 @@ def make_config(
     _apply_credentials(conf, creds, mode == "router")
     if json.loads(conf.get_json("scouting/multicast/enabled")) is None:
         conf.insert_json5("scouting/multicast/enabled", "false")
+    if json.loads(conf.get_json("connect/retry")) is None:
+        # A client that lost its router retries its endpoints every RETRY_MAX_MS at most (zenoh's
+        # default grows to 4 s), so it is back within about a second of the router's return.
+        conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
     timeout_ms = int(max(0.0, connect_timeout_s) * 1000)
     conf.insert_json5("connect/timeout_ms", json.dumps({"client": timeout_ms, "peer": timeout_ms,
                                                          "router": -1}))

@@ -21,6 +21,20 @@ def test_client_defaults():
     assert _get(conf, "connect/timeout_ms")["client"] == 30000
 
 
+def test_reconnection_retries_every_second_at_most_unless_a_config_file_says():
+    for mode in ("client", "router"):
+        retry = _get(session.make_config(mode=mode, env={}), "connect/retry")
+        assert retry == {"period_init_ms": 250, "period_max_ms": 1000,
+                         "period_increase_factor": 2.0}, mode
+
+
+def test_a_config_files_retry_wins(tmp_path):
+    f = tmp_path / "z.json5"
+    f.write_text('{ connect: { retry: { period_init_ms: 3000, period_max_ms: 9000 } } }')
+    retry = _get(session.make_config(config_file=str(f), env={}), "connect/retry")
+    assert retry["period_init_ms"] == 3000 and retry["period_max_ms"] == 9000
+
+
 def test_router_listens_on_loopback_by_default():
     conf = session.make_config(mode="router", env={})
     assert _get(conf, "listen/endpoints") == [session.DEFAULT_ENDPOINT]
