@@ -14,6 +14,12 @@ The contract (docs/design.md, Time):
 * A paced robot that blocks the world for ``timeout_s`` wall seconds is *stalled*: reported and
   no longer waited for, until an ack puts it back within ``lag_s``. A robot whose liveliness
   token goes away is forgotten.
+* A robot *joins* with its first ack (or an ack with seq 0: it restarted): it is waited for only
+  once an ack puts it within ``lag_s`` of the world. A robot that comes while the world runs
+  (started late, restarted, back from a partition, or acking from before a restarted world)
+  cannot catch up while the world waits for it, since the world publishes the next samples and
+  tick only after its next step; it would hold everyone for ``timeout_s``. At the start
+  (``--await``) every robot acks the world's first stamp and is paced from the first step.
 """
 
 from __future__ import annotations
@@ -35,6 +41,8 @@ class _Robot:
     cmd_seq_acked: int = -1  # the command the last ack says was published before it
     cmd_seq_seen: int = -1  # the last command the world received
     stalled: bool = False
+    joining: bool = True  # acked, but not yet within lag of the world: not waited for
+    behind: bool = False  # seen behind the world while joining (its catching up is logged)
     blocking_since: float | None = None  # wall time this robot started holding the world
 
 
@@ -73,6 +81,8 @@ class Pacer:
             return
         if not r.acked or r.paced != paced:
             self.events.append(f"robot {rid} {'paced' if paced else 'not paced'}")
+        if seq == 0 and r.acked:  # restarted: joins again
+            r.joining, r.stalled, r.blocking_since = True, False, None
         r.acked, r.paced, r.ack_seq = True, paced, seq
         r.stamp, r.cmd_seq_acked = stamp, cmd_seq
 
@@ -96,9 +106,17 @@ class Pacer:
                 continue
             if self._ready(r, t):
                 r.blocking_since = None
+                if r.joining:
+                    r.joining = False
+                    if r.behind:
+                        self.events.append(f"robot {rid} joined at sim t={t:.2f} s: waited for "
+                                           "from now on")
                 if r.stalled:
                     r.stalled = False
                     self.events.append(f"robot {rid} caught up: paced again")
+                continue
+            if r.joining:
+                r.behind = True
                 continue
             if r.stalled:
                 continue
@@ -121,7 +139,8 @@ class Pacer:
     @property
     def paced(self) -> tuple[str, ...]:
         return tuple(sorted(k for k, r in self.robots.items()
-                            if r.alive and r.acked and r.paced and not r.stalled))
+                            if r.alive and r.acked and r.paced and not r.stalled
+                            and not r.joining))
 
     @property
     def stalled(self) -> tuple[str, ...]:

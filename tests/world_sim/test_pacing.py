@@ -22,9 +22,14 @@ def grid(k: int) -> float:
 
 
 def paced_robot(rid="r1", stamp=1.0, seq=1, cmd_seq=-1, **kw) -> Pacer:
+    """A robot that joined (acked ``stamp`` while the world was there) and is paced; its last
+    ack names command ``cmd_seq``."""
     p = Pacer(lag_s=LAG, step_s=STEP, **kw)
     p.alive(rid, True)
-    p.ack(rid, seq=seq, stamp=stamp, cmd_seq=cmd_seq, paced=True)
+    p.ack(rid, seq=seq - (cmd_seq != -1), stamp=stamp, cmd_seq=-1, paced=True)
+    assert p.blockers(stamp, 0.0) == []  # joined: within lag of the world
+    if cmd_seq != -1:
+        p.ack(rid, seq=seq, stamp=stamp, cmd_seq=cmd_seq, paced=True)
     return p
 
 
@@ -69,7 +74,9 @@ def test_acked_but_not_alive_is_not_waited_for_until_its_token_appears():
     assert p.blockers(5.0, 0.0) == []
     assert not p.ready("r1") and p.paced == ()
     p.alive("r1", True)
-    assert p.ready("r1") and p.paced == ("r1",)
+    assert p.ready("r1") and p.paced == ()  # alive and acked: joining
+    assert p.blockers(0.0, 0.0) == []  # the world at its stamp: joined
+    assert p.paced == ("r1",)
     assert p.blockers(5.0, 0.0) == ["r1"]
 
 
@@ -114,6 +121,8 @@ def test_several_robots_the_slowest_holds_and_blockers_are_sorted():
     for rid, stamp in (("r3", 0.5), ("r1", 0.3), ("r2", 1.0)):
         p.alive(rid, True)
         p.ack(rid, seq=1, stamp=stamp, cmd_seq=-1, paced=True)
+    assert p.paced == ()  # joining until the world is within lag of each
+    assert p.blockers(grid(30), 0.0) == []
     assert p.paced == ("r1", "r2", "r3")
     assert p.blockers(grid(34), 0.0) == []
     assert p.blockers(grid(35), 0.0) == ["r1"]
@@ -152,11 +161,14 @@ def test_not_paced_never_blocks():
     assert p.drain_events() == ["robot r1 not paced"]
     # and it can switch to paced
     p.ack("r1", seq=2, stamp=0.0, cmd_seq=-1, paced=True)
-    assert p.paced == ("r1",)
     assert p.drain_events() == ["robot r1 paced"]
-    assert p.blockers(1.0, 0.0) == ["r1"]
-    p.ack("r1", seq=3, stamp=0.0, cmd_seq=-1, paced=False)
-    assert p.blockers(1.0, 0.0) == []
+    assert p.blockers(1.0, 0.0) == []  # 1 s behind: joining, not waited for
+    p.ack("r1", seq=3, stamp=1.0, cmd_seq=-1, paced=True)
+    assert p.blockers(1.0, 0.0) == [] and p.paced == ("r1",)  # joined
+    assert p.drain_events() == ["robot r1 joined at sim t=1.00 s: waited for from now on"]
+    assert p.blockers(1.1, 0.0) == ["r1"]
+    p.ack("r1", seq=4, stamp=1.0, cmd_seq=-1, paced=False)
+    assert p.blockers(1.1, 0.0) == []
     assert p.drain_events() == ["robot r1 not paced"]
 
 
@@ -184,6 +196,25 @@ def test_a_forgotten_robot_coming_back_starts_afresh():
     assert p.blockers(10.0, 0.0) == []
     p.ack("r1", seq=3, stamp=9.99, cmd_seq=-1, paced=True)  # a low seq is fine: new robot
     assert p.ready("r1") and p.blockers(10.0, 0.0) == []
+
+
+def test_a_robot_joining_behind_the_world_is_not_waited_for_until_it_catches_up():
+    """Started late, restarted, or back from a partition: the world is at 30 s, the robot's
+    first ack says 12 s and names a command the world never got (sent while cut off). Waiting
+    would hold everyone: the robot catches up only from the samples of the world's next steps."""
+    p = Pacer(lag_s=LAG, step_s=STEP, timeout_s=5.0)
+    p.alive("r1", True)
+    p.ack("r1", seq=40, stamp=12.0, cmd_seq=9, paced=True)
+    p.drain_events()
+    for k in range(3000, 3100):  # the world runs on, no stall reported
+        assert p.blockers(grid(k), k * 1.0) == []
+    assert p.paced == () and p.stalled == () and p.drain_events() == []
+    p.ack("r1", seq=41, stamp=grid(3099), cmd_seq=9, paced=True)  # caught up, command 9 lost
+    assert p.blockers(grid(3100), 0.0) == [] and p.paced == ()
+    p.command("r1", 10)  # its next command: from now on it is waited for
+    assert p.blockers(grid(3100), 0.0) == [] and p.paced == ("r1",)
+    assert p.drain_events() == ["robot r1 joined at sim t=31.00 s: waited for from now on"]
+    assert p.blockers(grid(3105), 0.0) == ["r1"]
 
 
 def test_stall_after_timeout_then_no_longer_waited_for():
@@ -249,10 +280,12 @@ def test_old_acks_are_ignored_but_seq_zero_is_a_restart():
     assert p.robots["r1"].stamp == 2.5
     p.ack("r1", seq=0, stamp=0.0, cmd_seq=-1, paced=True)  # the robot restarted
     assert p.robots["r1"].stamp == 0.0 and p.robots["r1"].ack_seq == 0
-    assert p.blockers(grid(250), 0.0) == ["r1"]
-    assert p.blockers(grid(4), 0.0) == []
-    p.ack("r1", seq=1, stamp=0.5, cmd_seq=-1, paced=True)  # and counts up again from 0
-    assert p.robots["r1"].stamp == 0.5
+    assert p.blockers(grid(250), 0.0) == []  # restarted: joining again, not waited for
+    assert p.paced == ()
+    p.ack("r1", seq=1, stamp=2.5, cmd_seq=-1, paced=True)  # and counts up again from 0
+    assert p.robots["r1"].stamp == 2.5
+    assert p.blockers(grid(250), 0.0) == [] and p.paced == ("r1",)  # caught up: joined
+    assert p.blockers(grid(255), 0.0) == ["r1"]
 
 
 def test_an_old_ack_does_not_change_pacedness():
