@@ -74,7 +74,8 @@ class FleetDescription:
 
 
 def grants(fleet: FleetDescription) -> dict[str, Grant]:
-    """Each identity's grant; the router has none (its own session is not filtered)."""
+    """Each identity's grant; the router has none (its own session is not filtered; another
+    router of a mesh gets every message on the fleet's keys, :func:`access_control`)."""
     f = fleet.fleet
     p = f"{keys.ROOT}/{f}"
     read_all = Grant(subscribe=(f"{p}/**",), query=(f"{p}/**",),
@@ -126,10 +127,24 @@ _MESSAGES: dict[str, list[tuple[str, tuple[str, ...], bool]]] = {
 }
 
 
+# Every message kind the ACL knows: what a neighbour router of a mesh may pass both ways.
+ALL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
+                "liveliness_token", "declare_liveliness_subscriber", "liveliness_query")
+
+
 def access_control(fleet: FleetDescription) -> dict:
-    """The router's ``access_control`` configuration section (JSON-ready), deny by default."""
+    """The router's ``access_control`` configuration section (JSON-ready), deny by default.
+
+    Another router of a mesh (docs/compose.md) links in as identity ``router``: it carries its
+    own clients' traffic, which its own ACL already filtered, so it may pass every message on the
+    fleet's keys both ways; nothing outside the fleet's keys. It is known by its certificate
+    alone: a link from another router carries no usrpwd user name that the ACL could match
+    (Zenoh 1.10: a subject naming the user too never matched one)."""
     everything = keys.everything(fleet.fleet)
-    rules, subjects, policies = [], [], []
+    rules = [{"id": "router-mesh", "permission": "allow", "flows": ["ingress", "egress"],
+              "messages": list(ALL_MESSAGES), "key_exprs": [everything]}]
+    subjects = [{"id": "router", "cert_common_names": ["router"]}]
+    policies = [{"id": "router", "rules": ["router-mesh"], "subjects": ["router"]}]
     for ident, grant in grants(fleet).items():
         ids = []
         for op in OPERATIONS:

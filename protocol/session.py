@@ -237,10 +237,13 @@ def resolve_credentials(
 def _apply_credentials(conf: zenoh.Config, creds: Credentials, router: bool) -> None:
     if creds.tls:
         conf.insert_json5("transport/link/protocols", '["tls"]')
-        side = "listen" if router else "connect"
+        # A router listens with its certificate, and also connects with it to the other
+        # routers of a mesh (its certificate is good for both: docs/security.md).
+        sides = ("listen", "connect") if router else ("connect",)
         conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(creds.ca))
-        conf.insert_json5(f"transport/link/tls/{side}_certificate", json.dumps(creds.cert))
-        conf.insert_json5(f"transport/link/tls/{side}_private_key", json.dumps(creds.key))
+        for side in sides:
+            conf.insert_json5(f"transport/link/tls/{side}_certificate", json.dumps(creds.cert))
+            conf.insert_json5(f"transport/link/tls/{side}_private_key", json.dumps(creds.key))
         conf.insert_json5("transport/link/tls/enable_mtls", "true")
     if creds.user:
         conf.insert_json5("transport/auth/usrpwd/user", json.dumps(creds.user))

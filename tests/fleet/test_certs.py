@@ -101,9 +101,14 @@ def test_the_acl_denies_by_default_and_binds_certificate_and_user(tmp_path):
     doc = json.loads((tmp_path / "acl.json5").read_text())
     assert doc["enabled"] is True and doc["default_permission"] == "deny"
     for s in doc["subjects"]:
-        assert s["cert_common_names"] == [s["id"]] and s["usernames"] == [s["id"]]
-    assert "router" not in {s["id"] for s in doc["subjects"]}
+        assert s["cert_common_names"] == [s["id"]]
+        assert s.get("usernames") == ([s["id"]] if s["id"] != "router" else None), s
     rules = {r["id"]: r for r in doc["rules"]}
+    # another router of a mesh: everything, but only on the fleet's keys
+    router = [p for p in doc["policies"] if "router" in p["subjects"]]
+    assert [p["rules"] for p in router] == [["router-mesh"]]
+    assert rules["router-mesh"]["key_exprs"] == ["boxpush/f1/**"]
+    assert rules["router-mesh"]["flows"] == ["ingress", "egress"]
     assert all(r["permission"] == "allow" for r in rules.values())
     r1_put = [r for r in rules.values() if r["id"].startswith("r1-put") and "put" in r["messages"]]
     assert [r["key_exprs"] for r in r1_put] == [["boxpush/f1/robots/r1/**"]]

@@ -108,6 +108,9 @@ def test_a_secured_router_listens_on_tls_with_its_dictionary_and_acl(creds_dir):
     conf = session.make_config(mode="router", env={}, credentials=c)
     assert _get(conf, "listen/endpoints") == [session.DEFAULT_TLS_ENDPOINT]
     assert _get(conf, "transport/link/tls/listen_private_key") == str(creds_dir / "router.key")
+    # and connects with the same certificate to another router of a mesh
+    assert _get(conf, "transport/link/tls/connect_certificate") == str(creds_dir / "router.crt")
+    assert _get(conf, "transport/link/tls/connect_private_key") == str(creds_dir / "router.key")
     assert _get(conf, "transport/auth/usrpwd/dictionary_file") == str(creds_dir / "router.users")
     acl = _get(conf, "access_control")
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
