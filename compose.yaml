@@ -1,4 +1,6 @@
-# The whole boxpush fleet in containers: `docker compose up fleet` (docs/compose.md).
+# The whole boxpush fleet in containers (docs/compose.md):
+#   docker compose up --attach fleet   # everything, fleet's progress shown; Ctrl-C stops it all
+# (`docker compose up fleet` starts the same, but its Ctrl-C stops only the fleet service.)
 #
 # One image, built from ./Dockerfile for every service (no registry: nothing is pulled, no
 # `image:` key). Each service runs one role; they meet at the Zenoh router `router:7447`.
@@ -153,6 +155,8 @@ services:
 
   view:
     <<: *boxpush
+    # Not a part of a plain `docker compose up`: started when named (`up -d view`).
+    profiles: ["view"]
     # The live web page (docs/view.md), started on its own: `docker compose up -d view`, then
     # open http://127.0.0.1:8765/ on the host. It listens on every interface inside its
     # container; the port is published on 127.0.0.1 only. It reads the fleet like any client and

@@ -291,7 +291,7 @@ def test_compose_file_is_offline_and_local():
     """compose.yaml as docker compose reads it: the services, no pulls, 127.0.0.1 only."""
     _require_docker(engine=False)
     c = Compose("boxpush-config-check", 17447)
-    out = c.run("config", "--format", "json", timeout=60)
+    out = c.run("--profile", "view", "config", "--format", "json", timeout=60)
     assert out.returncode == 0, out.stderr
     conf = json.loads(out.stdout)
     services = conf["services"]
@@ -309,8 +309,11 @@ def test_compose_file_is_offline_and_local():
     assert [(p["host_ip"], p["target"], p["published"]) for p in view["ports"]] == [
         ("127.0.0.1", 8765, "8765")]
     assert view["command"][:3] == ["view", "--http", "0.0.0.0:8765"]
-    assert view["environment"]["BOXPUSH_CONNECT"] == "tcp/router:7447"
+    assert view["environment"]["BOXPUSH_CONNECT"] == "tls/router:7447"
     assert view["depends_on"]["router"]["condition"] == "service_healthy"
+    assert view["profiles"] == ["view"]  # a plain `up` (whose Ctrl-C stops all) leaves it out
+    plain = json.loads(c.run("config", "--format", "json", timeout=60).stdout)
+    assert set(plain["services"]) == SERVICES | ONE_SHOT
     assert services["coordinator"]["depends_on"]["router"]["condition"] == "service_healthy"
     assert services["fleet"]["depends_on"]["coordinator"]["condition"] == "service_healthy"
     for name in SERVICES - {"router"}:
