@@ -553,7 +553,7 @@ def test_evil_robot_never_reaches_the_map(secured_router, creds, sessions, tmp_p
         assert out.returncode == 0, out
         out = _boxpush("goal", "put", "g2", "--box", box, "--pose", "4", "2", "--timeout", "1",
                        "--identity", "reader", *sec)
-        assert out.returncode == 1 and "nobody subscribes" in out.stderr, out
+        assert out.returncode == 1 and "no coordinator was alive and subscribed" in out.stderr, out
         out = _boxpush("goal", "list", "--json", *sec)
         assert [g["goal_id"] for g in json.loads(out.stdout)] == ["g1"], out
     finally:
