@@ -7,7 +7,8 @@ either router's death. Marked ``compose``; skipped without a Docker engine (a fa
   left running, each having exited 0.
 * ``docker compose -f compose.mesh.yaml up -d --wait fleet``; from the host, a client given both
   routers' published ports watches; ``docker compose kill router-a``: within 5 s every robot's
-  poses arrive again and the coordinator publishes a map with every robot alive; the router is
+  poses arrive again and the coordinator's map (its sim clock moving on) has every robot alive;
+  the router is
   started again and the same is done to router-b. No confirmed box is lost.
 """
 
@@ -128,13 +129,13 @@ def test_mesh_the_map_keeps_updating_when_either_router_dies(mesh, tmp_path):
             wait_for(lambda: confirmed(w.query_map()) or None, 240, "a confirmed box",
                      poll=1.0)
             t = time.monotonic()
-            wait_for(lambda: w.back(ROBOTS, t), 20, "every robot across the mesh")
+            wait_for(w.waiting_back(ROBOTS, t), 20, "every robot across the mesh")
             for k in ("a", "b"):
                 before = confirmed(w.query_map())
                 kill = mesh.run("kill", f"router-{k}", timeout=60)
                 assert kill.returncode == 0, kill.stderr
                 t0 = time.monotonic()
-                took = wait_for(lambda: w.back(ROBOTS, t0), 30,
+                took = wait_for(w.waiting_back(ROBOTS, t0), 30,
                                 f"the map updating without router-{k}")
                 print(f"mesh: router-{k} killed: {w.breakdown(ROBOTS, t0)} s after the kill")
                 assert took <= FAILOVER_S, (f"the map updating again {took:.2f} s after "

@@ -89,7 +89,7 @@ def test_the_fleet_maps_across_the_mesh(mesh):
 
     wait_for(one_confirmed, 240, "a confirmed box in the map", poll=1.0)
     t = time.monotonic()
-    wait_for(lambda: mesh.watch.back(ROBOTS, t), 10, "poses and a map from across the mesh")
+    wait_for(mesh.watch.waiting_back(ROBOTS, t), 10, "poses and a map from across the mesh")
 
 
 @pytest.mark.parametrize("k", ["a", "b"])
@@ -104,7 +104,7 @@ def test_killing_either_router_the_map_keeps_updating(mesh, k):
     before = confirmed(w.query_map())
     mesh.kill(f"router-{k}")
     t0 = time.monotonic()
-    took = wait_for(lambda: w.back(ROBOTS, t0), 20, f"the map updating without router {k}")
+    took = wait_for(w.waiting_back(ROBOTS, t0), 20, f"the map updating without router {k}")
     print(f"failover: router-{k} killed: {w.breakdown(ROBOTS, t0)} s after the kill")
     for n in ("world", "coordinator", "robot-r1", "robot-r2"):
         assert mesh.p[n].poll() is None, f"{n} died:\n{mesh.procs.log(n)[-3000:]}"
