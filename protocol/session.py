@@ -12,7 +12,10 @@ Configuration, in order of precedence (later wins):
 
 Multicast scouting is off unless the config file turns it on. A client waits up to
 ``--connect-timeout`` seconds (``BOXPUSH_CONNECT_TIMEOUT``, default 30) for its router, so a role
-started before its router waits for it rather than failing at once.
+started before its router waits for it rather than failing at once. A client with several
+``--connect`` endpoints (e.g. two routers of a mesh) is connected to one of them at a time, and
+when it loses that one it retries them all, every second at most (``CONNECT_RETRY``), so it goes
+over to the other router or back to a restarted one within about a second.
 
 A secured fleet (docs/security.md) adds one identity's credentials, each from its flag, else its
 environment variable, else the credentials directory (``--credentials DIR`` /
@@ -62,6 +65,9 @@ log = logging.getLogger("boxpush.session")
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_TLS_ENDPOINT = "tls/127.0.0.1:7447"
 MODES = ("client", "peer", "router")
+# Reconnection to a lost router or mesh neighbour: the first retry after 250 ms, then doubling up
+# to 1 s (zenoh's defaults are 1 s up to 4 s). A config file's connect/retry wins.
+CONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 M = TypeVar("M", bound=Message)
 
 
@@ -231,10 +237,13 @@ def resolve_credentials(
 def _apply_credentials(conf: zenoh.Config, creds: Credentials, router: bool) -> None:
     if creds.tls:
         conf.insert_json5("transport/link/protocols", '["tls"]')
-        side = "listen" if router else "connect"
+        # A router listens with its certificate, and also connects with it to the other
+        # routers of a mesh (its certificate is good for both: docs/security.md).
+        sides = ("listen", "connect") if router else ("connect",)
         conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(creds.ca))
-        conf.insert_json5(f"transport/link/tls/{side}_certificate", json.dumps(creds.cert))
-        conf.insert_json5(f"transport/link/tls/{side}_private_key", json.dumps(creds.key))
+        for side in sides:
+            conf.insert_json5(f"transport/link/tls/{side}_certificate", json.dumps(creds.cert))
+            conf.insert_json5(f"transport/link/tls/{side}_private_key", json.dumps(creds.key))
         conf.insert_json5("transport/link/tls/enable_mtls", "true")
     if creds.user:
         conf.insert_json5("transport/auth/usrpwd/user", json.dumps(creds.user))
@@ -296,6 +305,10 @@ def make_config(
     _apply_credentials(conf, creds, mode == "router")
     if json.loads(conf.get_json("scouting/multicast/enabled")) is None:
         conf.insert_json5("scouting/multicast/enabled", "false")
+    if json.loads(conf.get_json("connect/retry")) is None:
+        # A client that lost its router retries its endpoints every RETRY_MAX_MS at most (zenoh's
+        # default grows to 4 s), so it is back within about a second of the router's return.
+        conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
     timeout_ms = int(max(0.0, connect_timeout_s) * 1000)
     conf.insert_json5("connect/timeout_ms", json.dumps({"client": timeout_ms, "peer": timeout_ms,
                                                          "router": -1}))

@@ -21,6 +21,20 @@ def test_client_defaults():
     assert _get(conf, "connect/timeout_ms")["client"] == 30000
 
 
+def test_reconnection_retries_every_second_at_most_unless_a_config_file_says():
+    for mode in ("client", "router"):
+        retry = _get(session.make_config(mode=mode, env={}), "connect/retry")
+        assert retry == {"period_init_ms": 250, "period_max_ms": 1000,
+                         "period_increase_factor": 2.0}, mode
+
+
+def test_a_config_files_retry_wins(tmp_path):
+    f = tmp_path / "z.json5"
+    f.write_text('{ connect: { retry: { period_init_ms: 3000, period_max_ms: 9000 } } }')
+    retry = _get(session.make_config(config_file=str(f), env={}), "connect/retry")
+    assert retry["period_init_ms"] == 3000 and retry["period_max_ms"] == 9000
+
+
 def test_router_listens_on_loopback_by_default():
     conf = session.make_config(mode="router", env={})
     assert _get(conf, "listen/endpoints") == [session.DEFAULT_ENDPOINT]
@@ -94,6 +108,9 @@ def test_a_secured_router_listens_on_tls_with_its_dictionary_and_acl(creds_dir):
     conf = session.make_config(mode="router", env={}, credentials=c)
     assert _get(conf, "listen/endpoints") == [session.DEFAULT_TLS_ENDPOINT]
     assert _get(conf, "transport/link/tls/listen_private_key") == str(creds_dir / "router.key")
+    # and connects with the same certificate to another router of a mesh
+    assert _get(conf, "transport/link/tls/connect_certificate") == str(creds_dir / "router.crt")
+    assert _get(conf, "transport/link/tls/connect_private_key") == str(creds_dir / "router.key")
     assert _get(conf, "transport/auth/usrpwd/dictionary_file") == str(creds_dir / "router.users")
     acl = _get(conf, "access_control")
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
