@@ -80,9 +80,6 @@ def grants(fleet: FleetDescription) -> dict[str, Grant]:
     p = f"{keys.ROOT}/{f}"
     read_all = Grant(subscribe=(f"{p}/**",), query=(f"{p}/**",),
                      watch_alive=(keys.all_alive(f),))
-    # A reader runs `boxpush view` too, which answers get on its own counters.
-    reader = Grant(subscribe=read_all.subscribe, query=read_all.query,
-                   answer=(f"{p}/stats/view/*",), watch_alive=read_all.watch_alive)
     out = {
         "router": Grant(),
         "world": Grant(
@@ -100,12 +97,12 @@ def grants(fleet: FleetDescription) -> dict[str, Grant]:
             token=(keys.alive(f, "coordinator", "coordinator"),),
             watch_alive=(keys.all_alive(f, "robot"),),
         ),
-        "reader": reader,
+        "reader": read_all,
         "goals": Grant(put=(keys.all_goals(f),), subscribe=read_all.subscribe,
                        query=read_all.query, watch_alive=read_all.watch_alive),
     }
     for name in fleet.readers:
-        out[name] = reader
+        out[name] = read_all
     for r in fleet.robots:
         out[r] = Grant(
             put=(f"{p}/robots/{r}/**",),
