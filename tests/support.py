@@ -145,3 +145,40 @@ def finish(p, timeout=120):
         if p.poll() is None:
             p.kill()
             p.wait()
+
+
+class LocalFleet:
+    """A fleet of real processes on 127.0.0.1 started role by role by a test (router, coordinator
+    with a state dir, robots from their own files), each by name in ``p``; every process is ended
+    by ``procs.stop_all()``."""
+
+    def __init__(self, tmp: Path, scenario: str, robots=("r1", "r2", "r3")) -> None:
+        self.procs = Procs(tmp / "logs")
+        self.port = free_port()
+        self.ep = f"tcp/127.0.0.1:{self.port}"
+        self.state_dir = str(tmp / "state")
+        self.configs = dict(zip(robots, robot_config_files(tmp / "robots", scenario, *robots)))
+        self.p: dict = {}
+
+    def start(self, name, *args):
+        self.p[name] = self.procs.boxpush(name, *args)
+        return self.p[name]
+
+    def start_router(self):
+        self.start("router", "router", "--listen", self.ep)
+        wait_port(self.port)
+
+    def start_coordinator(self):
+        self.start("coordinator", "coordinator", "--state-dir", self.state_dir,
+                   "--connect", self.ep)
+
+    def robot_endpoint(self, rid: str) -> str:
+        return self.ep
+
+    def start_robot(self, rid):
+        self.start(f"robot-{rid}", "robot", self.configs[rid], "--connect",
+                   self.robot_endpoint(rid))
+
+    def alive_or_log(self, *names):
+        for n in names or tuple(self.p):
+            assert self.p[n].poll() is None, f"{n} died:\n{self.procs.log(n)[-3000:]}"

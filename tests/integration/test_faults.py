@@ -28,7 +28,7 @@ import pytest
 
 from protocol.session import make_config, open_session
 from proxy import TcpProxy
-from support import Procs, free_port, robot_config_files, wait_port
+from support import LocalFleet
 from watch import Watch, check_boxes_kept, confirmed, wait_for
 from world_sim.scenario import DEFAULT_SCENARIO
 
@@ -41,32 +41,16 @@ REJOIN_S = 2.0  # after a partition
 RECOVER_S = 5.0  # after a restart
 
 
-class Fleet:
+class Fleet(LocalFleet):
+    """r3 reaches the router through a TCP proxy the tests cut."""
+
     def __init__(self, tmp) -> None:
-        self.procs = Procs(tmp / "logs")
-        self.port = free_port()
-        self.ep = f"tcp/127.0.0.1:{self.port}"
-        self.state_dir = str(tmp / "state")
-        self.configs = dict(zip(ROBOTS, robot_config_files(tmp / "robots", SCEN, *ROBOTS)))
+        super().__init__(tmp, SCEN, ROBOTS)
         self.proxy = TcpProxy(self.port)
-        self.p: dict = {}
         self.results: list[dict] = []
 
-    def start(self, name, *args):
-        self.p[name] = self.procs.boxpush(name, *args)
-        return self.p[name]
-
-    def start_router(self):
-        self.start("router", "router", "--listen", self.ep)
-        wait_port(self.port)
-
-    def start_coordinator(self):
-        self.start("coordinator", "coordinator", "--state-dir", self.state_dir,
-                   "--connect", self.ep)
-
-    def start_robot(self, rid):
-        ep = self.proxy.endpoint if rid == "r3" else self.ep
-        self.start(f"robot-{rid}", "robot", self.configs[rid], "--connect", ep)
+    def robot_endpoint(self, rid: str) -> str:
+        return self.proxy.endpoint if rid == "r3" else self.ep
 
     def start_world(self, *awaited):
         self.start("world", "world", "--scenario", SCEN, "--realtime-factor", RTF,
@@ -75,10 +59,6 @@ class Fleet:
     def kill(self, name):
         os.kill(self.p[name].pid, signal.SIGKILL)
         self.p[name].wait(5)
-
-    def alive_or_log(self, *names):
-        for n in names or tuple(self.p):
-            assert self.p[n].poll() is None, f"{n} died:\n{self.procs.log(n)[-3000:]}"
 
     def record(self, fault: str, what: str, seconds: float) -> None:
         row = {"fault": fault, "what": what, "seconds": round(seconds, 3)}

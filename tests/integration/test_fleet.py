@@ -15,7 +15,7 @@ from fleet.evaluate import score_map
 from fleet.observer import Observer
 from protocol.session import make_config, open_session
 from protocol.stats import quantile
-from support import Procs, free_port, robot_config_files, wait_port
+from support import LocalFleet
 from world_sim.scenario import DEFAULT_SCENARIO
 
 pytestmark = pytest.mark.integration
@@ -24,34 +24,9 @@ RTF = "3"
 GATE = quantile(0.999, 3)
 
 
-class Fleet:
+class Fleet(LocalFleet):
     def __init__(self, tmp):
-        self.procs = Procs(tmp / "logs")
-        self.port = free_port()
-        self.ep = f"tcp/127.0.0.1:{self.port}"
-        self.state_dir = str(tmp / "state")
-        self.configs = dict(zip(("r1", "r2", "r3"),
-                                robot_config_files(tmp / "robots", SCEN, "r1", "r2", "r3")))
-        self.p = {}
-
-    def start(self, name, *args):
-        self.p[name] = self.procs.boxpush(name, *args)
-        return self.p[name]
-
-    def start_router(self):
-        self.start("router", "router", "--listen", self.ep)
-        wait_port(self.port)
-
-    def start_coordinator(self):
-        self.start("coordinator", "coordinator", "--state-dir", self.state_dir,
-                   "--connect", self.ep)
-
-    def start_robot(self, rid):
-        self.start(f"robot-{rid}", "robot", self.configs[rid], "--connect", self.ep)
-
-    def alive_or_log(self, *names):
-        for n in names:
-            assert self.p[n].poll() is None, f"{n} died:\n{self.procs.log(n)[-3000:]}"
+        super().__init__(tmp, SCEN)
 
 
 def wait_for(cond, timeout, what, poll=0.2):
