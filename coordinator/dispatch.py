@@ -52,6 +52,7 @@ class DispatchParams:
     max_attempts: int = 3  # teams dropped before the goal fails
     refresh_s: float = 2.0  # every live task and status is re-sent this often
     terminal_refresh_s: float = 10.0  # a finished goal's status is re-sent this long
+    keep_finished: int = 1000  # finished goals kept (the newest by end) for get and the state file
     target_weight: float = 0.0  # cost += target_weight x (box to target distance)
     clearance_m: float = 0.0  # a target's footprint must clear other boxes by this
     default_length_m: float = 0.5  # footprint of a box whose size is not reported
@@ -117,6 +118,7 @@ class Dispatcher:
         self._sent_tasks: dict[str, msgs.Task] = {}  # robot -> last task sent
         self._sent_status: dict[str, tuple] = {}  # goal -> key of the last status sent
         self._standdown: set[str] = set()  # robots to stand down at the next tick
+        self._forgotten: list[str] = []  # finished goals pruned, for the edge to let go of
         self._last_refresh = -math.inf
 
     # --- inputs ----------------------------------------------------------------------------
@@ -189,7 +191,9 @@ class Dispatcher:
                         self._error(f"goal {g.goal.goal_id}: {e!r}")
                         self._fail(g, f"internal error: {e}")
             self._assign()
-            return self._outputs()
+            out = self._outputs()
+            self._prune()
+            return out
         except Exception as e:
             self._error(f"tick: {e!r}")
             return [], []
@@ -201,6 +205,26 @@ class Dispatcher:
     def drain_events(self) -> list[str]:
         ev, self.events = self.events, []
         return ev
+
+    def drain_forgotten(self) -> list[str]:
+        """Ids of the finished goals pruned since the last call (``keep_finished``)."""
+        ids, self._forgotten = self._forgotten, []
+        return ids
+
+    def _prune(self) -> None:
+        """Forget the oldest finished goals beyond ``keep_finished`` (by end time, then id), once
+        their final status has been sent: a fleet that runs for months keeps a bounded state."""
+        done = [g for g in self.goals.values() if not g.active
+                and g.goal.goal_id in self._sent_status]
+        extra = len(done) - max(0, self.params.keep_finished)
+        if extra <= 0:
+            return
+        done.sort(key=lambda g: (g.ended_s, g.goal.goal_id))
+        for g in done[:extra]:
+            gid = g.goal.goal_id
+            del self.goals[gid]
+            self._sent_status.pop(gid, None)
+            self._forgotten.append(gid)
 
     # --- persistence -----------------------------------------------------------------------
 

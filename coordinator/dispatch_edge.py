@@ -154,7 +154,14 @@ class DispatchEdge:
             pub.put(g)
         for g in refused:
             self._put_refused(g)
-        if statuses:
+        forgotten = self.dispatcher.drain_forgotten()
+        for gid in forgotten:
+            with self._lock:
+                self._statuses.pop(gid, None)
+            pub = self._status_pubs.pop(gid, None)
+            if pub is not None:
+                pub.undeclare()
+        if statuses or forgotten:
             self.save()
 
     def _put_refused(self, g: msgs.GoalStatus) -> None:

@@ -6,6 +6,7 @@ of coordinator memory per id, and a coordinator slowed to a crawl after thousand
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 
 import zenoh
 
@@ -132,3 +133,28 @@ def test_a_refused_id_then_put_right_is_the_dispatchers_goal():
     edge._on_query(q)
     [(_, payload)] = q.replies
     assert "malformed" not in codec.decode(payload, m.GoalStatus).reason
+
+
+def test_finished_goals_beyond_the_cap_are_forgotten_with_their_publishers(monkeypatch):
+    edge, session, items, goals = _edge()
+    edge.dispatcher.params = replace(edge.dispatcher.params, keep_finished=50)
+    undeclared: list[str] = []
+    monkeypatch.setattr(Declared, "undeclare", lambda self: undeclared.append(self.key))
+    n = 200
+    for i in range(n):  # cancelled before ever active: each one a finished goal at once
+        goal = m.Goal(stamp=float(i), seq=i, source="user", goal_id=f"g{i:03d}",
+                      pose=m.Pose2D(x=0.0, y=0.0, theta=0.0), cancel=True)
+        goals.handler(Sample(keys.goal(F, goal.goal_id), codec.encode(goal)))
+        _handle(edge, items, now=1.0 + i)
+    sent = {k for k, _ in session.puts}
+    assert sent == {keys.goal_status(F, f"g{i:03d}") for i in range(n)}  # each said once
+    kept = sorted(edge.dispatcher.goals)
+    assert kept == [f"g{i:03d}" for i in range(n - 50, n)]
+    assert sorted(edge._statuses) == kept and sorted(edge._status_pubs) == kept
+    assert sorted(undeclared) == [keys.goal_status(F, f"g{i:03d}") for i in range(n - 50)]
+    q = Query(keys.goal_status(F, "g000"))
+    edge._on_query(q)
+    assert q.replies == []
+    q = Query(keys.goal_status(F, f"g{n - 1:03d}"))
+    edge._on_query(q)
+    assert [k for k, _ in q.replies] == [keys.goal_status(F, f"g{n - 1:03d}")]
