@@ -52,6 +52,8 @@ class DispatchParams:
     max_attempts: int = 3  # teams dropped before the goal fails
     refresh_s: float = 2.0  # every live task and status is re-sent this often
     terminal_refresh_s: float = 10.0  # a finished goal's status is re-sent this long
+    starve_s: float = 60.0  # a goal still waiting this long holds the robots that come free for
+    # itself: younger goals wait behind it
     keep_finished: int = 1000  # finished goals kept (the newest by end) for get and the state file
     target_weight: float = 0.0  # cost += target_weight x (box to target distance)
     clearance_m: float = 0.0  # a target's footprint must clear other boxes by this
@@ -624,7 +626,7 @@ class Dispatcher:
         def allowed(g: _Goal) -> list[str]:
             return [r for r in rows if r not in g.barred and (r in free or r in g.reserved)]
 
-        cands = list(waiting)
+        cands = self._not_behind(waiting, allowed)
         while cands:
             able = []  # a goal that needs more robots than it may have cannot start
             for g in cands:
@@ -661,6 +663,26 @@ class Dispatcher:
             for g in cands:
                 self._form(g, tuple(sorted(got[g.goal.goal_id])))
             return
+
+    def _not_behind(self, waiting: list[_Goal], allowed) -> list[_Goal]:
+        """The waiting goals that may take robots now. Without this, a goal that needs a team
+        could wait for good while one-robot goals take each robot that comes free (a goal left
+        short gives its robots back). The oldest goal still waiting ``starve_s`` after it came,
+        that the live fleet could fill, holds the robots that come free: every younger goal waits
+        behind it until it has its team."""
+        live = [r for r in sorted(self.robots) if self._usable(r)]
+        starving = [g for g in waiting if self.now_s - g.received_s >= self.params.starve_s
+                    and len([r for r in live if r not in g.barred]) >= g.needs]
+        if not starving:
+            return list(waiting)
+        first = min(starving, key=lambda g: (g.received_s, g.goal.goal_id))
+        mark = (first.received_s, first.goal.goal_id)
+        keep = [g for g in waiting if (g.received_s, g.goal.goal_id) <= mark]
+        for g in waiting:
+            if g not in keep:
+                g.reason = (f"waiting behind {first.goal.goal_id}, which needs {first.needs} "
+                            "robots")
+        return keep
 
     def _wait_reason(self, g: _Goal, n_free: int) -> None:
         g.reason = (f"waiting for {g.needs} free robot{'s' if g.needs != 1 else ''} "

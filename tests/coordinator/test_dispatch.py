@@ -566,3 +566,44 @@ def test_a_team_grown_by_a_stall_beyond_the_fleet_tries_again_with_what_there_is
     w.step(dt=1.0, n=int(DispatchParams().bar_s) + 5)
     assert w.status["g1"].state == "assigned", w.status["g1"].reason
     assert w.team("g1") == ("r1",) and w.status["g1"].needs_robots == 1
+
+
+def test_a_team_goal_that_waited_long_holds_the_robots_that_come_free():
+    """Without the hold, the 3-robot goal would wait for good while one-robot goals take each
+    robot that comes free."""
+    w = World({"r1": (0, 0), "r2": (1, 0), "r3": (2, 0)},
+              [box("m1", 0, 1), box("big", 5, 5, kind="big"), box("m3", 1, 1), box("m4", 2, 1)])
+    starve = w.d.params.starve_s
+    w.goal(goal("g1", box_id="m1", x=0, y=8))
+    w.goal(goal("g2", box_id="big", x=5, y=8))  # needs 3
+    w.step()
+    w.accept()
+    assert w.status["g1"].state == "assigned" and w.status["g2"].state == "pending"
+    w.goal(goal("g3", box_id="m3", x=3, y=8))  # young g2: g3 may take a free robot
+    w.step()
+    w.accept()
+    assert w.status["g3"].state == "assigned"
+    w.step(n=int(starve / 0.5))
+    w.goal(goal("g4", box_id="m4", x=7, y=8))  # g2 has waited starve_s: g4 waits behind it
+    w.step()
+    assert w.status["g4"].state == "pending"
+    assert w.status["g4"].reason == "waiting behind g2, which needs 3 robots"
+    free = [r for r in w.at if not w.tasks.get(r) or not w.tasks[r].goal_id]
+    assert len(free) == 1  # the free robot is held, not given to g4
+    for gid in ("g1", "g3"):  # the small goals end: their robots come free
+        w.goal(goal(gid, cancel=True))
+    w.step()
+    w.accept()
+    w.step()
+    assert w.status["g2"].state == "assigned", (w.status["g2"].reason, w.tasks, w.phase)
+    assert len(w.status["g2"].robots) == 3
+    assert w.status["g4"].state == "pending"
+
+
+def test_a_team_goal_the_fleet_cannot_fill_holds_nobody():
+    w = World({"r1": (0, 0), "r2": (1, 0)}, [box("big", 5, 5, kind="big"), box("m1", 0, 1)])
+    w.goal(goal("g1", box_id="big", x=5, y=8))  # needs 3 of 2
+    w.step(n=int(w.d.params.starve_s / 0.5) + 2)
+    w.goal(goal("g2", box_id="m1", x=0, y=8))
+    w.step()
+    assert w.status["g2"].state == "assigned"
