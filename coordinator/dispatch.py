@@ -623,10 +623,26 @@ class Dispatcher:
             for rid in [r for r, until in g.barred.items() if until <= self.now_s]:
                 del g.barred[rid]
 
-        def allowed(g: _Goal) -> list[str]:
+        def may(g: _Goal) -> list[str]:
             return [r for r in rows if r not in g.barred and (r in free or r in g.reserved)]
 
-        cands = self._not_behind(waiting, allowed)
+        first, held = self._held(waiting, may)
+
+        def allowed(g: _Goal) -> list[str]:
+            if first is None or (g.received_s, g.goal.goal_id) <= \
+                    (first.received_s, first.goal.goal_id):
+                return may(g)
+            return [r for r in may(g) if r not in held]
+
+        def wait(g: _Goal) -> None:
+            n = len(allowed(g))
+            if n < g.needs <= len(may(g)):
+                g.reason = f"waiting behind {first.goal.goal_id}, which needs {first.needs} " \
+                           f"robot{'s' if first.needs != 1 else ''}"
+            else:
+                self._wait_reason(g, n)
+
+        cands = list(waiting)
         while cands:
             able = []  # a goal that needs more robots than it may have cannot start
             for g in cands:
@@ -634,7 +650,7 @@ class Dispatcher:
                 if n >= g.needs:
                     able.append(g)
                 else:
-                    self._wait_reason(g, n)
+                    wait(g)
             cands = able
             if not cands:
                 return
@@ -657,32 +673,26 @@ class Dispatcher:
             short = [g for g in cands if len(got.get(g.goal.goal_id, ())) < g.needs]
             if short:
                 for g in short:
-                    self._wait_reason(g, len(allowed(g)))
+                    wait(g)
                 cands = [g for g in cands if g not in short]
                 continue
             for g in cands:
                 self._form(g, tuple(sorted(got[g.goal.goal_id])))
             return
 
-    def _not_behind(self, waiting: list[_Goal], allowed) -> list[_Goal]:
-        """The waiting goals that may take robots now. Without this, a goal that needs a team
-        could wait for good while one-robot goals take each robot that comes free (a goal left
-        short gives its robots back). The oldest goal still waiting ``starve_s`` after it came,
-        that the live fleet could fill, holds the robots that come free: every younger goal waits
-        behind it until it has its team."""
+    def _held(self, waiting: list[_Goal], may) -> tuple[_Goal | None, set[str]]:
+        """The goal that holds the robots it may have, and those robots. Without a hold, a goal
+        that needs a team could wait for good while one-robot goals take each robot that comes
+        free (a goal left short gives its robots back). The oldest goal still waiting
+        ``starve_s`` after it came, that the live robots not barred from it could fill, holds
+        every free robot it may have: younger goals may take only the others."""
         live = [r for r in sorted(self.robots) if self._usable(r)]
         starving = [g for g in waiting if self.now_s - g.received_s >= self.params.starve_s
                     and len([r for r in live if r not in g.barred]) >= g.needs]
         if not starving:
-            return list(waiting)
+            return None, set()
         first = min(starving, key=lambda g: (g.received_s, g.goal.goal_id))
-        mark = (first.received_s, first.goal.goal_id)
-        keep = [g for g in waiting if (g.received_s, g.goal.goal_id) <= mark]
-        for g in waiting:
-            if g not in keep:
-                g.reason = (f"waiting behind {first.goal.goal_id}, which needs {first.needs} "
-                            "robots")
-        return keep
+        return first, set(may(first))
 
     def _wait_reason(self, g: _Goal, n_free: int) -> None:
         g.reason = (f"waiting for {g.needs} free robot{'s' if g.needs != 1 else ''} "
