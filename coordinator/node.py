@@ -202,6 +202,7 @@ class CoordinatorNode:
         ch, alive_changed = Changes(), False
         items = self._drain(timeout_s)
         now = time.monotonic()
+        clock_before = self.core.now_s
         for item in items:
             if item[0] == "boxes":
                 self.order.push(item[1])
@@ -222,13 +223,23 @@ class CoordinatorNode:
             self.n_batches += 1
         if self._clock is not None:
             t = min(self._clock, self.order.watermark(now))
-            if t != self._aged_to:
+            # Only the world's clock going back is a restarted world. An acking robot far behind
+            # it (one that just started or restarted acks 0) holds the aging back until it
+            # catches up; taken for a jump back, it would shift every track's stamps by the
+            # whole sim time, and they would all go stale as soon as it caught up.
+            behind = t < self.core.now_s - self.core.clock_reset_s <= self._clock
+            if t != self._aged_to and not behind:
                 self._aged_to = t
                 self._guarded("clock", lambda: ch.add(self.core.clock(t)))
+        restarted = self.core.now_s < clock_before  # the world restarted: tracks re-stamped
+        if restarted:
+            # Every box now carries the new timeline's stamps; the state is saved at once, so a
+            # coordinator restarted from it resumes on the world's timeline, not the old one.
+            ch.updated |= set(self.core.tracks)
         for e in self.core.drain_events():
             log.info("track %s", e)
         now = time.monotonic()
-        if ch.ids_changed or alive_changed:
+        if ch.ids_changed or alive_changed or restarted:
             self.save()  # before anyone sees a new id
         elif ch:
             self._save_dirty = True
