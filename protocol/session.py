@@ -51,14 +51,16 @@ from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TypeVar
+from typing import TYPE_CHECKING, TypeVar
 
 import zenoh
 
-from . import codec, keys
+from . import keys
 from .errors import SetupError
 from .keys import DEFAULT_FLEET, check_name
-from .messages import Message
+
+if TYPE_CHECKING:
+    from .messages import Message
 
 log = logging.getLogger("boxpush.session")
 
@@ -68,7 +70,7 @@ MODES = ("client", "peer", "router")
 # Reconnection to a lost router or mesh neighbour: the first retry after 250 ms, then doubling up
 # to 1 s (zenoh's defaults are 1 s up to 4 s). A config file's connect/retry wins.
 CONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
-M = TypeVar("M", bound=Message)
+M = TypeVar("M", bound="Message")
 
 
 def _split(values: list[str] | None) -> list[str]:
@@ -429,9 +431,12 @@ class MessagePublisher:
     """A declared publisher for one key and message type; stamps sequence numbers."""
 
     def __init__(self, session: zenoh.Session, key: str, cls: type[Message], **kwargs) -> None:
+        from . import codec
+
         self.key = key
         self.cls = cls
         self._seq = 0
+        self._encode = codec.encode
         self._pub = session.declare_publisher(key, encoding=zenoh.Encoding(codec.encoding_of(cls)),
                                               **kwargs)
 
@@ -445,7 +450,7 @@ class MessagePublisher:
         (one message for many keys)."""
         if type(msg) is not self.cls:
             raise TypeError(f"{self.key} carries {self.cls.__name__}, not {type(msg).__name__}")
-        self._pub.put(codec.encode(msg) if payload is None else payload)
+        self._pub.put(self._encode(msg) if payload is None else payload)
 
     @property
     def matched(self) -> bool:
@@ -467,7 +472,7 @@ def subscribe(
     on_message: Callable[[M, str], None],
     errors: ErrorCounter,
     *,
-    max_bytes: int = codec.DEFAULT_MAX_BYTES,
+    max_bytes: int | None = None,
     handler_error_log: logging.Logger | None = None,
     on_delete: Callable[[str], None] | None = None,
 ) -> zenoh.Subscriber:
@@ -484,6 +489,9 @@ def subscribe(
     later ones in the rate-limited log) so it cannot kill the session's callback thread. A
     delete (a map box retired) carries no payload: it goes to ``on_delete(key)`` if given.
     """
+    from . import codec
+
+    max_bytes = codec.DEFAULT_MAX_BYTES if max_bytes is None else max_bytes
     logger = handler_error_log or log
     by_kind = cls if isinstance(cls, dict) else None
 
