@@ -120,6 +120,13 @@ class Watch:
         parts.append(("map with all alive", self.first_alive_map_after(rids, t, fresh)))
         return ", ".join(f"{what} {'-' if w is None else f'{w - t:.2f}'}" for what, w in parts)
 
+    def stale_poses(self, rid: str, t: float) -> int:
+        """How many poses of ``rid`` heard after ``t`` were stamped at or before the last one
+        heard before ``t`` (a robot republishing an old estimate, or another timeline's)."""
+        with self.lock:
+            seen = _last_before(((w, s) for w, s in self.poses[rid]), t)
+            return sum(w > t and s <= seen for w, s in self.poses[rid])
+
     def poses_between(self, rid: str, t0: float, t1: float) -> int:
         with self.lock:
             return sum(t0 < w <= t1 for w, _ in self.poses[rid])

@@ -176,11 +176,13 @@ def test_coordinator_killed_and_restarted_keeps_its_ids(fleet):
 
 
 def test_router_killed_and_restarted(fleet):
-    # Wall time only (fresh=False): any pose and map after the restart. With fresh=True (stamps
-    # newer than the last before the kill) the poses took 17-19 s in two runs; not understood.
-    took = _restart_and_measure(fleet, "router", fleet.start_router, "router SIGKILL",
-                                fresh=False)
+    # Counted strictly (fresh): poses stamped later than the last before the kill, and a map
+    # whose sim clock moved on. Nothing restarts its clock here; the world ran on meanwhile.
+    t_kill = time.monotonic()
+    took = _restart_and_measure(fleet, "router", fleet.start_router, "router SIGKILL")
     assert took <= RECOVER_S, f"everyone back {took:.2f} s after the router's restart"
+    print("  router SIGKILL: poses heard after the kill not newer than the last before it: "
+          + ", ".join(f"{r} {fleet.watch.stale_poses(r, t_kill)}" for r in ROBOTS))
     # and the map takes observations again: the boxes' observation count grows
     t0 = time.monotonic()
 
