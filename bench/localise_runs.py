@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -122,9 +123,11 @@ def _kidnap_doc(tp, applied_s, refused: str) -> dict:
 
 
 def _timer(into: dict):
-    """An ``instrument`` for fleet.inprocess.run: each core's on_scan wall time per call."""
+    """An ``instrument`` for fleet.inprocess.run: each core's on_scan wall time per call, and
+    each core's localisation updates timed (its ``localise_times_s``)."""
     def instrument(cores) -> None:
         for rid, core in cores.items():
+            core.localise_times_s = deque(maxlen=20_000)
             times = into[rid] = []
 
             def on_scan(msg, _fn=core.on_scan, _times=times):
@@ -152,7 +155,7 @@ def run_inprocess(case: Case) -> Run:
     ids = list(res.cores)
     return Run(case, ids, {rid: res.pose_accuracy.tracks[rid] for rid in ids}, wall, kidnap,
                scan_s, {rid: core.localise_times_s for rid, core in res.cores.items()
-                        if hasattr(core, "localise_times_s")})
+                        if getattr(core, "localise_times_s", None) is not None})
 
 
 # --- as real processes -----------------------------------------------------------------------

@@ -99,7 +99,9 @@ class RobotCore:
                 self._label_m[colour] = max(self._label_m.get(colour, 0.0), k.label_diameter_m)
         self._seq: Counter[str] = Counter()
         self._latency: deque[float] = deque(maxlen=200)
-        self.localise_times_s: deque[float] = deque(maxlen=20_000)  # wall s per scan localised
+        # Wall seconds per scan localised, kept only where a benchmark puts a container here
+        # (bench/localise_runs.py): a running robot keeps nothing per scan.
+        self.localise_times_s: deque[float] | None = None
         self._pending_scan: m.Scan | None = None
         self._points_base = np.zeros((0, 2))
         self._blobs: list[Blob] = []
@@ -221,7 +223,8 @@ class RobotCore:
                                        msg.range_max_m)
             pts = self._off_pushed_box(pts, msg.stamp)
             self.localiser.update(self.odometer, pts, msg.stamp, self.measurer.noise.sigma_m)
-            self.localise_times_s.append(time.perf_counter() - t0)
+            if self.localise_times_s is not None:
+                self.localise_times_s.append(time.perf_counter() - t0)
             msg = self._offset_corrected(msg)
         r = np.minimum(msg.ranges.astype(float), msg.range_max_m)
         a = msg.angles

@@ -267,3 +267,68 @@ def test_the_pose_does_not_depend_on_whether_scans_or_encoders_come_first():
     np.testing.assert_array_equal(cores[0].P, cores[1].P)
     truth = np.array(world.robot_pose("r1"))
     assert np.hypot(*(cores[0].pose - truth)[:2]) < 0.005
+
+
+def _container_sizes(obj, path="core", seen=None, out=None) -> dict[str, int]:
+    """``len()`` of every list, dict, set and deque reachable from ``obj`` through the
+    attributes of robots.* objects, by attribute path."""
+    from collections import deque
+
+    seen = set() if seen is None else seen
+    out = {} if out is None else out
+    if id(obj) in seen:
+        return out
+    seen.add(id(obj))
+    for name, value in vars(obj).items():
+        p = f"{path}.{name}"
+        if isinstance(value, (list, dict, set, deque)):
+            out[p] = len(value)
+            items = value.values() if isinstance(value, dict) else value
+            for i, v in enumerate(list(items)[:4]):  # what one entry holds, not every entry
+                if type(v).__module__.startswith("robots.") and hasattr(v, "__dict__"):
+                    _container_sizes(v, f"{p}[{i}]", seen, out)
+        elif type(value).__module__.startswith("robots.") and hasattr(value, "__dict__"):
+            _container_sizes(value, p, seen, out)
+    return out
+
+
+def test_a_localising_robot_keeps_nothing_that_grows_with_sim_time():
+    """Driven for twice its longest history (the pose history's 3 s), a core that localises
+    every scan holds no more entries in any container at 8 s than at 4 s (two of slack):
+    nothing is kept per scan, encoder sample or stamp without a bound (a fleet runs for days).
+    Only a benchmark's core times its localisation updates."""
+    from collections import deque
+
+    from fleet.robot_config import describe
+    from robots import label_calibration
+    from robots.config import core_config
+    from robots.core import RobotCore
+    from world_sim.sampler import Sampler
+    from world_sim.scenario import DEFAULT_SCENARIO, load
+    from world_sim.world import World
+
+    sc = load(DEFAULT_SCENARIO)
+    world = World(sc)
+    sampler = Sampler(world)
+    desc = describe(sc, "r1")
+    det = label_calibration.load().detector(desc.label_colours)
+    core, timed = RobotCore(core_config(desc), det), RobotCore(core_config(desc), det)
+    timed.localise_times_s = deque(maxlen=5)  # what a benchmark asks for
+    sizes = {}
+    while world.time < 8.0:
+        world.command("r1", 0.2, 0.3)
+        world.step()
+        s = sampler.sample(want_camera=lambda rid: False)
+        for c in (core, timed):
+            for e in (x for x in s.encoders if x.robot_id == "r1"):
+                c.on_encoders(e)
+            for x in (x for x in s.scans if x.robot_id == "r1"):
+                c.on_scan(x)
+        if not sizes and world.time >= 4.0:
+            sizes = _container_sizes(core)
+    assert core.counters["scans_fused"] > 50
+    later = _container_sizes(core)
+    grew = {k: (sizes.get(k, 0), n) for k, n in later.items() if n > sizes.get(k, 0) + 2}
+    assert not grew, f"containers that grew with sim time (at 4 s, at 8 s): {grew}"
+    assert core.localise_times_s is None
+    assert len(timed.localise_times_s) == 5
