@@ -4,7 +4,10 @@ Real processes (bench/live.py: router, world, coordinator, one process per robot
 ``--no-view``, ``boxpush view``) run ``--scenario`` at realtime factor 0 for ``--minutes`` wall
 minutes (default 30). Every ``--sample-every`` wall seconds (default 10) this bench reads:
 
-* each process's resident memory, ``VmRSS`` in /proc/<pid>/status (by the pid it started);
+* each process's resident memory, ``VmRSS`` in /proc/<pid>/status (by the pid it started),
+  and its anonymous part ``RssAnon`` (the heap, allocator arenas, Python's and the Zenoh
+  runtime's memory); the rest is mostly ``RssFile``, pages of the shared libraries and modules
+  mapped from files, which grows as code first run is paged in and which the kernel may drop;
 * each process's queue depths from its stats key (docs/protocol.md, Statistics): the world's
   pending wheel commands, each robot's worker queue, the coordinator's input queue and its
   batches waiting for acks, the view's page outboxes;
@@ -24,8 +27,9 @@ time in MB/hour with its standard error, fitted to the samples after ``--warmup`
 not need a restart for memory. **growing** if the slope minus two standard errors is above the
 threshold, **unclear** otherwise (a short run cannot tell). The same fit over the second half of
 those samples (``slope_late``) tells a leak, whose slope stays, from the tail of the start-up
-and a one-off allocation (a step), whose slope falls to nothing. Queue depths get the whole
-fit, in items per hour, with their maximum.
+and a one-off allocation (a step), whose slope falls to nothing. ``RssAnon`` gets the same two
+fits (``anon_slope_mb_h``, ``anon_slope_late_mb_h``): a leak of memory is anonymous. Queue
+depths get the whole fit, in items per hour, with their maximum.
 
 At the end every process must still be running and answering its stats key; ``ok`` says so.
 A short run (``--minutes 1``) is the test suite's smoke (tests/bench/test_soak_bench.py).
@@ -154,6 +158,18 @@ def rss_mb(pid: int) -> float | None:
     return None
 
 
+def rss_anon_mb(pid: int) -> float | None:
+    """RssAnon of ``pid`` in MB (10^6 bytes), from /proc/<pid>/status; None if it is gone."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("RssAnon:"):
+                    return int(line.split()[1]) * 1024 / 1e6
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
 def summarise(samples: list[dict], warmup_s: float) -> dict:
     """Per process: RSS start/end/max, the fitted slope, its error and verdict; per queue the
     same fit. ``samples``: ``{"t": wall s, "rss": {name: MB}, "queues": {name: {q: depth}}}``."""
@@ -177,6 +193,16 @@ def summarise(samples: list[dict], warmup_s: float) -> dict:
              "verdict": verdict(slope, se, thr),
              "slope_late_mb_h": _r(slope2), "slope_late_se_mb_h": _r(se2),
              "verdict_late": verdict(slope2, se2, thr), "samples": len(have), "queues": {}}
+        anon = [(s["t"] / 3600.0, s["rss_anon"][name]) for s in fit
+                if s.get("rss_anon", {}).get(name) is not None]
+        if anon:
+            a1, ase1 = fit_slope([p[0] for p in anon], [p[1] for p in anon])
+            late_a = anon[len(anon) // 2:]
+            a2, ase2 = fit_slope([p[0] for p in late_a], [p[1] for p in late_a])
+            d.update({"anon_mb_at_warmup": round(anon[0][1], 2),
+                      "anon_mb_end": round(anon[-1][1], 2), "anon_slope_mb_h": _r(a1),
+                      "anon_slope_se_mb_h": _r(ase1), "anon_slope_late_mb_h": _r(a2),
+                      "anon_slope_late_se_mb_h": _r(ase2)})
         qnames = sorted({q for s in samples for q in s["queues"].get(name, {})})
         for q in qnames:
             qpts = [(s["t"] / 3600.0, s["queues"][name][q]) for s in fit
@@ -241,6 +267,7 @@ def soak(scenario: str, minutes: float, sample_every_s: float = 10.0, warmup_s: 
                     sim0 = (now, sim)
                 samples.append({"t": now, "sim_time_s": sim,
                                 "rss": {n: rss_mb(p) for n, p in pids.items()},
+                                "rss_anon": {n: rss_anon_mb(p) for n, p in pids.items()},
                                 "queues": {n: d.get("queues", {}) for n, d in stats.items()}})
                 if progress is not None:
                     progress(samples[-1], seqs)
@@ -311,7 +338,7 @@ def table(doc: dict) -> str:
              "",
              f"{'process':<14} {'RSS start':>9} {'end':>8} {'max':>8} {'slope MB/h':>11} "
              f"{'+-':>6} {'flat <':>7}  verdict   {'2nd half':>9} {'+-':>6}  verdict   "
-             "queues (end/max, slope per h)"]
+             f"{'anon':>6} {'anon 2nd':>8}  queues (end/max, slope per h)"]
     for name, p in doc["processes"].items():
         qs = ", ".join(f"{q} {v['end']}/{v['max']} ({_f(v['slope_per_h'], '{:+.1f}')})"
                        for q, v in p["queues"].items()) or "-"
@@ -319,7 +346,9 @@ def table(doc: dict) -> str:
                      f"{p['rss_mb_max']:>8.1f} {_f(p['slope_mb_h'], '{:+.2f}'):>11} "
                      f"{_f(p['slope_se_mb_h']):>6} {p['threshold_mb_h']:>7.2f}  "
                      f"{p['verdict']:<9} {_f(p['slope_late_mb_h'], '{:+.2f}'):>9} "
-                     f"{_f(p['slope_late_se_mb_h']):>6}  {p['verdict_late']:<9} {qs}")
+                     f"{_f(p['slope_late_se_mb_h']):>6}  {p['verdict_late']:<9} "
+                     f"{_f(p.get('anon_slope_mb_h'), '{:+.2f}'):>6} "
+                     f"{_f(p.get('anon_slope_late_mb_h'), '{:+.2f}'):>8}  {qs}")
     lines += ["", f"{'key kind':<12} {'keys':>5} {'messages':>10} {'seq gaps':>9} "
                   f"{'steps back':>10} {'bad hdr':>8}"]
     for kind, k in doc["keys"].items():

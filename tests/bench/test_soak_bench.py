@@ -67,6 +67,20 @@ def test_a_step_then_flat_is_growing_overall_but_flat_late():
     assert d["verdict"] == "growing" and d["verdict_late"] == "flat"
 
 
+def test_the_anonymous_part_gets_its_own_fits():
+    """File-backed pages of code paged in grow VmRSS; RssAnon, fitted apart, stays flat."""
+    samples = [{"t": t, "rss": {"p": 100.0 + t / 3600.0}, "rss_anon": {"p": 40.0},
+                "queues": {}} for t in range(0, 1800, 10)]
+    d = soak.summarise(samples, warmup_s=120.0)["p"]
+    assert d["slope_mb_h"] == pytest.approx(1.0, abs=1e-6)
+    assert d["anon_slope_mb_h"] == pytest.approx(0.0, abs=1e-9)
+    assert d["anon_slope_late_mb_h"] == pytest.approx(0.0, abs=1e-9)
+    assert d["anon_mb_end"] == 40.0
+    old = soak.summarise([{k: v for k, v in s.items() if k != "rss_anon"} for s in samples],
+                         warmup_s=120.0)["p"]
+    assert "anon_slope_mb_h" not in old  # samples saved before RssAnon was read
+
+
 @pytest.mark.integration
 def test_a_one_minute_soak_reports_every_process_and_key_and_ends_them():
     out = subprocess.run([sys.executable, "-m", "fleet.cli", "bench", "soak", "--minutes", "1",
