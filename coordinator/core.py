@@ -85,6 +85,8 @@ class Coordinator:
         :data:`PUSHING`): the box is on the move from then
         until ``PUSH_HOLD_S`` after the last such word (tracked with the pushed process noise,
         under its own id, rather than re-identified when it has moved)."""
+        if box_id not in self.tracks:  # not a box of the map (any more): nothing to hold
+            return
         self.pushed[box_id] = max(self.pushed.get(box_id, -math.inf), float(stamp_s))
 
     def _is_pushed(self, box_id: str, stamp_s: float) -> bool:
@@ -140,6 +142,7 @@ class Coordinator:
             self.events.append(f"{t.track_id} {t.state}")
         for i in removed:
             del self.tracks[i]
+            self.pushed.pop(i, None)
             ch.removed.add(i)
             ch.ids_changed = True
             self.events.append(f"{i} removed")
@@ -189,6 +192,9 @@ class Coordinator:
 
     def _retire(self, ch: Changes, gone: str, kept: str) -> None:
         del self.tracks[gone]
+        held = self.pushed.pop(gone, None)
+        if held is not None:  # the box it merged into is the one on the move
+            self.pushed[kept] = max(self.pushed.get(kept, -math.inf), held)
         ch.updated.add(kept)
         ch.removed.add(gone)
         ch.ids_changed = True

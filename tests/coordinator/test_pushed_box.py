@@ -59,3 +59,20 @@ def test_unannounced_the_same_motion_breaks_the_track():
     # the tracks multiply (what pushing() prevents).
     coord, _ = push(False)
     assert len(coord.tracks) > 1
+
+
+def test_what_robots_say_they_push_is_kept_only_for_boxes_of_the_map():
+    """A robot's word on a box id the map does not have (a stale id, a bad robot) holds
+    nothing; a box removed from the map takes its hold with it: nothing grows without bound."""
+    rng = np.random.default_rng(1)
+    coord = assemble()
+    box = np.array([3.0, 2.0, 0.0])
+    for seq in range(20):
+        coord.process_batch(seen(box, F.compose(box, [-0.7, 0.0, 0.0]), 0.1 * seq, rng, seq))
+    [bid] = coord.tracks
+    for i in range(10_000):
+        coord.pushing(f"nobox{i}", 2.0)
+    coord.pushing(bid, 2.0)
+    assert coord.pushed == {bid: 2.0}
+    coord.tick(1e6)  # long unseen: removed
+    assert bid not in coord.tracks and coord.pushed == {}
