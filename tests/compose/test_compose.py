@@ -164,16 +164,6 @@ def _keep_build_cache(images: list[str]) -> None:
 
 
 @pytest.fixture
-def compose():
-    _require_docker()
-    c = Compose(f"boxpush-test-{uuid.uuid4().hex[:8]}", free_port())
-    try:
-        yield c
-    finally:
-        c.down()
-
-
-@pytest.fixture
 def compose_push():
     """The compose project with BOXPUSH_SCENARIO set to the pushing scenario."""
     _require_docker()

@@ -71,19 +71,9 @@ def mesh():
         c.down()
 
 
-@pytest.fixture
-def compose_fg():
-    _require_docker()
-    c = Compose(f"boxpush-test-{uuid.uuid4().hex[:8]}", free_port())
-    try:
-        yield c
-    finally:
-        c.down()
-
-
 @pytest.mark.timeout(UP_TIMEOUT_S + 300)
-def test_ctrl_c_on_up_attach_fleet_stops_every_container(compose_fg, tmp_path):
-    c = compose_fg
+def test_ctrl_c_on_up_attach_fleet_stops_every_container(compose, tmp_path):
+    c = compose
     build = c.run("build", timeout=UP_TIMEOUT_S)
     assert build.returncode == 0, build.stderr[-3000:]
     out_path = tmp_path / "up.log"
