@@ -15,7 +15,9 @@ Multicast scouting is off unless the config file turns it on. A client waits up 
 started before its router waits for it rather than failing at once. A client with several
 ``--connect`` endpoints (e.g. two routers of a mesh) is connected to one of them at a time, and
 when it loses that one it retries them all, every second at most (``CONNECT_RETRY``), so it goes
-over to the other router or back to a restarted one within about a second.
+over to the other router or back to a restarted one within about a second. A link that goes
+silent is closed after a lease of 3 s without a message or keep-alive (``LEASE_MS``; zenoh's
+default is 10 s), by the router and by the client, which then retries as above.
 
 A secured fleet (docs/security.md) adds one identity's credentials, each from its flag, else its
 environment variable, else the credentials directory (``--credentials DIR`` /
@@ -68,6 +70,14 @@ MODES = ("client", "peer", "router")
 # Reconnection to a lost router or mesh neighbour: the first retry after 250 ms, then doubling up
 # to 1 s (zenoh's defaults are 1 s up to 4 s). A config file's connect/retry wins.
 CONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+# A link that goes silent (a container cut off its network: no FIN, no RST) is closed when
+# nothing came over it for a lease; each side sends a keep-alive 4 times a lease on an otherwise
+# idle link. With zenoh's default lease of 10 s, a robot cut off for 10 s was dropped by the
+# router only as the link came back, and meanwhile the router, queueing the world's blocking
+# sensor messages for that robot, held the world's traffic: the whole fleet stood still.
+# 3 s: the router drops the robot after about 3 s, the others carry on, and the robot is already
+# retrying when the link returns (docs/compose.md, Faults). A config file's lease wins.
+LEASE_MS = 3000
 M = TypeVar("M", bound=Message)
 
 
@@ -259,6 +269,9 @@ def _apply_credentials(conf: zenoh.Config, creds: Credentials, router: bool) -> 
                              f"({why})") from None
 
 
+_ZENOH_LEASE_MS = json.loads(zenoh.Config().get_json("transport/link/tx/lease"))
+
+
 def make_config(
     *,
     mode: str = "client",
@@ -309,6 +322,8 @@ def make_config(
         # A client that lost its router retries its endpoints every RETRY_MAX_MS at most (zenoh's
         # default grows to 4 s), so it is back within about a second of the router's return.
         conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
+    if json.loads(conf.get_json("transport/link/tx/lease")) == _ZENOH_LEASE_MS:
+        conf.insert_json5("transport/link/tx/lease", json.dumps(LEASE_MS))
     timeout_ms = int(max(0.0, connect_timeout_s) * 1000)
     conf.insert_json5("connect/timeout_ms", json.dumps({"client": timeout_ms, "peer": timeout_ms,
                                                          "router": -1}))

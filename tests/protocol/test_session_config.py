@@ -35,6 +35,16 @@ def test_a_config_files_retry_wins(tmp_path):
     assert retry["period_init_ms"] == 3000 and retry["period_max_ms"] == 9000
 
 
+def test_a_silent_link_is_closed_after_a_3_s_lease_unless_a_config_file_says(tmp_path):
+    for mode in ("client", "router"):
+        conf = session.make_config(mode=mode, env={})
+        assert _get(conf, "transport/link/tx/lease") == session.LEASE_MS == 3000, mode
+        assert _get(conf, "transport/link/tx/keep_alive") == 4, mode
+    f = tmp_path / "z.json5"
+    f.write_text('{ transport: { link: { tx: { lease: 20000 } } } }')
+    assert _get(session.make_config(config_file=str(f), env={}), "transport/link/tx/lease") == 20000
+
+
 def test_router_listens_on_loopback_by_default():
     conf = session.make_config(mode="router", env={})
     assert _get(conf, "listen/endpoints") == [session.DEFAULT_ENDPOINT]
