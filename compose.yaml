@@ -28,6 +28,10 @@ x-boxpush: &boxpush
   stop_signal: SIGTERM
   stop_grace_period: 5s
   restart: "no"
+  # A name lookup that gets no answer (the container cut off its network) gives up after 1 s a
+  # try rather than 5, so a reconnection begun during an outage finds the router within about a
+  # second of the network's return (docs/compose.md, Faults).
+  dns_opt: ["timeout:1"]
   volumes:
     - credentials:/etc/boxpush/credentials:ro
   environment: &env

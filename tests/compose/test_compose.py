@@ -291,6 +291,7 @@ def test_compose_file_is_offline_and_local():
         assert s.get("build", {}).get("dockerfile") == "Dockerfile", name
         assert s.get("pull_policy") == "never", name
         assert s.get("init") is True, name
+        assert s.get("dns_opt") == ["timeout:1"], name  # a lookup in an outage gives up soon
     ports = services["router"]["ports"]
     assert [(p["host_ip"], p["target"], p["published"]) for p in ports] == [
         ("127.0.0.1", 7447, "17447")]  # the host port follows BOXPUSH_ROUTER_PORT
