@@ -10,16 +10,22 @@ either router's death. Marked ``compose``; skipped without a Docker engine (a fa
   poses arrive again and the coordinator's map (its sim clock moving on) has every robot alive;
   the router is
   started again and the same is done to router-b. No confirmed box is lost.
+* ``docker compose up -d --wait fleet``; robot-r3's container is cut off the fleet's network for
+  10 s (``docker network disconnect``, then ``docker network connect`` with its aliases): within
+  2 s of the link's return r3's fresh poses arrive at the host again and the coordinator's map,
+  asked for, has r3 alive; r3 still resolves the router by name; no confirmed box is lost.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
 import sys
 import time
 import uuid
+from datetime import datetime, timezone
 from pathlib import Path
 
 import pytest
@@ -36,6 +42,9 @@ pytestmark = pytest.mark.compose
 MESH_FILE = REPO / "compose.mesh.yaml"
 ROBOTS = ("r1", "r2", "r3")
 FAILOVER_S = 5.0
+PARTITION_S = 10.0
+REJOIN_S = 2.0  # after the partition, as for a robot's proxied link (tests/integration)
+PARTITIONED = "r3"
 
 
 class MeshCompose(Compose):
@@ -139,3 +148,97 @@ def test_mesh_the_map_keeps_updating_when_either_router_dies(mesh, tmp_path):
     states = {x["Service"]: x["State"] for x in mesh.containers()}
     assert all(states[s] == "running" for s in
                ("world", "coordinator", "robot-r1", "robot-r2", "robot-r3", "fleet")), states
+
+
+def _docker(*args: str, timeout: float = 60.0):
+    return subprocess.run(["docker", *args], capture_output=True, text=True, timeout=timeout,
+                          stdin=subprocess.DEVNULL)
+
+
+def _attachment(c: Compose, service: str) -> tuple[str, str, dict]:
+    """The container of ``service``, its one network's name and that network's settings
+    (Aliases, IPAddress, ...), as ``docker inspect`` has them."""
+    ps = c.run("ps", "-q", service, timeout=60)
+    assert ps.returncode == 0 and ps.stdout.strip(), ps.stderr
+    cid = ps.stdout.split()[0]
+    out = _docker("inspect", "--format", "{{json .NetworkSettings.Networks}}", cid)
+    assert out.returncode == 0, out.stderr
+    nets = json.loads(out.stdout)
+    assert len(nets) == 1, f"{service} is on {sorted(nets)}, expected the project's one network"
+    (name, settings), = nets.items()
+    return cid, name, settings
+
+
+def _utc() -> str:
+    return datetime.now(timezone.utc).strftime("%H:%M:%S.%f")[:-3]
+
+
+def _resolves(c: Compose, service: str, host: str) -> str:
+    """The address ``host`` resolves to inside ``service``'s container ('' if it does not)."""
+    out = c.run("exec", "-T", service, "python", "-c",
+                f"import socket; print(socket.gethostbyname({host!r}))", timeout=60)
+    return out.stdout.strip() if out.returncode == 0 else ""
+
+
+@pytest.mark.timeout(UP_TIMEOUT_S + 600)
+def test_partitioned_robot_container_rejoins(compose, tmp_path):
+    c = compose
+    service = f"robot-{PARTITIONED}"
+    up = c.run("up", "-d", "--build", "--wait", "--wait-timeout", "180", "fleet",
+               timeout=UP_TIMEOUT_S)
+    assert up.returncode == 0, f"docker compose up failed:\n{up.stderr[-4000:]}\n{c.logs()}"
+    cid, network, settings = _attachment(c, service)
+    router_ip = _resolves(c, service, "router")
+    assert router_ip, f"{service} does not resolve the router before the partition"
+    # The aliases compose gave it (its service name among them); docker adds the short id again.
+    aliases = [a for a in settings.get("Aliases") or [] if not cid.startswith(a)]
+    assert service in aliases, settings
+    conf = c.host_conf(tmp_path / "credentials")
+    with open_session(conf) as session:
+        w = Watch(session)
+        try:
+            wait_for(lambda: confirmed(w.query_map()) or None, 240, "a confirmed box",
+                     poll=1.0)
+            wait_for(w.waiting_back(ROBOTS, time.monotonic()), 20, "every robot in the map")
+            before = confirmed(w.query_map())
+            cut = _docker("network", "disconnect", network, cid)
+            assert cut.returncode == 0, cut.stderr
+            t_cut, utc_cut = time.monotonic(), _utc()
+            time.sleep(PARTITION_S)
+            t_back, utc_back = time.monotonic(), _utc()
+            join = _docker("network", "connect", *(f"--alias={a}" for a in aliases),
+                           network, cid)
+            connect_s = time.monotonic() - t_back
+            assert join.returncode == 0, join.stderr
+            took = wait_for(w.waiting_back([PARTITIONED], t_back), 30,
+                            f"{PARTITIONED} back after the partition")
+            print(f"\npartition: {PARTITIONED} cut off for {t_back - t_cut:.1f} s; back "
+                  f"{took:.2f} s after `docker network connect` was run (which took "
+                  f"{connect_s:.2f} s): {w.breakdown([PARTITIONED], t_back)}")
+            others = [r for r in ROBOTS if r != PARTITIONED]
+            t_mid = t_cut + PARTITION_S / 2
+            print("partition: poses in the first and last half of the cut: " + ", ".join(
+                f"{r} {w.poses_between(r, t_cut, t_mid)}+{w.poses_between(r, t_mid, t_back)}"
+                for r in ROBOTS) + f"; the world's clock moved {w.clock_advance(t_cut, t_mid):.2f}"
+                f"+{w.clock_advance(t_mid, t_back):.2f} sim s")
+            _, _, now = _attachment(c, service)
+            print(f"partition: {service} at {settings.get('IPAddress')} before, "
+                  f"{now.get('IPAddress')} after; aliases {now.get('Aliases')}; cut "
+                  f"{utc_cut}, link back {utc_back} UTC")
+            assert _resolves(c, service, "router") == router_ip, \
+                f"{service} does not resolve the router after the partition"
+            assert took <= REJOIN_S, (f"{PARTITIONED} back {took:.2f} s after the link "
+                                      f"returned\n{c.logs()}")
+            for rid in others:  # the rest of the fleet carried on meanwhile
+                n = w.poses_between(rid, t_mid, t_back)
+                assert n >= 5, f"{rid} published {n} poses in the last 5 s of the partition"
+            wait_for(w.waiting_back(ROBOTS, t_back), 10, "every robot after the partition")
+            check_boxes_kept(w, before, "partition")
+            assert w.errors.total == 0, dict(w.errors.counts)
+        finally:
+            w.close()
+            logs = c.run("logs", "--no-color", "--timestamps", timeout=120)
+            (tmp_path / "compose.log").write_text(logs.stdout + logs.stderr)
+            print(f"partition: the fleet's logs in {tmp_path / 'compose.log'}")
+    states = {x["Service"]: x["State"] for x in c.containers()}
+    assert {s for s in SERVICES if states.get(s) != "running"} == set(), states
