@@ -182,6 +182,7 @@ def _resolves(c: Compose, service: str, host: str) -> str:
 
 @pytest.mark.timeout(UP_TIMEOUT_S + 600)
 def test_partitioned_robot_container_rejoins(compose, tmp_path):
+    """robot-r3 off the network for 10 s: back within 2 s of the link's return (module doc)."""
     c = compose
     service = f"robot-{PARTITIONED}"
     up = c.run("up", "-d", "--build", "--wait", "--wait-timeout", "180", "fleet",
@@ -237,8 +238,11 @@ def test_partitioned_robot_container_rejoins(compose, tmp_path):
             assert w.errors.total == 0, dict(w.errors.counts)
         finally:
             w.close()
-            logs = c.run("logs", "--no-color", "--timestamps", timeout=120)
-            (tmp_path / "compose.log").write_text(logs.stdout + logs.stderr)
-            print(f"partition: the fleet's logs in {tmp_path / 'compose.log'}")
+            try:  # the fleet's logs, timestamped, to line up with the cut's times printed above
+                logs = c.run("logs", "--no-color", "--timestamps", timeout=120)
+                (tmp_path / "compose.log").write_text(logs.stdout + logs.stderr)
+                print(f"partition: the fleet's logs in {tmp_path / 'compose.log'}")
+            except subprocess.TimeoutExpired:
+                pass
     states = {x["Service"]: x["State"] for x in c.containers()}
     assert {s for s in SERVICES if states.get(s) != "running"} == set(), states
