@@ -359,6 +359,9 @@ def test_compose_fleet_map_converges_to_truth(compose, tmp_path):
     print(f"docker compose stop took {stop_s:.1f} s")
 
 
+# Its own timeout: under pytest's default of 300 s a slow run was cut during `down`, which left
+# the project's containers behind.
+@pytest.mark.timeout(UP_TIMEOUT_S + PUSH_TIMEOUT_S + 300)
 def test_compose_with_a_pushing_scenario_delivers_its_goals(compose_push, tmp_path):
     """BOXPUSH_SCENARIO=scenarios/push.toml: the goals service puts its four goals, the robots
     push the boxes there; from the host every goal's status reads delivered and the truth
