@@ -164,16 +164,6 @@ def _keep_build_cache(images: list[str]) -> None:
 
 
 @pytest.fixture
-def compose():
-    _require_docker()
-    c = Compose(f"boxpush-test-{uuid.uuid4().hex[:8]}", free_port())
-    try:
-        yield c
-    finally:
-        c.down()
-
-
-@pytest.fixture
 def compose_push():
     """The compose project with BOXPUSH_SCENARIO set to the pushing scenario."""
     _require_docker()
@@ -301,6 +291,7 @@ def test_compose_file_is_offline_and_local():
         assert s.get("build", {}).get("dockerfile") == "Dockerfile", name
         assert s.get("pull_policy") == "never", name
         assert s.get("init") is True, name
+        assert s.get("dns_opt") == ["timeout:1"], name  # a lookup in an outage gives up soon
     ports = services["router"]["ports"]
     assert [(p["host_ip"], p["target"], p["published"]) for p in ports] == [
         ("127.0.0.1", 7447, "17447")]  # the host port follows BOXPUSH_ROUTER_PORT
@@ -368,6 +359,9 @@ def test_compose_fleet_map_converges_to_truth(compose, tmp_path):
     print(f"docker compose stop took {stop_s:.1f} s")
 
 
+# Its own timeout: under pytest's default of 300 s a slow run was cut during `down`, which left
+# the project's containers behind.
+@pytest.mark.timeout(UP_TIMEOUT_S + PUSH_TIMEOUT_S + 300)
 def test_compose_with_a_pushing_scenario_delivers_its_goals(compose_push, tmp_path):
     """BOXPUSH_SCENARIO=scenarios/push.toml: the goals service puts its four goals, the robots
     push the boxes there; from the host every goal's status reads delivered and the truth
