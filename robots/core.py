@@ -144,16 +144,30 @@ class RobotCore:
 
     def _take(self, topic: str, msg: m.Message) -> bool:
         verdict = self.gate.admit(topic, msg)
-        if verdict is Admit.RESTART:  # the world restarted: start again from the start pose
-            self.odometer.reset()
-            self.localiser.reset()
-            self.measurer.reset()
-            self._pending_scan = None
-            self._next = {"pose": 0.0, "cmd": 0.0, "status": 0.0, "task": 0.0}
-            self.tasks.stand_down()
-            self.behaviour = Behaviour(self.cfg.behaviour, self.behaviour.rng)
-            self.behaviour.since = msg.stamp
+        if verdict is Admit.RESTART:
+            self._reset(msg.stamp)
         return verdict is not Admit.DROP
+
+    def world_restarted(self, stamp: float) -> None:
+        """The world restarted (its clock from 0; told by the edge, robots/timeline.py): forget
+        its old timeline and start again from the start pose; ``stamp`` is the new world's first
+        sample's."""
+        self.gate.restart(stamp)
+        self._reset(stamp)
+
+    def _reset(self, stamp: float) -> None:
+        """Back to the start pose with nothing of the old world: no odometry interval across
+        the restart, no pose history, no pending scan, measurement, task or schedule."""
+        self.odometer.reset()
+        self.localiser.reset()
+        self.measurer.reset()
+        self._pending_scan = None
+        self._blobs, self._blob_theta = [], None  # the old world's camera frame and scan
+        self._points_base = np.zeros((0, 2))
+        self._next = {"pose": 0.0, "cmd": 0.0, "status": 0.0, "task": 0.0}
+        self.tasks.stand_down()
+        self.behaviour = Behaviour(self.cfg.behaviour, self.behaviour.rng)
+        self.behaviour.since = stamp
 
     # --- inputs -------------------------------------------------------------------------
 

@@ -44,10 +44,7 @@ class SampleGate:
         # Compared with its own topic's last stamp: a robot that fell behind takes its newest
         # camera frame ahead of older queued samples, which would look like time going back.
         if last is not None and msg.stamp < last[1] - self.restart_jump_s:
-            self.counters["world_restarts"] += 1
-            self._last.clear()
-            self.last_seen = dict.fromkeys(TOPICS)  # the old timeline's stamps mean nothing
-            self.now = msg.stamp
+            self.restart(msg.stamp)
             verdict = Admit.RESTART
             last = None
         if last is not None and (msg.seq <= last[0] or msg.stamp < last[1]):
@@ -59,6 +56,14 @@ class SampleGate:
         self.now = max(self.now, msg.stamp)
         self.last_seen[topic] = msg.stamp
         return verdict
+
+    def restart(self, stamp: float) -> None:
+        """Forget the old world's timeline (its stamps and sequence numbers): the next sample of
+        every topic is taken as the first; ``now`` is ``stamp``, the new world's."""
+        self.counters["world_restarts"] += 1
+        self._last.clear()
+        self.last_seen = dict.fromkeys(TOPICS)  # the old timeline's stamps mean nothing
+        self.now = stamp
 
     def silent(self, topic: str, now: float | None = None) -> bool:
         """True when ``topic`` was never seen or not for more than ``sensor_timeout_s``."""

@@ -102,6 +102,23 @@ def test_world_restart_resets_to_the_start_pose(detector):
     assert c.pose[0] == pytest.approx(1.0 + 0.01 * math.cos(0.5), abs=1e-3)
 
 
+def test_a_restart_told_by_the_edge_resets_even_without_a_jump_back(detector):
+    # The old world's backlog dropped by the edge: the robot's last sample can be of the old
+    # world's first second, not far enough ahead for the gate to see the restart itself.
+    c = core(detector)
+    for k in range(40):
+        c.on_encoders(enc(0.02 * k + 0.02, k, ticks(0.01 * k), ticks(0.01 * k)))
+    c.world_restarted(0.02)
+    assert c.counters["world_restarts"] == 1 and c.now == 0.02
+    np.testing.assert_allclose(c.pose, [1.0, 2.0, 0.5])
+    # the new world's first sample (seq 0, ticks from 0) is taken, no interval from the old one
+    assert c.on_encoders(enc(0.02, 0, 0, 0))
+    assert c.counters["dropped_stale"] == 0
+    c.on_encoders(enc(0.04, 1, ticks(0.01), ticks(0.01)))
+    assert c.pose[0] == pytest.approx(1.0 + 0.01 * math.cos(0.5), abs=1e-3)
+    assert c.pose_at(0.5) is None  # no pose history of the old world
+
+
 def test_encoder_counter_jump_is_a_glitch_not_a_teleport(detector):
     c = core(detector)
     c.on_encoders(enc(0.02, 1, 0, 0))
