@@ -13,6 +13,12 @@ published to it up to then, and has published what they caused, it acks that sta
 works through a backlog), naming the last wheel command it sent. It acks 0 at start and repeats
 its newest ack while idle, so a world started later still finds it. Its status carries ``lag_s``:
 sim time from the newest tick heard to the newest handled.
+
+A world restart (robots/timeline.py: a world's stamp going back more than ``restart_jump_s``
+as it arrives): the old world's samples still queued are dropped unprocessed (``stale`` in
+``stats/robot/<id>``), the core resets at the new world's first sample, and the acks start
+again from 0, so the robot answers the new world's ticks at once instead of after its backlog.
+While one world runs every sample is handled, in order, however long the backlog.
 """
 
 from __future__ import annotations
@@ -29,7 +35,9 @@ from protocol import keys
 from protocol import messages as m
 from protocol.session import ErrorCounter, MessagePublisher, Shutdown, serve_stats, subscribe
 
+from .config import RobotConfig
 from .core import RobotCore
+from .timeline import Timeline, Verdict
 
 log = logging.getLogger("boxpush.robot")
 SILENCE_S = 2.0  # wall seconds without any sensor sample before the status says so
@@ -40,7 +48,8 @@ ACK_REPEAT_S = 0.25  # wall seconds between repeats of the newest ack while idle
 class RobotNode:
     def __init__(self, session, fleet: str, robot_id: str,
                  make_core: Callable[[m.Encoders], RobotCore], *, paced: bool = True,
-                 delay_s: float = 0.0) -> None:
+                 delay_s: float = 0.0,
+                 restart_jump_s: float = RobotConfig.restart_jump_s) -> None:
         self.session = session
         self.fleet = fleet
         self.robot_id = robot_id
@@ -50,7 +59,8 @@ class RobotNode:
         self.core: RobotCore | None = None
         self.errors = ErrorCounter(log)
         self.q: queue.Queue = queue.Queue(maxsize=2000)
-        self._frame: m.CameraFrame | None = None
+        self.timeline = Timeline(restart_jump_s)
+        self._frame: tuple[int, m.CameraFrame] | None = None  # (its world, the frame)
         self._frame_lock = threading.Lock()
         self._newest_clock = 0.0  # written by the clock callback
         self._done = 0.0  # the newest clock stamp fully handled
@@ -90,22 +100,27 @@ class RobotNode:
         """What ``get stats/robot/<id>`` answers: rejected payloads by kind and the depth of
         the worker's queue."""
         return {"rejected": self.errors.snapshot(), "queues": {"worker": self.q.qsize()},
-                "sim_time_s": self._done}
+                "sim_time_s": self._done, "world_restarts": self.timeline.world,
+                "stale": self.timeline.stale}
 
-    def _enqueue(self, kind: str, msg: m.Message) -> None:
+    def _enqueue(self, kind: str, msg: m.Message | None, world: int | None = None) -> None:
+        """Queue for the worker; ``world``: the world a world's sample came from (None for the
+        dispatcher's tasks and the map)."""
         try:
-            self.q.put_nowait((kind, msg))
+            self.q.put_nowait((kind, msg, world))
         except queue.Full:
             self.errors.add("queue_full", RuntimeError(f"{kind} dropped: worker behind"))
 
     def _on_world(self, msg: m.Message, _key: str) -> None:
-        if isinstance(msg, m.CameraFrame):
-            self._on_frame(msg, _key)
-        elif isinstance(msg, m.Clock):
-            self._newest_clock = msg.stamp
-            self._enqueue("clock", msg)
+        kind = {m.CameraFrame: "camera", m.Clock: "clock", m.Scan: "scan"}.get(type(msg),
+                                                                              "encoders")
+        world = self.timeline.heard(kind, msg.stamp)
+        if kind == "camera":
+            self._on_frame(msg, world)
         else:
-            self._enqueue("scan" if isinstance(msg, m.Scan) else "encoders", msg)
+            if kind == "clock":
+                self._newest_clock = msg.stamp
+            self._enqueue(kind, msg, world)
 
     def _ack(self) -> None:
         self._last_ack = time.monotonic()
@@ -113,9 +128,9 @@ class RobotNode:
                           robot_id=self.robot_id, cmd_seq=self._cmd_seq, paced=self.paced)
         self.pubs["ack"].put(ack)
 
-    def _on_frame(self, msg: m.CameraFrame, _key: str) -> None:
+    def _on_frame(self, msg: m.CameraFrame, world: int) -> None:
         with self._frame_lock:
-            self._frame = msg
+            self._frame = (world, msg)
         self._enqueue("camera", None)
 
     def _publish(self, out: list[m.Message]) -> None:
@@ -140,18 +155,27 @@ class RobotNode:
                                  msg.phase, f" ({msg.reason})" if msg.reason else "")
                     self.pubs["task"].put(msg)
 
-    def _handle(self, kind: str, msg: m.Message | None) -> None:
+    def _handle(self, kind: str, msg: m.Message | None, world: int | None) -> None:
+        if kind == "camera":
+            with self._frame_lock:
+                frame, self._frame = self._frame, None
+            if frame is None:
+                return
+            world, msg = frame
+        if world is not None:
+            verdict = self.timeline.take(world)
+            if verdict is Verdict.STALE:  # the world it came from restarted since
+                return
+            if verdict is Verdict.NEW:
+                self._world_restarted(msg.stamp)
         if kind == "clock":
             self._done = msg.stamp
             if self.q.empty() or time.monotonic() - self._last_ack >= ACK_EVERY_S:
                 self._ack()
             return
         if kind == "camera":
-            with self._frame_lock:
-                msg, self._frame = self._frame, None
-            if msg is None or self.core is None:
-                return
-            self._publish(self.core.on_camera(msg))
+            if self.core is not None:
+                self._publish(self.core.on_camera(msg))
         elif kind == "encoders":
             if self.core is None:
                 self.core = self.make_core(msg)
@@ -168,12 +192,22 @@ class RobotNode:
         elif kind == "map_gone" and self.core is not None:
             self.core.tasks.on_map_removed(msg)
 
+    def _world_restarted(self, stamp: float) -> None:
+        """The first sample of a new world: the core forgets the old one, and the acks start
+        again from 0 (the world's pacing takes this robot as one joining, paced once it has
+        caught up)."""
+        log.info("robot %s: the world restarted (sim t=%.2f s; its samples from before, "
+                 "%d so far, dropped)", self.robot_id, stamp, self.timeline.stale)
+        self._done = 0.0
+        if self.core is not None:
+            self.core.world_restarted(stamp)
+
     def run(self, stop: Shutdown) -> None:
         last_data = time.monotonic()
         last_silent_status = 0.0
         while not stop.is_set():
             try:
-                kind, msg = self.q.get(timeout=0.1)
+                kind, msg, world = self.q.get(timeout=0.1)
             except queue.Empty:
                 now = time.monotonic()
                 if now - self._last_ack >= ACK_REPEAT_S:
@@ -183,13 +217,13 @@ class RobotNode:
                     self._silent_status()
                 continue
             last_data = time.monotonic()
-            if self.delay_s:
-                time.sleep(self.delay_s)
+            if self.delay_s and not (world is not None and world < self.timeline.world):
+                time.sleep(self.delay_s)  # (a sample of a restarted world costs nothing)
             try:
                 if self.core is not None:
                     self.core.decode_errors = self.errors.total
                     self.core.lag_s = self._newest_clock - self._done
-                self._handle(kind, msg)
+                self._handle(kind, msg, world)
             except Exception as e:  # a bug must not end the robot; it is counted and logged
                 self.errors.add("worker", e)
                 if self.errors.counts["worker"] == 1:  # the first with its traceback
