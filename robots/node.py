@@ -15,8 +15,9 @@ its newest ack while idle, so a world started later still finds it. Its status c
 sim time from the newest tick heard to the newest handled.
 
 A world restart (robots/timeline.py: a world's stamp going back more than ``restart_jump_s``
-as it arrives): the old world's samples still queued are dropped unprocessed (``stale`` in
-``stats/robot/<id>``), the core resets at the new world's first sample, and the acks start
+as it arrives): the old world's samples still queued are dropped unprocessed (taken out of the
+queue there and then; one the worker already holds, or a frame, when it comes to it; ``stale``
+in ``stats/robot/<id>``), the core resets at the new world's first sample, and the acks start
 again from 0, so the robot answers the new world's ticks at once instead of after its backlog.
 While one world runs every sample is handled, in order, however long the backlog.
 """
@@ -27,6 +28,7 @@ import logging
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 
 import zenoh
@@ -60,6 +62,7 @@ class RobotNode:
         self.errors = ErrorCounter(log)
         self.q: queue.Queue = queue.Queue(maxsize=2000)
         self.timeline = Timeline(restart_jump_s)
+        self._purged = 0  # a restarted world's samples taken out of the queue on arrival
         self._frame: tuple[int, m.CameraFrame] | None = None  # (its world, the frame)
         self._frame_lock = threading.Lock()
         self._newest_clock = 0.0  # written by the clock callback
@@ -101,7 +104,7 @@ class RobotNode:
         the worker's queue."""
         return {"rejected": self.errors.snapshot(), "queues": {"worker": self.q.qsize()},
                 "sim_time_s": self._done, "world_restarts": self.timeline.world,
-                "stale": self.timeline.stale}
+                "stale": self.timeline.stale + self._purged}
 
     def _enqueue(self, kind: str, msg: m.Message | None, world: int | None = None) -> None:
         """Queue for the worker; ``world``: the world a world's sample came from (None for the
@@ -114,13 +117,26 @@ class RobotNode:
     def _on_world(self, msg: m.Message, _key: str) -> None:
         kind = {m.CameraFrame: "camera", m.Clock: "clock", m.Scan: "scan"}.get(type(msg),
                                                                               "encoders")
+        before = self.timeline.world
         world = self.timeline.heard(kind, msg.stamp)
+        if world != before:
+            self._purge(world)
         if kind == "camera":
             self._on_frame(msg, world)
         else:
             if kind == "clock":
                 self._newest_clock = msg.stamp
             self._enqueue(kind, msg, world)
+
+    def _purge(self, world: int) -> None:
+        """Take the samples of worlds before ``world`` out of the worker's queue (the
+        dispatcher's tasks and the map stay, in order): a queue full of a dead world's samples
+        would otherwise refuse the new world's first ones."""
+        with self.q.mutex:
+            kept = deque(item for item in self.q.queue if item[2] is None or item[2] >= world)
+            self._purged += len(self.q.queue) - len(kept)
+            self.q.queue = kept
+            self.q.not_full.notify_all()
 
     def _ack(self) -> None:
         self._last_ack = time.monotonic()
@@ -196,8 +212,8 @@ class RobotNode:
         """The first sample of a new world: the core forgets the old one, and the acks start
         again from 0 (the world's pacing takes this robot as one joining, paced once it has
         caught up)."""
-        log.info("robot %s: the world restarted (sim t=%.2f s; its samples from before, "
-                 "%d so far, dropped)", self.robot_id, stamp, self.timeline.stale)
+        log.info("robot %s: the world restarted (sim t=%.2f s; %d samples of the old world "
+                 "dropped unprocessed)", self.robot_id, stamp, self.timeline.stale + self._purged)
         self._done = 0.0
         if self.core is not None:
             self.core.world_restarted(stamp)

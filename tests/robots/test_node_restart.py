@@ -99,9 +99,22 @@ def test_a_restarted_world_drops_the_old_backlog_and_resets_the_core():
     work(node)  # the robot runs on the old world
     publish(node, 30.0, 400)  # its backlog of the old world, then the world is killed
     publish(node, 0.01, 20)  # the new world's first steps, heard before the worker gets there
+    assert node.q.qsize() == 40  # the old world's taken out as the new world's first came
     work(node)
-    assert node.timeline.stale == 800
     assert core.restarts == [0.01]  # once, at the new world's first sample
     assert core.seen[10:] == [("encoders", round(0.01 + 0.01 * k, 6)) for k in range(20)]
     assert node._done == 0.2  # acking the new world's ticks
     assert node.stats_doc()["stale"] == 800 and node.stats_doc()["world_restarts"] == 1
+
+
+def test_a_queue_full_of_the_old_world_still_takes_the_new_worlds_samples():
+    node, core = node_and_core()
+    node._enqueue("task", None)  # the dispatcher's: stays
+    publish(node, 30.0, 1100)  # more than the queue holds: the worker far behind
+    assert node.q.full() and node.errors.counts["queue_full"] == 201
+    publish(node, 0.01, 20)
+    assert node.errors.counts["queue_full"] == 201  # none of the new world's refused
+    assert node.q.get_nowait()[0] == "task"
+    work(node)
+    assert core.seen == [("encoders", round(0.01 + 0.01 * k, 6)) for k in range(20)]
+    assert node.stats_doc()["stale"] == 1999
