@@ -12,7 +12,7 @@ import pytest
 
 from bench import push_sim
 from robots import pusher as pm
-from robots.box_path import PathParams, Rect
+from robots.box_path import Rect
 from robots.pusher import PushJob, PushParams, Pusher
 from world_sim import scenario
 
