@@ -3,7 +3,8 @@
 by the robot's own laser fit of the known-size box at every scan.
 
 The prior is the map's pose of the box (the task's ``box_pose``, later map updates while no fit
-agrees). A scan is fitted (robots/laser_box.py, the kind's shape, no face colour) in the bearing
+agrees, but not one far from where the robot carried the box unseen: the map lags a box pushed
+without fits). A scan is fitted (robots/laser_box.py, the kind's shape, no face colour) in the bearing
 window where the box should be, starting from the prediction (pushed on one face, the laser
 sees that face alone, and a rectangle fitted to one face cannot tell its long side from its
 short one: the prediction can); a fit's heading is known only modulo pi, so it is put on the
@@ -73,6 +74,8 @@ class PushTracker:
         self.degenerate = 0
         self.last_fit_s = -math.inf
         self.moving = True  # the robot pushes it (False: at rest, the process noise is tiny)
+        self.carried_m = 0.0  # how far the estimate was carried since the last accepted fit
+        self.priors_refused = 0
 
     def reset(self, pose, P, stamp: float) -> None:
         self.x = F.as_pose(pose) if not isinstance(pose, np.ndarray) else pose.astype(float)
@@ -96,13 +99,32 @@ class PushTracker:
         """The box moved by ``dxy`` (map, m) with the robot pushing it, unseen: the robot in
         contact with a face carries that face along (its fits, when they come, correct it);
         ``sigma_m``: the uncertainty this adds along each axis."""
-        self.x[:2] = self.x[:2] + np.asarray(dxy, float)
+        d = np.asarray(dxy, float)
+        self.x[:2] = self.x[:2] + d
         self.P[:2, :2] = self.P[:2, :2] + np.eye(2) * sigma_m**2
+        self.carried_m += float(np.hypot(*d))
+
+    def loosen(self, sigma_xy_m: float, sigma_theta_rad: float) -> None:
+        """Widen the covariance to at least these deviations: the robot's own pose may have
+        been corrected (a view of the walls after a push), so the next fits, composed with the
+        corrected pose, may lie off an estimate made with the old one; they should decide."""
+        floor = np.array([sigma_xy_m, sigma_xy_m, sigma_theta_rad]) ** 2
+        d = np.diag(self.P)
+        self.P = self.P + np.diag(np.maximum(floor - d, 0.0))
 
     def prior(self, pose, P, stamp: float) -> None:
-        """A map update of the box: taken when the robot's own fits have not agreed lately."""
-        if stamp - self.last_fit_s > 1.0 and not self.moving:  # pushed, the map lags it
-            self.reset(np.asarray(pose, float), P, max(stamp, self.stamp))
+        """A map update of the box: taken when the robot's own fits have not agreed lately,
+        unless the robot carried the box since its last fit and the map puts it more than
+        ``max_jump_m`` from there: the map heard nothing of a box pushed unseen (its fits come
+        from this robot and its team mates), so its pose is where the push left it behind."""
+        if stamp - self.last_fit_s <= 1.0 or self.moving:  # pushed, the map lags it
+            return
+        pose = np.asarray(pose, float)
+        if (self.carried_m > self.params.max_jump_m
+                and math.hypot(*(pose[:2] - self.x[:2])) > self.params.max_jump_m):
+            self.priors_refused += 1
+            return
+        self.reset(pose, P, max(stamp, self.stamp))
 
     def window(self, scan: m.Scan, robot_pose) -> tuple[float, float] | None:
         """Bearings (laser frame) spanned by the predicted box's corners, with a margin."""
@@ -156,6 +178,7 @@ class PushTracker:
         self.P = F.symmetrize((np.eye(3) - K) @ self.P)
         self.fits += 1
         self.last_fit_s = scan.stamp
+        self.carried_m = 0.0
         rel, P_rel = box_in_base(mount, fit.pose, fit.covariance)
         obs = m.BoxObservation(
             pose=m.PoseCov.from_arrays(z, R), relative=m.PoseCov.from_arrays(rel, P_rel),

@@ -98,3 +98,31 @@ def test_a_pushed_box_is_carried_and_not_reset_to_the_lagging_map(sc):
     assert np.allclose(tr.pose, [3.0, 2.45, 0.0])
     tr.predict(16.0)
     assert tr.P[0, 0] < 1e-3
+
+
+def test_a_box_carried_unseen_is_not_reset_to_where_the_map_lost_it(sc):
+    # A team pushed the box 2.5 m without a fit (docked, the laser sees little but the face):
+    # the map heard nothing and keeps it where the push began. Once the box rests, that pose
+    # must not replace the carried estimate (heavy seed 3: a member's estimate jumped 1.9 m
+    # back, the team's estimates disagreed and the goal was never declared delivered).
+    kind = describe(sc, "r1").boxes[0]
+    tr = PushTracker(kind, sigma_r=0.01)
+    tr.reset(np.array([3.0, 2.0, 0.0]), np.diag([0.01, 0.01, 0.01]) ** 2, 0.0)
+    tr.moving = True
+    for _ in range(50):
+        tr.carry((0.0, 0.05), sigma_m=0.004)
+    tr.moving = False
+    tr.prior(np.array([3.0, 2.56, 0.0]), np.eye(3) * 1e-4, 20.0)
+    assert np.allclose(tr.pose, [3.0, 4.5, 0.0])
+    assert tr.priors_refused == 1
+    # a map pose near the carried one (a team mate's fits) is still taken
+    tr.prior(np.array([3.0, 4.46, 0.0]), np.eye(3) * 1e-4, 21.0)
+    assert np.allclose(tr.pose, [3.0, 4.46, 0.0])
+
+
+def test_loosen_widens_the_covariance_to_a_floor_only(sc):
+    tr = PushTracker(describe(sc, "r1").boxes[0], sigma_r=0.01)
+    tr.reset(np.array([3.0, 2.0, 0.0]), np.diag([0.01, 0.2, 0.001]) ** 2, 0.0)
+    tr.loosen(0.08, math.radians(3.0))
+    np.testing.assert_allclose(np.sqrt(np.diag(tr.P)), [0.08, 0.2, math.radians(3.0)])
+    np.testing.assert_allclose(tr.pose, [3.0, 2.0, 0.0])
