@@ -27,9 +27,14 @@ Phases (:attr:`PushStep.phase`, exact strings):
   off, go round, dock again.
 * ``wait``: at its contact point with ``go=False``: holding still (a teammate finishing the
   segment moves it on to the next).
-* ``done``: the path is finished and the box estimate is within ``aim_fraction`` of the job's
-  tolerances (0.6: 3 cm and 3 deg for 5 cm and 5 deg, so the truth is inside with the estimate's
-  noise); a residual is re-planned (along the box axes, or a turn in place).
+* ``done``: the path is finished and, after a look again, the box estimate is within
+  ``aim_fraction`` of the job's tolerances (0.6: 3 cm and 3 deg for 5 cm and 5 deg, so the
+  truth is inside with the estimate's noise). The look again: back off ``check_gap_m``, turn
+  along the face and hold ``look_s`` (the walls across the push direction, hidden while docked,
+  correct the robot's pose along it: :attr:`Pusher.looks` counts these views, and the caller
+  widens its box estimate's covariance then), face the box again and hold ``check_s`` (fitted
+  whole with the corrected pose). A residual is re-planned (along the box axes, or a turn in
+  place).
 * ``stalled``: pushing, but the box has moved less than ``stall_move_m`` in ``stall_s`` (too
   heavy, blocked; ``team_stall_s`` in a team, whose members may arrive one after the other
   while ``go`` stays true); the robot stops.
@@ -64,6 +69,7 @@ from .floor_plan import FloorPlan
 APPROACH, PUSH, REPOSITION, WAIT, DONE, STALLED, FAILED = (
     "approach", "push", "reposition", "wait", "done", "stalled", "failed")
 PHASES = (APPROACH, PUSH, REPOSITION, WAIT, DONE, STALLED, FAILED)
+CHECK_STAGES = ("check", "look", "refit")  # back off, look across the push, look at the box
 
 
 @dataclass(frozen=True)
@@ -110,8 +116,10 @@ class PushParams:
     # lone member pressing on a box it cannot move harms nothing: its force is its traction)
     stall_move_m: float = 0.02
     check_gap_m: float = 0.3  # pushed to the goal: back off this far from the box, then
-    check_s: float = 1.5  # hold still this long (the walls seen again correct the pose, the
-    # box is fitted whole), and only then say done (else plan the rest)
+    look_s: float = 1.0  # turn along the face and hold this long (the walls across the push
+    # direction, hidden by the box while docked, correct the pose along it), then
+    check_s: float = 1.5  # face the box again and hold this long (the box is fitted whole with
+    # the corrected pose), and only then say done (else plan the rest)
     lost_s: float = 3.0
     slip_offset_m: float = 0.08  # contact offset error that calls for a re-position
     replan_lateral_m: float = 0.12
@@ -186,6 +194,8 @@ class Pusher:
         self._scan_tree: cKDTree | None = None  # scan points the route keeps off (map)
         self._carry_from: np.ndarray | None = None  # the robot's position at the last carry
         self._check_since: float | None = None  # backed off to check the box, since
+        self._pushed = False  # this job has pushed the box (its estimate was carried)
+        self.looks = 0  # views of the walls across the push direction taken at the end
 
     @property
     def segment(self) -> tuple[int, str, int] | None:
@@ -261,6 +271,7 @@ class Pusher:
         self.obstacles = list(obstacles)
         self.seg = 0
         self.replans = 0
+        self._pushed = False
         self._box_seen = now
         self._progress.clear()
         why = self._plan(np.asarray(box_pose, float), now)
@@ -285,6 +296,11 @@ class Pusher:
         self.seg = 0
         self._stage = ""
         return None
+
+    def _check(self) -> None:
+        """Docked, the robot saw little but the box: it backs off and looks again."""
+        self._go(REPOSITION, "backing off to check the box")
+        self._stage, self._check_since = "check", None
 
     def _go(self, phase: str, reason: str) -> None:
         self.phase, self.reason = phase, reason
@@ -348,9 +364,14 @@ class Pusher:
             return PushStep(STOP, self.phase, "box not seen")
         box = np.asarray(box_pose, float)
         self._last_box, self._box_seen = box, now
-        if self.phase != PUSH and self._stage != "check" and self._delivered(box):
-            self._go(DONE, "")
-            return PushStep(STOP, DONE, "")
+        if self.phase != PUSH and self._stage not in CHECK_STAGES and self._delivered(box):
+            if not self._pushed:  # there already: nothing moved it, nothing to look again at
+                self._go(DONE, "")
+                return PushStep(STOP, DONE, "")
+            # Inside by an estimate the push carried (e.g. waiting while a team mate checks):
+            # look again first, as at the end of the path.
+            self._check()
+            return PushStep(STOP, self.phase, self.reason)
         if self.phase in (APPROACH, REPOSITION):
             cmd = self._approach(now, robot, box, go, points_base)
         elif self.phase == WAIT:
@@ -372,11 +393,29 @@ class Pusher:
         c = self._contact()
         stage_pt, n, _, _ = self._points(box, c, p.standoff_m)
         gap = self._gap(robot, box)
-        if self._stage == "check":
-            if self._check_since is None and gap < p.check_gap_m:
+        if self._stage == "check":  # back off
+            if gap < p.check_gap_m:
                 return Command(-0.12, 0.0)
+            self._stage, self._check_since = "look", None
+        if self._stage == "look":
+            # Docked, the box hid the walls ahead and the laser does not see behind: the pose
+            # along the push ran on odometry, which slips under load. Turned along the face
+            # (away from its middle, so not at a team mate), the laser sees the walls across
+            # the push direction.
+            mid, _, t = face_frame(box, c.face, self.job.box_length_m, self.job.box_width_m)
+            side = t if float((robot[:2] - mid) @ t) >= 0.0 else -t
+            cmd = self._turn_to(now, robot, math.atan2(side[1], side[0]), math.radians(5.0))
+            if cmd is not None:
+                return cmd
+            if now - self._check_since < p.look_s:
+                return STOP
+            self._stage, self._check_since = "refit", None
+        if self._stage == "refit":  # face the box again: fits with the corrected pose
             if self._check_since is None:
-                self._check_since = now
+                cmd = self._turn_to(now, robot, math.atan2(-n[1], -n[0]), math.radians(3.0))
+                if cmd is not None:
+                    return cmd
+                self.looks += 1
             if now - self._check_since < p.check_s:
                 return STOP
             if self._delivered(box):
@@ -437,6 +476,19 @@ class Pusher:
         err = target - robot[:2]
         v = (-n * p.dock_speed_m_s + p.tangent_gain_per_s * float(err @ t) * t)
         return _heading_cmd(p, robot, v[0], v[1])
+
+    def _turn_to(self, now, robot, heading: float, tol_rad: float) -> Command | None:
+        """Turning on the spot to ``heading``: the command, or None once within ``tol_rad``
+        (the hold of a check stage starts then: ``_check_since``)."""
+        if self._check_since is not None:
+            return None
+        p = self.params
+        e = wrap_angle(heading - robot[2])
+        if abs(e) < tol_rad:
+            self._check_since = now
+            return None
+        w = float(np.clip(p.heading_gain_per_s * e, -p.max_turn_rad_s, p.max_turn_rad_s))
+        return Command(0.0, w if abs(w) >= 0.15 else math.copysign(0.15, e))
 
     def _safe(self, now, cmd: Command, robot, box, points_base, ahead_m: float) -> Command:
         """No forward motion while something other than the box is within ``safety_m`` in
@@ -635,6 +687,7 @@ class Pusher:
                 sp = float(np.linalg.norm(v))
                 ang = math.copysign(p.cone_rad, ang)
                 v = sp * np.array([math.cos(push_dir + ang), math.sin(push_dir + ang)])
+        self._pushed = True
         self._watch_stall(now, box)
         if self.phase == STALLED:
             return STOP
@@ -661,9 +714,7 @@ class Pusher:
         path = self.path
         if self.seg + 1 >= len(path):
             if self._delivered(box):
-                # Docked, the robot saw little but the box: it backs off and looks again
-                self._go(REPOSITION, "backing off to check the box")
-                self._stage, self._check_since = "check", None
+                self._check()
                 return STOP
             # The end of the path but not inside the aim: in place, only the heading is left to
             # correct (turn about the centre); else plan the rest from here.

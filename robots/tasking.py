@@ -11,6 +11,9 @@ of the pushed box driven, the robot's :class:`protocol.messages.TaskProgress` ou
 * ``on_scan``: the robot's own laser fit of the pushed box at the scan's stamp corrects the
   tracker; an accepted fit is returned as an observation for the map.
 * ``step``: the command of this control tick, or None when no job runs (the robot explores).
+  When the pusher has looked again at the end of a push (``Pusher.looks``: its pose corrected
+  by the walls across the push direction), the tracker's covariance is widened to
+  ``LOOK_AGAIN_SIGMA`` so the fits made with the corrected pose decide where the box is.
 
 The pusher is made by a factory passed in; nothing here imports zenoh or the simulator.
 """
@@ -33,6 +36,8 @@ from .pusher import PushJob
 PUSH_SLIP_VAR_M2_PER_M = 0.003  # slip along the heading while pushing: ~5 cm per metre, 1 sigma
 
 
+LOOK_AGAIN_SIGMA = (0.08, math.radians(3.0))  # m, rad: the box estimate widened to at least
+# this when the pusher looks at it again after its pose was corrected (robots/pusher.py, done)
 REPORT_AT_REST_S = 1.0  # sim s between the map reports of a box the robot does not move
 
 
@@ -55,6 +60,7 @@ class TaskRunner:
         self.map_boxes: dict[str, m.FusedBox] = {}
         self.tasks_refused = 0
         self._reported_s = -math.inf
+        self._looks = 0
 
     @property
     def active(self) -> bool:
@@ -113,6 +119,7 @@ class TaskRunner:
                       tolerance_rad=math.radians(task.tolerance_deg),
                       slot=task.slot, team_size=max(1, len(task.team)))
         self.pusher = self.make_pusher()
+        self._looks = getattr(self.pusher, "looks", 0)
         why = self.pusher.start(job, self.tracker.pose,
                                 self._obstacles(task.box_id) + self._wrecks(task), now)
         if why:
@@ -196,6 +203,12 @@ class TaskRunner:
             self.tracker.carry(d, math.sqrt(PUSH_SLIP_VAR_M2_PER_M * float(np.hypot(*d))))
         out = self.pusher.step(now, np.asarray(pose, float), self.tracker.pose,
                                go=self.task.go, points_base=points_base)
+        looks = getattr(self.pusher, "looks", 0)
+        if looks != self._looks:
+            # the pusher looked at the walls across its push (its pose corrected along it) and
+            # faces the box again: the fits from here decide where the box is
+            self._looks = looks
+            self.tracker.loosen(*LOOK_AGAIN_SIGMA)
         self.phase, self.reason = out.phase, out.reason
         return out.command
 

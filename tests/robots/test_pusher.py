@@ -143,3 +143,78 @@ def test_a_pushing_robot_carries_the_box_estimate_it_cannot_fit():
     assert robot[0] > -0.3  # moved on with the box
     # the box estimate keeps its face on the robot's front
     assert abs((robot[0] + 0.2) - (box[0] - 0.5)) < 0.02
+
+
+def _drive(robot, step, dt: float):
+    v, w = step.command.v_m_s, step.command.omega_rad_s
+    return robot + dt * np.array([v * math.cos(robot[2]), v * math.sin(robot[2]), w])
+
+
+def _pushed_to_the_goal(team_size: int = 1, dt: float = 0.02):
+    """A robot docked on the -x face of a box at the origin pushes it (the box moving with the
+    robot, as :meth:`Pusher.carried` moves its estimate) to the target (0.3, 0, 0); returns the
+    pusher, the robot pose, the box and the time once the path is finished."""
+    p = Pusher(PushParams(), 0.2, None)
+    assert p.start(PushJob(1.0, 0.5, (0.3, 0.0, 0.0), team_size=team_size), (0.0, 0.0, 0.0)) is None
+    robot = np.array([-0.5 - 0.2 - 0.002, 0.0, 0.0])
+    box = np.zeros(3)
+    k = 0
+    while p.phase in ("approach", "push") and k < 2000:
+        box[:2] += p.carried(robot, box)
+        step = p.step(k * dt, robot, box.copy(), go=True)
+        robot = _drive(robot, step, dt)
+        k += 1
+    return p, robot, box, k * dt
+
+
+def test_the_end_of_a_push_is_checked_from_a_look_across_the_push_direction():
+    # Docked, the box hides the walls ahead and the laser does not see behind: the pose along
+    # the push ran on slipping odometry (heavy seed 2: both members 6-7 cm ahead of the truth,
+    # the box stopped 8 cm short and was declared delivered). So the robot backs off, turns
+    # along the face (the walls across the push direction in view), then faces the box again,
+    # and says done only after that.
+    p, robot, box, t = _pushed_to_the_goal()
+    assert p.phase == "reposition" and p.reason == "backing off to check the box"
+    dt, stages, headings = 0.02, [], []
+    while p.phase == "reposition" and t < 30.0:
+        step = p.step(t, robot, box.copy(), go=True)
+        stages.append(p._stage)
+        headings.append(robot[2])
+        robot = _drive(robot, step, dt)
+        t += dt
+    assert p.phase == "done" and p.looks == 1
+    order = [s for i, s in enumerate(stages) if i == 0 or stages[i - 1] != s]
+    assert order[:3] == ["check", "look", "refit"]
+    looked = [h for h, s in zip(headings, stages) if s == "look"]
+    assert max(abs(math.remainder(h, 2 * math.pi)) for h in looked) > math.radians(85.0)
+    assert abs(math.remainder(robot[2], 2 * math.pi)) < math.radians(3.0)  # facing the box
+    assert p.step(t, robot, box, go=True).phase == "done"
+
+
+def test_a_team_member_inside_by_a_carried_estimate_looks_again_before_done():
+    # Heavy seed 3: a team mate's check took the go away; the member, waiting, found its
+    # carried estimate inside the aim and said done at once, never looking again.
+    # the heavy box (1.2 x 0.6 m) pushed 0.3 m along +y on its -y face by slot 1 of 2
+    p2 = Pusher(PushParams(), 0.2, None)
+    assert p2.start(PushJob(1.2, 0.6, (0.0, 0.3, 0.0), team_size=2, slot=1),
+                    (0.0, 0.0, 0.0)) is None
+    box2 = np.zeros(3)
+    pt, n, _, _ = p2._points(box2, p2._contact(), 0.002)  # docked at its slot
+    robot2 = np.array([pt[0], pt[1], math.atan2(-n[1], -n[0])])
+    k = 0
+    while p2.phase in ("approach", "push") and box2[1] < 0.25 and k < 2000:
+        box2[:2] += p2.carried(robot2, box2)
+        robot2 = _drive(robot2, p2.step(k * 0.02, robot2, box2.copy(), go=True), 0.02)
+        k += 1
+    assert p2.phase == "push"
+    box2[1] = 0.3  # inside the aim, seen while the go is withdrawn
+    assert p2.step(k * 0.02, robot2, box2, go=False).phase == "wait"
+    step = p2.step(k * 0.02 + 0.02, robot2, box2, go=False)
+    assert step.phase == "reposition" and p2._stage == "check"
+
+
+def test_a_box_already_at_its_target_is_done_without_a_look():
+    p = Pusher(PushParams(), 0.2, None)
+    p.start(PushJob(1.0, 0.5, (3.0, 0.0, 0.0), team_size=2), (3.01, 0.0, 0.01))
+    assert p.step(0.0, (2.0, 0.0, 0.0), (3.01, 0.0, 0.01), go=False).phase == "done"
+    assert p.looks == 0

@@ -1,0 +1,56 @@
+"""The robot's task runner (robots/tasking.py) with a stand-in pusher: what it does with the
+pusher's look again and with the map's pose of a box it pushed."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fleet.robot_config import describe
+from protocol import messages as m
+from robots.behaviour import STOP
+from robots.pusher import PushStep
+from robots.tasking import LOOK_AGAIN_SIGMA, TaskRunner
+from world_sim import scenario
+
+
+class LookingPusher:
+    """Plans nothing, stands still in ``reposition``; ``looks`` goes up when told."""
+
+    def __init__(self) -> None:
+        self.looks = 0
+
+    def start(self, job, box_pose, obstacles, now):
+        return None
+
+    def step(self, now, robot, box, go=True, points_base=None):
+        return PushStep(STOP, "reposition", "backing off to check the box")
+
+
+def _runner():
+    sc = scenario.load(scenario.DEFAULT_SCENARIO)
+    kinds = describe(sc, "r1").boxes
+    pusher = LookingPusher()
+    tr = TaskRunner("r1", kinds, 78.0, lambda: pusher, lambda: 0.01)
+    k = kinds[0]
+    tr.on_task(m.Task(stamp=0.0, seq=0, source="coordinator", robot_id="r1", goal_id="g1",
+                      box_id="m1", box_pose=m.Pose2D(x=3.0, y=2.0, theta=0.0),
+                      box_size=m.BoxSize(box_type=k.name, length_m=k.length_m,
+                                         width_m=k.width_m),
+                      target=m.Pose2D(x=3.0, y=4.0, theta=0.0), team=("r1",)), 0.0)
+    return tr, pusher
+
+
+def test_a_look_again_widens_the_box_estimate_once():
+    tr, pusher = _runner()
+    tr.tracker.P = np.diag([0.003, 0.003, 0.001]) ** 2
+    tr.step(0.1, np.array([3.0, 1.4, math.pi / 2]), None)
+    assert math.sqrt(tr.tracker.P[1, 1]) < 0.01  # no look yet
+    pusher.looks += 1  # the pusher faces the box again after looking at the walls
+    tr.step(0.2, np.array([3.0, 1.4, math.pi / 2]), None)
+    sx, sy, sth = np.sqrt(np.diag(tr.tracker.P))
+    assert min(sx, sy) >= LOOK_AGAIN_SIGMA[0] - 1e-9 and sth >= LOOK_AGAIN_SIGMA[1] - 1e-9
+    tr.tracker.P = np.diag([0.003, 0.003, 0.001]) ** 2
+    tr.step(0.3, np.array([3.0, 1.4, math.pi / 2]), None)
+    assert math.sqrt(tr.tracker.P[1, 1]) < 0.01  # the same look is not taken twice
