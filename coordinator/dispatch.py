@@ -63,6 +63,10 @@ class DispatchParams:
     box_moved_deg: float = 5.0  # ... or turns it this much
     settle_s: float = 0.5  # a member's reports count from this long after its team formed
     clock_reset_s: float = 30.0  # sim time jumping back this far: a restarted world
+    confident_fraction: float = 0.5  # delivered only while the map's box is known to this
+    # fraction of the tolerances (1 sigma: its largest position deviation, its heading's)
+    reform_s: float = 10.0  # a member done this long with the goal not delivered: the team is
+    # stood down (no blame) and the goal assigned again from where the map has the box
 
 
 @dataclass
@@ -98,6 +102,9 @@ class _Goal:
     ended_s: float = 0.0
     error_m: float = 0.0
     heading_error_deg: float = 0.0
+    sigma_m: float = 0.0  # the map's box: largest position deviation (1 sigma)
+    sigma_deg: float = 0.0  # ... heading deviation
+    done_since: float | None = None  # a member of the team said done, since
 
     @property
     def active(self) -> bool:
@@ -448,6 +455,7 @@ class Dispatcher:
         box = self._followed(g, box)
         g.last_xy = (box.pose.x, box.pose.y)
         g.error_m, g.heading_error_deg = self._errors(g, box)
+        g.sigma_m, g.sigma_deg = _sigmas(box)
         g.needs = self._needs(g, box)
         if g.needs > p.max_team:
             self._fail(g, f"{g.box_id} needs {g.needs} robots; a team has at most {p.max_team}")
@@ -466,11 +474,30 @@ class Dispatcher:
                 self._dissolve(g)
                 self._fail(g, why)
                 return
-        # delivery: the map box inside the tolerance and a member says done
-        if any(ph == "done" for ph, _ in phases.values()) and self._inside(g):
+        # delivery: the map box inside the tolerance, known well enough to tell, and a member
+        # says done
+        done = [rid for rid in g.team if phases[rid][0] == "done"]
+        if done and self._inside(g):
             self._dissolve(g)
             g.delivered_s = self.now_s
             self._end(g, "delivered", "")
+            return
+        if not done:
+            g.done_since = None
+        elif g.done_since is None:
+            g.done_since = self.now_s
+        elif self.now_s - g.done_since >= p.reform_s:
+            # done by its own estimate, not by the map's: the members disagree (one done,
+            # another still at work waits for a go that needs the done one), or the map, fed
+            # by all of them, has the box elsewhere. The team is stood down, and the goal waits
+            # for free robots (these, once they report ready), whose tasks start from the map's
+            # pose of the box.
+            why = (f"{', '.join(done)} done but the map has {g.box_id} "
+                   f"{g.error_m:.3f} m, {g.heading_error_deg:.1f} deg from the target "
+                   f"(1 sigma {g.sigma_m:.3f} m, {g.sigma_deg:.1f} deg)")
+            self.events.append(f"{g.goal.goal_id}: team stood down: {why}")
+            self._dissolve(g)
+            g.state, g.reason = "pending", f"starting again: {why}"
             return
         # impatience: members that stopped helping
         dropped: list[tuple[str, str]] = []
@@ -549,8 +576,14 @@ class Dispatcher:
         return d, min(180.0, math.degrees(a))
 
     def _inside(self, g: _Goal) -> bool:
+        """The map's box inside the tolerances, with a covariance that can tell: its 1-sigma
+        deviations within ``confident_fraction`` of them (a box pushed unseen, or seen only by
+        robots whose own poses drifted, is not known to 5 cm)."""
+        f = self.params.confident_fraction
         return (g.error_m <= g.goal.tolerance_m
-                and g.heading_error_deg <= g.goal.tolerance_deg)
+                and g.heading_error_deg <= g.goal.tolerance_deg
+                and g.sigma_m <= f * g.goal.tolerance_m
+                and g.sigma_deg <= f * g.goal.tolerance_deg)
 
     def _needs(self, g: _Goal, box: msgs.FusedBox) -> int:
         """ceil(load / (margin x force)): load for the box's kind (largest over the robots'
@@ -707,7 +740,7 @@ class Dispatcher:
 
     def _dissolve(self, g: _Goal) -> None:
         self._standdown.update(g.team)
-        g.team, g.go = (), False
+        g.team, g.go, g.done_since = (), False, None
 
     def _fail(self, g: _Goal, reason: str) -> None:
         self._dissolve(g)
@@ -887,3 +920,12 @@ def _overlap(a: np.ndarray, b: np.ndarray, eps: float = 1e-9) -> bool:
                     pb.max() <= pa.min() + eps * np.linalg.norm(n):
                 return False
     return True
+
+
+def _sigmas(box: msgs.FusedBox) -> tuple[float, float]:
+    """The map box's largest position deviation (m) and heading deviation (deg), 1 sigma."""
+    P = np.asarray(box.pose.covariance, float).reshape(3, 3)
+    if not np.isfinite(P).all():
+        return math.inf, math.inf
+    pos = float(np.linalg.eigvalsh(0.5 * (P[:2, :2] + P[:2, :2].T)).max())
+    return math.sqrt(max(pos, 0.0)), math.degrees(math.sqrt(max(float(P[2, 2]), 0.0)))

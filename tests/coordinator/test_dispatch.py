@@ -14,9 +14,10 @@ from protocol import messages as msgs
 LOADS = {"small": 6.0, "big": 20.0}
 
 
-def box(bid, x, y, th=0.0, state="confirmed", kind="small", L=0.4, W=0.3, known=True):
+def box(bid, x, y, th=0.0, state="confirmed", kind="small", L=0.4, W=0.3, known=True, cov=None):
     return msgs.FusedBox(stamp=0.0, seq=1, source="coordinator", box_id=bid,
-                         pose=msgs.PoseCov.from_arrays([x, y, th], np.eye(3) * 1e-4),
+                         pose=msgs.PoseCov.from_arrays([x, y, th],
+                                                       np.eye(3) * 1e-4 if cov is None else cov),
                          state=state, heading_known=known,
                          size=msgs.BoxSize(box_type=kind, length_m=L, width_m=W))
 
@@ -318,6 +319,50 @@ def test_delivered_needs_the_map_inside_the_tolerance_and_a_done():
     assert s.state == "delivered" and s.delivered_s == w.t and s.robots == ()
     assert s.error_m < 0.05 and math.isclose(s.heading_error_deg, math.degrees(0.05))
     assert w.tasks["r1"].goal_id == ""
+
+
+def test_delivered_needs_a_map_covariance_that_can_tell():
+    # Heavy seed 2: the map's box, fed by pushers whose poses had slipped, was 2.3 cm from the
+    # target with a 4.9 cm deviation along the push; the truth was 8 cm off, yet delivered.
+    w = World({"r1": (0, 0)}, [box("m1", 1, 0)])
+    w.goal(goal("g1", box_id="m1", x=3.0, y=0.0, tolerance_m=0.05, tolerance_deg=5.0))
+    w.step()
+    w.accept()
+    w.set("r1", "done")
+    w.map = [box("m1", 2.98, 0.0, cov=np.diag([0.018, 0.049, 0.01]) ** 2)]
+    w.step()
+    assert w.status["g1"].state != "delivered"
+    w.map = [box("m1", 2.98, 0.0, cov=np.diag([0.005, 0.02, 0.04]) ** 2)]  # heading 2.3 deg
+    w.step()
+    assert w.status["g1"].state == "delivered"
+
+
+def test_a_member_done_while_the_map_disagrees_stands_the_team_down():
+    # Done by its own estimate, not by the map's (a member's estimate off, or a team mate
+    # still at work waiting for a go that needs the done one): after reform_s the team is
+    # stood down without blame, and the goal is given again once robots report ready, from
+    # the map's pose of the box.
+    w = World({"r1": (0, 0)}, [box("m1", 1, 0)])
+    w.goal(goal("g1", box_id="m1", x=3.0, y=0.0))
+    w.step()
+    w.accept()
+    w.set("r1", "push")
+    w.step()
+    w.set("r1", "done")
+    w.map = [box("m1", 2.9, 0.0)]
+    w.step(n=19)
+    assert w.status["g1"].state == "pushing" and w.tasks["r1"].goal_id == "g1"
+    w.step(n=2)
+    s = w.status["g1"]
+    assert s.state == "pending" and s.robots == ()
+    assert any(e.startswith("g1: team stood down: r1 done but the map has m1 0.100 m")
+               for e in w.d.events)
+    assert w.tasks["r1"].goal_id == ""
+    w.phase["r1"] = ("idle", True, "", "")
+    w.step(n=2)
+    t = w.tasks["r1"]
+    assert t.goal_id == "g1" and math.isclose(t.box_pose.x, 2.9)
+    assert w.d.goals["g1"].attempts == 0
 
 
 def test_heading_ambiguous_by_pi_when_the_map_does_not_know_it():
