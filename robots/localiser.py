@@ -29,10 +29,13 @@ States (``LocalisationState``):
   wide covariance, the robot still turning, until ``confirm_scans`` consistent scans (a wrong
   pose that fitted one view fails as the view changes), then ``tracking``.
 * ``ambiguous``: several distinct poses fit equally well (a symmetric room). The one the
-  odometry prior (the last pose before the robot was lost, its covariance widened by
-  ``prior_widen``) favours is taken if only one is consistent with it; otherwise the robot
+  odometry prior favours is taken if only one is consistent with it; otherwise the robot
   publishes the best with a covariance spanning them all, keeps turning on the spot and searches
-  again every ``research_s``.
+  again every ``research_s``. The prior is the last pose the robot was sure of (tracking, when
+  it got lost; a pose being confirmed that fails is a guess, not a prior), carried to each
+  searched scan by the odometry since (the robot turns on the spot while it searches, and the
+  guesses published meanwhile do not move it), its covariance widened by ``prior_widen`` and by
+  ``prior_drift`` per metre and radian the robot moved since.
 * ``dead_reckoning``: no floor plan: odometry only.
 
 Nothing here imports zenoh.
@@ -84,6 +87,7 @@ class LocaliserParams:
     confirm_scans: int = 10  # a second of scans, turning: a wrong pose fails as the view changes
     relocalised_sigma: tuple[float, float, float] = (0.05, 0.05, 0.03)
     prior_widen: float = 3.0
+    prior_drift: float = 0.05  # sd added to the carried prior per m (xy) and per rad (theta)
     research_s: float = 2.0
 
 
@@ -139,6 +143,9 @@ class Localiser:
         self._bad = 0
         self._good = 0
         self._prior: tuple[np.ndarray, np.ndarray] | None = None
+        # the odometry pose the prior is anchored at, and how far (m, rad) it was carried
+        self._anchor = np.zeros(3)
+        self._carried = np.zeros(2)
         self._search_at = -math.inf
         self._searched_from = np.zeros(3)
         if self.search is not None:
@@ -197,7 +204,7 @@ class Localiser:
             self.counters["scans_inconsistent"] += 1
             self._inconsistent(x, P)
             return
-        odometer.correct(ts, xn, Pn)
+        self._correct(odometer, ts, x, xn, Pn)
         self.counters["scans_fused"] += 1
         if self.noise is not None and mt.n_range > 10:
             self.noise.add(mt.n_range, mt.range_rms_m)
@@ -211,10 +218,24 @@ class Localiser:
     def _inconsistent(self, x, P) -> None:
         self._bad += 1
         if self._bad >= self.params.lost_after:
+            if self.state is LocalisationState.TRACKING or self._prior is None:
+                self._prior = (x.copy(), P.copy())
+                self._anchor = x[:3].copy()
+                self._carried = np.zeros(2)
             self.state = LocalisationState.LOST
             self.counters["lost"] += 1
-            self._prior = (x.copy(), P.copy())
             self._bad = 0
+
+    def _correct(self, odometer: Odometer, ts: float, x, xn, Pn) -> None:
+        """``odometer.correct`` from ``x`` to ``xn`` at ``ts``, the prior carried along: it is
+        anchored at an odometry pose, and the correction moves every odometry pose after it."""
+        if self._prior is not None and self.state is not LocalisationState.TRACKING:
+            d = relative(self._anchor, x[:3])
+            self._prior = (np.concatenate([compose(self._prior[0][:3], d), self._prior[0][3:]]),
+                           self._prior[1])
+            self._carried = self._carried + [math.hypot(d[0], d[1]), abs(wrap_angle(d[2]))]
+            self._anchor = np.asarray(xn[:3], float).copy()
+        odometer.correct(ts, xn, Pn)
 
     # --- lost ---------------------------------------------------------------------------
 
@@ -224,7 +245,7 @@ class Localiser:
         if not s.running and not s.done:
             if stamp < self._search_at:
                 return
-            seeds = [self._prior[0][:3]] if self._prior is not None else []
+            seeds = [self._prior_at(x[:3])] if self._prior is not None else []
             s.start(pts, x[6], sigma_r, self.params.match, seeds)
             self._searched_from = x[:3].copy()  # the odometry pose of the scan searched
         s.step()
@@ -256,19 +277,29 @@ class Localiser:
             Pn[:3, :3] = np.diag(np.square(self.params.relocalised_sigma))
             self.state = LocalisationState.RELOCALISING
             self._good = 0
-        odometer.correct(ts, xn, Pn)
+        self._correct(odometer, ts, x, xn, Pn)
+
+    def _prior_at(self, odo_pose) -> np.ndarray:
+        """The last sure pose carried by the odometry to where it now says ``odo_pose``."""
+        return compose(self._prior[0][:3], relative(self._anchor, odo_pose))
 
     def _by_prior(self, tied: list[Candidate]) -> Candidate | None:
-        """The one tie the pose before the robot got lost allows, if exactly one."""
+        """The one tie the last sure pose, carried to the searched scan by the odometry, allows,
+        if exactly one."""
         if self._prior is None:
             return None
+        p = self.params
         x0, P0 = self._prior
-        S = P0[:3, :3] * self.params.prior_widen**2 + np.diag(
-            np.square(self.params.relocalised_sigma))
-        gate = _gate(3, self.params.gate_p)
+        d = relative(self._anchor, self._searched_from)
+        at = self._prior_at(self._searched_from)
+        moved = self._carried + [math.hypot(d[0], d[1]), abs(wrap_angle(d[2]))]
+        drift = p.prior_drift * np.array([moved[0], moved[0], moved[1]])
+        S = P0[:3, :3] * p.prior_widen**2 + np.diag(np.square(p.relocalised_sigma)
+                                                    + np.square(drift))
+        gate = _gate(3, p.gate_p)
         ok = []
         for c in tied:
-            d = c.pose - x0[:3]
+            d = c.pose - at
             d[2] = wrap_angle(d[2])
             if float(d @ np.linalg.solve(S, d)) < gate:
                 ok.append(c)

@@ -228,6 +228,33 @@ def test_a_symmetric_room_is_reported_ambiguous():
     assert min(np.hypot(*(c.pose - twin)[:2]) for c in tied) < 0.02
 
 
+def test_a_robot_unsure_in_a_symmetric_room_takes_the_twin_its_odometry_allows():
+    # Tracking in the bare rectangle, turning on the spot at 0.49 rad/s; five scans see
+    # something that puts the robot 0.3 m off (a box it pushes, a stopped robot), so it is lost
+    # and its first search, from such a scan, is ambiguous. Searched again 2 s later, the
+    # robot has turned by a radian: the pose it was sure of, carried by the odometry, still
+    # tells the true pose from its twin.
+    room = FloorPlan.from_outlines(ROOM[:1])
+    rng = np.random.default_rng(8)
+    o = odometer()
+    o.update(encoders(0.0, 0, 0, 0))
+    loc = Localiser(room, 0.2, counters=Counter())
+    w = 2.0 * 24 / 1024 * 2.0 * math.pi * 0.05 / 0.3 / 0.1  # 24 ticks a wheel per 0.1 s
+    states = []
+    for k in range(1, 121):
+        stamp = 0.1 * k
+        o.update(encoders(stamp, -24 * k, 24 * k, k))
+        true = np.array([1.0, 1.0, w * stamp])
+        seen = true + [0.3, 0.0, 0.0] if 10 <= k < 15 else true
+        pts = ScanPoints.from_scan(scan_at(room, seen, rng), ANGLES, MOUNT, 8.0)
+        loc.update(o, pts, stamp, 0.01)
+        states.append(loc.state)
+    assert LocalisationState.LOST in states and LocalisationState.AMBIGUOUS in states
+    assert states[-1] is LocalisationState.TRACKING, Counter(states)
+    err = pose_error(o.pose[:3], true)
+    assert np.hypot(*err[:2]) < 0.02 and abs(err[2]) < 0.02, err
+
+
 # --- in the robot -----------------------------------------------------------------------
 
 
