@@ -619,9 +619,16 @@ class Dispatcher:
         reserved = {r for g in waiting for r in g.reserved
                     if r not in busy and self._usable(r)}
         rows = sorted(set(free) | reserved)
+        live = [r for r in sorted(self.robots) if self._usable(r)]
         for g in waiting:
             for rid in [r for r, until in g.barred.items() if until <= self.now_s]:
                 del g.barred[rid]
+            if g.barred and len([r for r in live if r not in g.barred]) < g.needs:
+                # A bar hands the goal to other robots; with too few of those alive it would
+                # only hold the goal up (its attempts stay counted).
+                self.events.append(f"{g.goal.goal_id}: bar on {', '.join(sorted(g.barred))} "
+                                   "lifted: too few other robots")
+                g.barred = {}
 
         def may(g: _Goal) -> list[str]:
             return [r for r in rows if r not in g.barred and (r in free or r in g.reserved)]

@@ -346,8 +346,29 @@ def test_a_silent_member_is_dropped_barred_and_replaced():
     w.phase["r2"] = ("failed", False, "g1", "wheel fault")
     w.phase["r1"] = ("idle", True, "", "")
     w.step()
-    assert w.status["g1"].state == "pending"  # r1 is barred, r2 failed: nobody
-    assert w.status["g1"].reason.startswith("waiting for 1 free robot (0 free)")
+    # r1 barred, r2 failed: a bar hands the goal to others, and there are none left, so it
+    # is lifted rather than holding the goal for 60 s; the attempts stay counted.
+    assert w.team("g1") == ("r1",) and w.d.goals["g1"].barred == {}
+    assert w.d.goals["g1"].attempts == 2
+    assert any("bar on r1, r2 lifted" in e for e in w.d.events)
+
+
+def test_a_bar_holds_while_another_robot_could_take_the_goal():
+    w = World({"r1": (0, 0), "r2": (5, 0), "r3": (9, 0)}, [box("m1", 1, 0), box("m2", 9, 3)])
+    w.goal(goal("g1", box_id="m1"))
+    w.goal(goal("g2", x=9.0, y=6.0, box_id="m2"))
+    w.step()
+    assert w.team("g1") == ("r1",) and w.team("g2") == ("r3",)
+    w.accept()
+    w.set("r1", "failed", reason="the way to the box has been blocked for 30 s")
+    w.step()
+    assert w.team("g1") == ("r2",)
+    w.accept()
+    w.set("r2", "failed", reason="the way to the box has been blocked for 30 s")
+    w.phase["r1"] = ("idle", True, "", "")
+    w.step()
+    # r3, busy on g2, may take g1 once it is free: the bars on r1 and r2 stay
+    assert w.status["g1"].state == "pending" and set(w.d.goals["g1"].barred) == {"r1", "r2"}
 
 
 def test_stalled_lost_and_gone_members_and_the_attempt_limit():
@@ -563,7 +584,7 @@ def test_a_team_grown_by_a_stall_beyond_the_fleet_tries_again_with_what_there_is
     w.set("r1", "stalled", reason="the box moved 0.000 m")
     w.step(n=2)
     w.phase["r1"] = ("idle", True, "", "")
-    w.step(dt=1.0, n=int(DispatchParams().bar_s) + 5)
+    w.step(dt=1.0, n=2)  # its bar lifted at once: no other robot could take the goal
     assert w.status["g1"].state == "assigned", w.status["g1"].reason
     assert w.team("g1") == ("r1",) and w.status["g1"].needs_robots == 1
 
