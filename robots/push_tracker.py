@@ -13,6 +13,13 @@ branch nearer the estimate. The fit, composed with the robot's pose at the scan'
 plus its own; a fit outside is counted and dropped (a wall or a team mate taken for the box). Each accepted fit is also a :class:`protocol.messages.BoxObservation`
 for the map, so the coordinator follows the moving box.
 
+An estimate that went wrong (a face seen alone slid along itself while the box turned) would
+gate every true fit out for good, so the track is taken up again from the fits themselves:
+when no fit has been accepted for ``reacquire_s`` and the last ``reacquire_fits`` fits, each of
+two faces (a corner seen: the rectangle is pinned), within ``reacquire_m`` of the estimate and
+nearer it than any other box the robot knows (``others``), agree with one another within
+``agree_m`` and ``agree_rad``, the estimate restarts from the newest (``reacquired``).
+
 Process noise (``q_xy_m2_s``, ``q_theta_rad2_s``) is the motion a pushed box may make unseen per
 second; at rest it is the coordinator's slow drift. Nothing here imports zenoh.
 """
@@ -47,6 +54,11 @@ class TrackParams:
     window_margin_rad: float = 0.15
     max_jump_m: float = 0.15  # between the prediction and a fit
     max_turn_rad: float = math.radians(25.0)
+    reacquire_s: float = 1.0
+    reacquire_fits: int = 5
+    reacquire_m: float = 0.5
+    agree_m: float = 0.03
+    agree_rad: float = math.radians(3.0)
 
 
 @dataclass(frozen=True)
@@ -73,11 +85,15 @@ class PushTracker:
         self.degenerate = 0
         self.last_fit_s = -math.inf
         self.moving = True  # the robot pushes it (False: at rest, the process noise is tiny)
+        self.reacquired = 0
+        self.others: list[tuple[float, float]] = []  # centres of the other boxes it knows
+        self._outside: list[tuple[np.ndarray, np.ndarray]] = []  # recent gated fits (z, R)
 
     def reset(self, pose, P, stamp: float) -> None:
         self.x = F.as_pose(pose) if not isinstance(pose, np.ndarray) else pose.astype(float)
         self.P = F.symmetrize(np.asarray(P, float).reshape(3, 3))
         self.stamp = float(stamp)
+        self._outside = []
 
     @property
     def pose(self) -> np.ndarray:
@@ -128,32 +144,37 @@ class PushTracker:
         if window is None or window[1] <= window[0]:
             return None
         laser = F.compose(pose, scan.mount.as_array())
-        fit = fit_box(ScanView.from_scan(scan, self.sigma_r), self.kind.shape, window, None,
-                      seed=F.relative(laser, self.x))
-        p = self.params
-        if (fit is None or fit.n_points < p.min_points
-                or fit.residual_m > max(p.max_residual_m, 3.0 * self.sigma_r)):
-            return None
-        C = fit.covariance
-        if not (np.isfinite(C).all() and np.linalg.eigvalsh(F.symmetrize(C)).min() > 0.0):
-            self.degenerate += 1  # a fit the beams do not pin down (e.g. a face end-on)
-            return None
         mount = scan.mount.as_array()
-        z, R = box_in_map(pose, P_robot, mount, fit.pose, F.symmetrize(C))
-        e = F.pose_error(z, self.x)
-        if abs(e[2]) > math.pi / 2:  # the same rectangle turned half a turn
-            z = z.copy()
-            z[2] = F.wrap_angle(z[2] + math.pi)
-            e[2] = F.wrap_angle(e[2] + math.pi)
-        S = self.P + R
-        if (math.hypot(e[0], e[1]) > p.max_jump_m or abs(e[2]) > p.max_turn_rad
-                or float(e @ np.linalg.solve(S, e)) > p.gate_chi2):
-            self.gated += 1
-            return None
-        K = self.P @ np.linalg.inv(S)
-        self.x = self.x + K @ e
-        self.x[2] = F.wrap_angle(self.x[2])
-        self.P = F.symmetrize((np.eye(3) - K) @ self.P)
+        view = ScanView.from_scan(scan, self.sigma_r)
+        p = self.params
+        stale = scan.stamp - self.last_fit_s >= p.reacquire_s
+        fit = self._fit(view, window, F.relative(laser, self.x))
+        taken = False
+        if fit is not None:
+            z, R = self._branch(box_in_map(pose, P_robot, mount, fit.pose,
+                                           F.symmetrize(fit.covariance)))
+            e = F.pose_error(z, self.x)
+            S = self.P + R
+            if (math.hypot(e[0], e[1]) > p.max_jump_m or abs(e[2]) > p.max_turn_rad
+                    or float(e @ np.linalg.solve(S, e)) > p.gate_chi2):
+                self.gated += 1
+            else:
+                taken = True
+                self._outside = []
+                K = self.P @ np.linalg.inv(S)
+                self.x = self.x + K @ e
+                self.x[2] = F.wrap_angle(self.x[2])
+                self.P = F.symmetrize((np.eye(3) - K) @ self.P)
+        if not taken:
+            if not stale:
+                return None
+            found = self._corner_fit(view, window, laser, (pose, P_robot, mount), fit)
+            if found is None:
+                self._outside = []
+                return None
+            fit, z, R = found
+            if not self._reacquire(z, R, scan.stamp):
+                return None
         self.fits += 1
         self.last_fit_s = scan.stamp
         rel, P_rel = box_in_base(mount, fit.pose, fit.covariance)
@@ -164,3 +185,74 @@ class PushTracker:
             size=m.BoxSize(box_type=self.kind.name, length_m=self.kind.length_m,
                            width_m=self.kind.width_m))
         return Fitted(self.pose, self.P.copy(), obs)
+
+    def _fit(self, view: ScanView, window, seed):
+        """The known-size box fitted in ``window`` from ``seed`` (laser frame), or None."""
+        p = self.params
+        fit = fit_box(view, self.kind.shape, window, None, seed=seed)
+        if (fit is None or fit.n_points < p.min_points
+                or fit.residual_m > max(p.max_residual_m, 3.0 * self.sigma_r)):
+            return None
+        C = fit.covariance
+        if not (np.isfinite(C).all() and np.linalg.eigvalsh(F.symmetrize(C)).min() > 0.0):
+            self.degenerate += 1  # a fit the beams do not pin down (e.g. a face end-on)
+            return None
+        return fit
+
+    def _branch(self, zR):
+        """``(z, R)`` with ``z``'s heading on the branch nearer the estimate (a rectangle is the
+        same turned half a turn)."""
+        z, R = zR
+        if abs(F.wrap_angle(z[2] - self.x[2])) > math.pi / 2:
+            z = z.copy()
+            z[2] = F.wrap_angle(z[2] + math.pi)
+        return z, R
+
+    def _corner_fit(self, view, window, laser, robot, fit):
+        """The best fit of two faces (a corner: the rectangle pinned) within ``reacquire_m`` of
+        the estimate and nearer it than any other box, from the estimate's seed (``fit``) and
+        from seeds turned about it: ``(fit, z, R)`` or None."""
+        p = self.params
+        pose, P_robot, mount = robot
+        tries = [fit] if fit is not None else []
+        for turn in (math.pi / 6, -math.pi / 6, math.pi / 3, -math.pi / 3, math.pi / 2):
+            seeded = np.array([self.x[0], self.x[1], F.wrap_angle(self.x[2] + turn)])
+            f = self._fit(view, window, F.relative(laser, seeded))
+            if f is not None:
+                tries.append(f)
+        best = None
+        for f in tries:
+            if f.n_faces < 2:
+                continue
+            z, R = self._branch(box_in_map(pose, P_robot, mount, f.pose,
+                                           F.symmetrize(f.covariance)))
+            near = math.hypot(*(z[:2] - self.x[:2]))
+            if near > p.reacquire_m or any(math.hypot(z[0] - ox, z[1] - oy) < near
+                                           for ox, oy in self.others):
+                continue
+            if best is None or f.residual_m < best[0].residual_m:
+                best = (f, z, R)
+        return best
+
+    def _reacquire(self, z: np.ndarray, R: np.ndarray, stamp: float) -> bool:
+        """A corner fit ``z`` out of the gates: whether it, with the ones before it, takes the
+        track up again (the estimate is then reset to it)."""
+        p = self.params
+        if self._outside:
+            z0 = self._outside[-1][0]
+            e = F.pose_error(z, z0)
+            if abs(e[2]) > math.pi / 2:  # the same rectangle turned half a turn
+                z = z.copy()
+                z[2] = F.wrap_angle(z[2] + math.pi)
+                e[2] = F.wrap_angle(e[2] + math.pi)
+            if math.hypot(e[0], e[1]) > p.agree_m or abs(e[2]) > p.agree_rad:
+                self._outside = []
+        self._outside = self._outside[-(p.reacquire_fits - 1):] + [(z, R)]
+        if len(self._outside) < p.reacquire_fits or stamp - self.last_fit_s < p.reacquire_s:
+            return False
+        self.x = z.copy()
+        self.P = F.symmetrize(R + np.diag([0.01, 0.01, math.radians(3.0)]) ** 2)
+        self._outside = []
+        self.reacquired += 1
+        return True
+

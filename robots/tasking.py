@@ -135,6 +135,8 @@ class TaskRunner:
         of a box at rest share their errors: more would make the map overconfident)."""
         if not self.tracking:
             return None
+        self.tracker.others = [(b.pose.x, b.pose.y) for b in self.map_boxes.values()
+                               if b.box_id != self.task.box_id]
         fitted = self.tracker.scan(scan, at)
         if fitted is None:
             return None

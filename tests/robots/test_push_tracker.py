@@ -98,3 +98,37 @@ def test_a_pushed_box_is_carried_and_not_reset_to_the_lagging_map(sc):
     assert np.allclose(tr.pose, [3.0, 2.45, 0.0])
     tr.predict(16.0)
     assert tr.P[0, 0] < 1e-3
+
+
+def look_from_afar(sc, prior_error, seconds=2.0, others=()):
+    """r1 stands 1.6 m off b1's -x, -y corner, looking at it (both faces in view); the tracker
+    starts from the truth plus ``prior_error``: the final error and the tracker."""
+    w = World(sc)
+    w.teleport("r1", (1.6, 0.9, math.atan2(2.0 - 0.9, 3.0 - 1.6)))
+    s = Sampler(w)
+    tr = PushTracker(describe(sc, "r1").boxes[0], sigma_r=0.01)
+    tr.reset(np.array(w.box_pose("b1")) + prior_error, np.diag([0.05, 0.05, 0.05]) ** 2, 0.0)
+    tr.moving = False
+    tr.others = list(others)
+    while w.time < seconds:
+        w.step()
+        for scan in s.sample(lambda rid: False).scans:
+            if scan.robot_id == "r1":
+                tr.scan(scan, (np.array(w.robot_pose("r1")), np.eye(3) * 1e-8))
+    e = tr.pose - np.array(w.box_pose("b1"))
+    e[2] = math.remainder(e[2], math.pi)
+    return e, tr
+
+
+def test_an_estimate_gone_wrong_is_taken_up_again_from_corner_fits(sc):
+    # 20 cm and 30 deg off: every fit from the estimate is gated out (or does not converge);
+    # fits seeded about it that see two faces, and agree scan after scan, restart the track.
+    e, tr = look_from_afar(sc, np.array([0.15, 0.12, math.radians(30)]))
+    assert tr.reacquired == 1
+    assert np.hypot(*e[:2]) < 0.01 and abs(math.degrees(e[2])) < 1.0, e
+
+
+def test_a_box_nearer_another_known_box_is_not_taken_up(sc):
+    # The same view, but the map knows another box nearer the fits than the estimate is.
+    e, tr = look_from_afar(sc, np.array([0.15, 0.12, math.radians(30)]), others=[(3.05, 2.0)])
+    assert tr.reacquired == 0 and tr.fits == 0
