@@ -205,7 +205,10 @@ def fit_box(view: ScanView, shape: BoxShape, window_rad=None, face: str | None =
         if sel is None or (used is not None and np.array_equal(sel.beams, used)):
             break
         used = sel.beams
-        fit = _solve(problem, pose, sel, face)
+        try:
+            fit = _solve(problem, pose, sel, face)
+        except np.linalg.LinAlgError:  # the inliers do not pin the box down (singular)
+            return None
         pose, P = fit.pose, fit.covariance
     return None if fit is None else _canonical(fit)
 

@@ -4,6 +4,7 @@ covariance consistency, one or two faces, the face colour, outliers, mixed pixel
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -190,3 +191,14 @@ def test_the_box_is_picked_out_of_a_cluttered_scan():
     r = simulate_scan(LASER, scene, SPEC, rng).astype(float)
     fit = fit_seen(r, box)
     assert np.hypot(*(fit.pose[:2] - truth[:2])) < 0.01
+
+
+def test_inliers_that_do_not_pin_the_box_down_give_no_fit():
+    # A scan a docked pusher took (tests/robots/data/singular_box_fit.npz): from this seed the
+    # chosen inliers leave the normal equations singular; that is no fit, not an error.
+    d = np.load(Path(__file__).parent / "data" / "singular_box_fit.npz")
+    view = ScanView(ranges=d["ranges"], angles=d["angles"], sigma_r=float(d["sigma_r"]),
+                    range_min_m=float(d["range_min_m"]), range_max_m=float(d["range_max_m"]))
+    window = (float(d["window"][0]), float(d["window"][1]))
+    assert fit_box(view, BoxShape(length_m=1.0, width_m=0.5), window, None,
+                   seed=d["seed"]) is None
