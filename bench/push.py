@@ -10,7 +10,9 @@ Cases (``--cases``), each a scenario with ``[[goals]]``:
   most 240 sim s;
 * **kill**: scenarios/push.toml again, the first robot seen pushing killed at that moment (in
   process: its core is dropped and the dispatcher told it left, as liveliness tells it; its body
-  stays where it stopped), in at most 300 sim s.
+  stays where it stopped), in at most 300 sim s;
+* **kill-late**: the same, the pusher killed 4 sim s into its push (its box has moved and may
+  stand against the body).
 
 By default each case runs in this process (fleet.inprocess.run: world, robot cores, the
 coordinator's core and its dispatcher, the very code the processes run) once per seed
@@ -56,6 +58,7 @@ class Case:
     path: Path
     limit_s: float
     kill: bool = False
+    kill_after_s: float = 0.0  # sim s into the first push
 
 
 CASES = {
@@ -63,6 +66,8 @@ CASES = {
     "dense": Case("dense", REPO / "scenarios" / "dense_push.toml", 600.0),
     "heavy": Case("heavy", REPO / "scenarios" / "heavy.toml", 240.0),
     "kill": Case("kill", REPO / "scenarios" / "push.toml", 300.0, kill=True),
+    "kill-late": Case("kill-late", REPO / "scenarios" / "push.toml", 300.0, kill=True,
+                      kill_after_s=4.0),
 }
 TARGET_DELIVERED = 0.95
 TARGET_DELIVERED_KILL = 0.90
@@ -114,12 +119,15 @@ def run_inprocess(case: Case, seed: int) -> dict:
             core.tasks.step = timed
 
     killed: list[tuple[str, float]] = []
+    pushed_at: list[float] = []
 
     def stop_when(res) -> bool:
         forces.extend(push_forces(res.world))
         if case.kill and not killed:
             pushing = [s for _, s in sorted(res.goal_status.items()) if s.state == "pushing"]
             if pushing and pushing[0].robots:
+                pushed_at[:] = pushed_at or [res.world.time]
+            if pushing and pushing[0].robots and res.world.time >= pushed_at[0] + case.kill_after_s:
                 rid = pushing[0].robots[0]
                 res.cores.pop(rid)
                 res.dispatcher.robot_gone(rid, res.world.time)
@@ -236,7 +244,7 @@ def table(summaries: list[dict]) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--cases", default="default,dense,heavy,kill",
+    parser.add_argument("--cases", default="default,dense,heavy,kill,kill-late",
                         help=f"comma-separated cases: {', '.join(CASES)}")
     parser.add_argument("--seeds", type=int, default=20, help="runs per case, in process")
     parser.add_argument("--seed", type=int, default=1, help="the first seed")
@@ -263,8 +271,8 @@ def run(args: argparse.Namespace) -> int:
     for name in names:
         case = CASES[name]
         if args.processes and case.kill:
-            print("kill: in process only (real processes: tests/integration/test_push.py kills a "
-                  "pusher with SIGKILL)", file=sys.stderr)
+            print(f"{name}: in process only (real processes: tests/integration/test_push.py "
+                  "kills a pusher with SIGKILL)", file=sys.stderr)
             continue
         if args.processes:
             with tempfile.TemporaryDirectory(prefix="boxpush-push-") as tmp:
