@@ -33,7 +33,11 @@ Phases (:attr:`PushStep.phase`, exact strings):
 * ``stalled``: pushing, but the box has moved less than ``stall_move_m`` in ``stall_s`` (too
   heavy, blocked; ``team_stall_s`` in a team, whose members may arrive one after the other
   while ``go`` stays true); the robot stops.
-* ``failed``: no plan (the reason says why), the way blocked, or the box unseen for ``lost_s``.
+* ``failed``: no plan (the reason says why), the way blocked, the box unseen for ``lost_s``, or
+  no progress: the box (as estimated) has come no nearer its target (``progress_m``, a radian
+  of heading counting ``turn_m_per_rad``) for ``acquiesce_s`` while this robot was not waiting
+  for its team (acquiescence in the sense of Parker's ALLIANCE: a robot that makes no headway
+  gives its task up, and the dispatcher hands the goal on with the map's pose of the box).
 
 ``done``, ``stalled`` and ``failed`` are final until the next :meth:`Pusher.start`.
 
@@ -113,6 +117,9 @@ class PushParams:
     check_s: float = 1.5  # hold still this long (the walls seen again correct the pose, the
     # box is fitted whole), and only then say done (else plan the rest)
     lost_s: float = 3.0
+    acquiesce_s: float = 90.0
+    progress_m: float = 0.05
+    turn_m_per_rad: float = 0.3
     slip_offset_m: float = 0.08  # contact offset error that calls for a re-position
     replan_lateral_m: float = 0.12
     replan_heading_rad: float = math.radians(8.0)
@@ -186,6 +193,7 @@ class Pusher:
         self._scan_tree: cKDTree | None = None  # scan points the route keeps off (map)
         self._carry_from: np.ndarray | None = None  # the robot's position at the last carry
         self._check_since: float | None = None  # backed off to check the box, since
+        self._best: tuple[float, float] | None = None  # (least distance left, since)
 
     @property
     def segment(self) -> tuple[int, str, int] | None:
@@ -263,6 +271,7 @@ class Pusher:
         self.replans = 0
         self._box_seen = now
         self._progress.clear()
+        self._best = None
         why = self._plan(np.asarray(box_pose, float), now)
         if why is not None:
             return why
@@ -348,6 +357,9 @@ class Pusher:
             return PushStep(STOP, self.phase, "box not seen")
         box = np.asarray(box_pose, float)
         self._last_box, self._box_seen = box, now
+        if self._no_headway(now, box):
+            self._go(FAILED, f"the box has come no nearer its goal in {self.params.acquiesce_s:g} s")
+            return PushStep(STOP, self.phase, self.reason)
         if self.phase != PUSH and self._stage != "check" and self._delivered(box):
             self._go(DONE, "")
             return PushStep(STOP, DONE, "")
@@ -358,6 +370,17 @@ class Pusher:
         else:
             cmd = self._push(now, robot, box, go)
         return PushStep(cmd, self.phase, self.reason)
+
+    def _no_headway(self, now: float, box) -> bool:
+        """Whether the box has come no nearer its target for ``acquiesce_s`` (the clock runs
+        only while this robot is not waiting for its team)."""
+        p, (tx, ty, tth) = self.params, self.job.target
+        left = math.hypot(box[0] - tx, box[1] - ty) + p.turn_m_per_rad * abs(
+            wrap_angle(box[2] - tth))
+        if self.phase == WAIT or self._best is None or left < self._best[0] - p.progress_m:
+            self._best = (left, now)
+            return False
+        return now - self._best[1] > p.acquiesce_s
 
     def _delivered(self, box) -> bool:
         job, p = self.job, self.params

@@ -53,6 +53,22 @@ def test_a_box_already_at_its_target_is_done():
     assert p.step(0.0, (0.0, 0.0, 0.0), (3.01, 0.0, 0.01)).phase == "done"
 
 
+def test_a_robot_that_makes_no_headway_gives_its_task_up():
+    # The robot never gets anywhere (its estimate of the box stays where it was, as a track
+    # gone wrong would): after acquiesce_s it fails with the reason, and not before.
+    p = Pusher(PushParams(), 0.2, None)
+    p.start(PushJob(1.0, 0.5, (3.0, 0.0, 0.0)), (0.0, 0.0, 0.0))
+    t = 0.0
+    while t < PARAMS.acquiesce_s - 1.0:
+        assert p.step(t, (-3.0, 0.0, 0.0), (0.0, 0.0, 0.0)).phase != "failed", p.reason
+        t += 0.5
+    while t < PARAMS.acquiesce_s + 2.0:
+        step = p.step(t, (-3.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        t += 0.5
+    assert step.phase == "failed" and "no nearer its goal in 90 s" in step.reason
+    assert step.command.v_m_s == 0.0
+
+
 def _assert_delivered(res: push_sim.RunResult):
     for t in res.tasks:
         assert t.phase == "done", (t.robot_id, t.phase, t.reason)
