@@ -508,7 +508,8 @@ class Dispatcher:
             for rid, _ in dropped:
                 g.barred[rid] = self.now_s + p.bar_s
             why = "; ".join(w for _, w in dropped)
-            g.attempts += 1
+            if any(not self.robots[rid].gone for rid, _ in dropped):
+                g.attempts += 1  # a robot that died is a fault of the fleet, not of the goal
             g.reasons = (g.reasons + [why])[-p.max_attempts:]
             self.events.append(f"{g.goal.goal_id}: dropped {', '.join(r for r, _ in dropped)} "
                                f"({why}), attempt {g.attempts}")

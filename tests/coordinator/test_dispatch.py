@@ -393,6 +393,15 @@ def test_stalled_lost_and_gone_members_and_the_attempt_limit():
     w.silent.add("r4")
     w.d.robot_gone("r4", w.t)
     w.step()
+    # A robot that died is a fault of the fleet, not an attempt of the goal: it goes on, with
+    # the others (r1's and r2's bars lifted: only r3 was left unbarred, and it needs two).
+    g = w.d.goals["g1"]
+    assert g.attempts == 2 and "r4 left" in g.reasons[-1], g.reasons
+    assert w.status["g1"].state == "assigned" and "r4" not in w.team("g1")
+    w.accept()
+    w.step(dt=1.0)
+    w.set(w.team("g1")[0], "failed", reason="no contact")
+    w.step()
     s = w.status["g1"]
     assert s.state == "failed" and s.reason.startswith("gave up after 3 attempts")
     assert "r4 left" in s.reason and w.tasks["r3"].goal_id == ""
