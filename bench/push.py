@@ -12,7 +12,7 @@ Cases (``--cases``), each a scenario with ``[[goals]]``:
   process: its core is dropped and the dispatcher told it left, as liveliness tells it; its body
   stays where it stopped), in at most 300 sim s;
 * **kill-late**: the same, the pusher killed 4 sim s into its push (its box has moved and may
-  stand against the body).
+  stand against the body); ``--kill-after S`` sets the delay of both kill cases.
 
 By default each case runs in this process (fleet.inprocess.run: world, robot cores, the
 coordinator's core and its dispatcher, the very code the processes run) once per seed
@@ -38,6 +38,7 @@ tick (p95).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -205,7 +206,9 @@ def summarise(case: Case, runs: list[dict]) -> dict:
     frac = len(done) / len(rows) if rows else None
     tick_p95 = _ms(ticks, 0.95)
     return {
-        "case": case.name, "limit_s": case.limit_s, "runs": len(runs), "goals": len(rows),
+        "case": case.name, "limit_s": case.limit_s,
+        "kill_after_s": case.kill_after_s if case.kill else None,
+        "runs": len(runs), "goals": len(rows),
         "delivered": len(done), "delivered_fraction": frac,
         "time_to_deliver_s": {"median": float(np.median(times)) if times else None,
                               "max": max(times) if times else None},
@@ -248,6 +251,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"comma-separated cases: {', '.join(CASES)}")
     parser.add_argument("--seeds", type=int, default=20, help="runs per case, in process")
     parser.add_argument("--seed", type=int, default=1, help="the first seed")
+    parser.add_argument("--kill-after", type=float, metavar="S",
+                        help="kill cases: kill the pusher S sim s into its push (kill: 0, "
+                             "kill-late: 4)")
     parser.add_argument("--processes", action="store_true",
                         help="one run per case as real processes instead")
     parser.add_argument("--json", nargs="?", const="-", metavar="PATH",
@@ -266,10 +272,15 @@ def run(args: argparse.Namespace) -> int:
                          f"{', '.join(CASES)}")
     if args.seeds < 1:
         raise SetupError(f"--seeds {args.seeds}: must be >= 1")
+    if args.kill_after is not None and not (math.isfinite(args.kill_after)
+                                            and args.kill_after >= 0.0):
+        raise SetupError(f"--kill-after {args.kill_after}: must be a finite number >= 0")
     doc = {"bench": "push", "mode": "processes" if args.processes else "inprocess",
            "cases": [], "runs": []}
     for name in names:
         case = CASES[name]
+        if case.kill and args.kill_after is not None:
+            case = dataclasses.replace(case, kill_after_s=args.kill_after)
         if args.processes and case.kill:
             print(f"{name}: in process only (real processes: tests/integration/test_push.py "
                   "kills a pusher with SIGKILL)", file=sys.stderr)

@@ -28,6 +28,13 @@ def test_bad_cases_are_refused_with_the_list():
     assert out.returncode == 2 and "unknown nope" in out.stderr and "default" in out.stderr
 
 
+def test_a_bad_kill_delay_is_refused():
+    out = subprocess.run([sys.executable, "-m", "fleet.cli", "bench", "push", "--cases", "kill",
+                          "--kill-after", "-1"], capture_output=True, text=True, cwd=REPO,
+                         timeout=60)
+    assert out.returncode == 2 and "--kill-after -1.0: must be" in out.stderr
+
+
 def test_summaries_count_goals_contacts_and_targets():
     run = {"goals": [{"goal_id": "g1", "delivered": True, "time_s": 50.0},
                      {"goal_id": "g2", "delivered": False, "time_s": None, "reason": "no path"}],
