@@ -136,6 +136,9 @@ class PushParams:
     # from 0.35 m/s takes about 11 cm with the command lag and a 0.1 s old scan)
     blocked_s: float = 2.0  # blocked this long: route round what the scan shows
     give_up_s: float = 30.0  # blocked this long: failed
+    wreck_margin_m: float = 0.2  # scan points this near a wreck's last pose are the wreck (it
+    # may have rolled on for the drive's command timeout after its last pose)
+    wreck_gap_m: float = 0.03  # a wreck stops the robot only this near
     path: PathParams = field(default_factory=PathParams)
 
 
@@ -184,6 +187,7 @@ class Pusher:
         self.job: PushJob | None = None
         self.path: BoxPath | None = None
         self.obstacles: list[Rect] = []
+        self.wrecks: list[Rect] = []  # of the obstacles, those that never move (robots that left)
         self.phase = FAILED
         self.reason = "no job"
         self.seg = 0
@@ -271,12 +275,16 @@ class Pusher:
 
     # --- the job -------------------------------------------------------------------------
 
-    def start(self, job: PushJob, box_pose, obstacles=(), now: float = 0.0) -> str | None:
+    def start(self, job: PushJob, box_pose, obstacles=(), now: float = 0.0,
+              wrecks=()) -> str | None:
         """Plan ``job`` from ``box_pose``; None when planned (phase ``approach``), else the
         reason it cannot (phase ``failed``). ``obstacles``: other boxes, as
-        :class:`robots.box_path.Rect`."""
+        :class:`robots.box_path.Rect`; ``wrecks``: robots that left the fleet, obstacles that
+        never move (the path keeps its clearance from them as from the boxes, and the scan
+        stop lets the robot come as near as that: they stop it only on touching)."""
         self.job = job
-        self.obstacles = list(obstacles)
+        self.wrecks = list(wrecks)
+        self.obstacles = list(obstacles) + self.wrecks
         self.seg = 0
         self.replans = 0
         self._pushed = False
@@ -516,7 +524,9 @@ class Pusher:
     def _safe(self, now, cmd: Command, robot, box, points_base, ahead_m: float) -> Command:
         """No forward motion while something other than the box is within ``safety_m`` in
         the robot's corridor and nearer than the waypoint ``ahead_m`` away (plus 5 cm), or the
-        box itself within 5 cm. Blocked for ``blocked_s``: the
+        box itself within 5 cm, or a wreck (``wreck_margin_m`` of its last pose) within
+        ``wreck_gap_m`` (nearer than ``safety_m``: at ``dock_speed_m_s``; the path keeps the
+        plan's clearance from it, which is less than ``safety_m``). Blocked for ``blocked_s``: the
         route is planned again round what the scan shows; for ``give_up_s``: failed."""
         if points_base is None or cmd.v_m_s <= 0.0 or len(points_base) == 0:
             self._blocked_since = None
@@ -527,10 +537,18 @@ class Pusher:
                               robot[1] + s * pts[:, 0] + c * pts[:, 1]])
         job, p = self.job, self.params
         on_box = rect_signed_distance(xy, box, job.box_length_m, job.box_width_m) <= 0.06
-        other = forward_clearance(pts[~on_box], self.r + 0.03) - self.r
+        fixed = np.zeros(len(xy), bool)
+        for w in self.wrecks:  # a wreck stood a while after its last pose: a wide margin
+            fixed |= rect_signed_distance(xy, w.pose, w.length_m, w.width_m) <= p.wreck_margin_m
+        fixed &= ~on_box
+        other = forward_clearance(pts[~on_box & ~fixed], self.r + 0.03) - self.r
         mine = forward_clearance(pts[on_box], self.r) - self.r
-        if (other >= p.safety_m or other > ahead_m + 0.05) and mine >= 0.05:
+        wreck = forward_clearance(pts[fixed], self.r + 0.03) - self.r
+        if ((other >= p.safety_m or other > ahead_m + 0.05) and mine >= 0.05
+                and wreck >= p.wreck_gap_m):
             self._blocked_since = None
+            if wreck < p.safety_m:  # past a wreck within the plan's clearance: slowly
+                return Command(min(cmd.v_m_s, p.dock_speed_m_s), cmd.omega_rad_s)
             return cmd
         if self._blocked_since is None:
             self._blocked_since = now

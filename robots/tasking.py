@@ -120,8 +120,8 @@ class TaskRunner:
                       slot=task.slot, team_size=max(1, len(task.team)))
         self.pusher = self.make_pusher()
         self._looks = getattr(self.pusher, "looks", 0)
-        why = self.pusher.start(job, self.tracker.pose,
-                                self._obstacles(task.box_id) + self._wrecks(task), now)
+        why = self.pusher.start(job, self.tracker.pose, self._obstacles(task.box_id), now,
+                                wrecks=self._wrecks(task))
         if why:
             self._fail(why)
             return

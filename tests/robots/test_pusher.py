@@ -47,6 +47,24 @@ def test_approach_stops_for_something_unplanned_ahead():
     assert blocked.phase == "approach" and blocked.command.v_m_s == 0.0
 
 
+def test_a_wreck_planned_round_is_passed_slowly_and_stops_only_on_touching():
+    # Something 15 cm ahead stops the approach; when it is a robot that left the fleet (a
+    # wreck, planned round with the path's clearance), the robot passes it at docking speed,
+    # and stops only 3 cm from it.
+    pts = np.array([[0.35, 0.22], [0.37, 0.21]])
+    wreck = Rect((-2.5, 0.45, 0.0), 0.4, 0.4)
+    plain = Pusher(PushParams(), 0.2, None)
+    plain.start(PushJob(1.0, 0.5, (3.0, 0.0, 0.0)), (0.0, 0.0, 0.0), obstacles=[wreck])
+    assert plain.step(0.0, (-3.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                      points_base=pts).command.v_m_s == 0.0
+    p = Pusher(PushParams(), 0.2, None)
+    p.start(PushJob(1.0, 0.5, (3.0, 0.0, 0.0)), (0.0, 0.0, 0.0), wrecks=[wreck])
+    slow = p.step(0.0, (-3.0, 0.0, 0.0), (0.0, 0.0, 0.0), points_base=pts)
+    assert slow.phase == "approach" and 0.0 < slow.command.v_m_s <= PARAMS.dock_speed_m_s
+    touching = p.step(0.02, (-3.0, 0.0, 0.0), (0.0, 0.0, 0.0), points_base=pts - [0.13, 0.0])
+    assert touching.command.v_m_s == 0.0
+
+
 def test_a_box_already_at_its_target_is_done():
     p = Pusher(PushParams(), 0.2, None)
     p.start(PushJob(1.0, 0.5, (3.0, 0.0, 0.0)), (3.01, 0.0, 0.01))

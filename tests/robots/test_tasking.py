@@ -21,7 +21,7 @@ class LookingPusher:
     def __init__(self) -> None:
         self.looks = 0
 
-    def start(self, job, box_pose, obstacles, now):
+    def start(self, job, box_pose, obstacles, now, wrecks=()):
         return None
 
     def step(self, now, robot, box, go=True, points_base=None):
