@@ -46,7 +46,9 @@ class DispatchParams:
     margin: float = 0.8  # a team pushes with at most margin x the sum of its members' forces
     max_team: int = 6  # largest team: a box that needs more fails; a stall grows a team to it
     silence_s: float = 3.0  # a robot without TaskProgress this long is not alive
-    lost_s: float = 3.0  # a member lost / relocalising / ambiguous this long is dropped
+    lost_s: float = 8.0  # a member lost / relocalising / ambiguous this long is dropped (the
+    # localiser's own way back: a 1.5 s search, a second search 2 s later if ambiguous, 1 s of
+    # confirming scans, so a shorter wait drops robots that are finding themselves again)
     take_s: float = 5.0  # a member not reporting its task this long after it got it is dropped
     bar_s: float = 60.0  # a dropped robot is not given the same goal again for this long
     max_attempts: int = 3  # teams dropped before the goal fails

@@ -430,7 +430,7 @@ def test_stalled_lost_and_gone_members_and_the_attempt_limit():
     w.phase["r1"] = ("idle", True, "", "")
     w.accept()
     w.loc["r2"] = "lost"
-    w.step(dt=1.0, n=4)  # lost for 3 s: not yet
+    w.step(dt=1.0, n=9)  # lost for 8 s: not yet
     assert w.team("g1") == ("r2", "r3")
     w.step(dt=1.0)
     assert w.team("g1") == ("r3", "r4") and "r2 lost for" in w.d.goals["g1"].reasons[-1]
