@@ -12,8 +12,9 @@ same code path. Every published robot pose is scored against the true pose at it
 With goals (the scenario's ``[[goals]]``, or ``goals=`` given) and a coordinator, the
 coordinator's dispatcher (coordinator/dispatch.py) runs beside its core: at every map tick it
 sees the map and sends tasks to the robots' cores, which also get the map's boxes; every
-TaskProgress and RobotPose a core returns goes to the dispatcher, and a robot's word that it
-pushes a box marks that box as moving in the map. Contacts between robots, of robots with walls
+TaskProgress and RobotPose a core returns goes to the dispatcher and to the other robots' cores
+(their avoidance, as each robot process subscribes to ``robots/*/pose`` and ``robots/*/task``),
+and a robot's word that it pushes a box marks that box as moving in the map. Contacts between robots, of robots with walls
 and of boxes with walls or obstacles are counted from the truth every
 ``CONTACT_EVERY_STEPS`` steps (fleet/contacts.py); each goal's status is kept
 (``InProcessRun.goal_status``) and scored against the truth (``InProcessRun.goal_report()``).
@@ -216,6 +217,17 @@ def _dispatch(res: InProcessRun, bm: m.BoxMap, now: float) -> None:
             core.on_task(t)
 
 
+def _to_neighbours(cores, msg) -> None:
+    """A robot's pose or task progress to every other robot, as each subscribes to
+    ``robots/*/pose`` and ``robots/*/task`` (their avoidance, robots/avoidance.py)."""
+    for rid, other in cores.items():
+        if rid != msg.robot_id:
+            if isinstance(msg, m.RobotPose):
+                other.on_robot_pose(msg)
+            else:
+                other.on_robot_task(msg)
+
+
 def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetector | None = None,
         contact_gap_m: float = 0.005, coordinator=False,
         pace_lag_s: float = DEFAULT_LAG_S, beliefs=None, teleports=(), instrument=None,
@@ -281,6 +293,8 @@ def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetect
             if core is None:
                 continue
             for out in getattr(core, method)(msg):
+                if isinstance(out, (m.RobotPose, m.TaskProgress)):  # robots/*/pose, */task
+                    _to_neighbours(cores, out)
                 if isinstance(out, m.TaskProgress) and res.dispatcher is not None:
                     if out.phase in PUSHING and out.box_id:
                         feed.coord.pushing(out.box_id, out.stamp)

@@ -107,7 +107,9 @@ def grants(fleet: FleetDescription) -> dict[str, Grant]:
         out[r] = Grant(
             put=(f"{p}/robots/{r}/**",),
             subscribe=(f"{p}/world/robots/{r}/**", keys.clock(f), keys.map_(f),
-                       keys.all_map_boxes(f), keys.task(f, r)),
+                       keys.all_map_boxes(f), keys.task(f, r),
+                       # every robot's pose and task phase: the neighbours it avoids
+                       keys.all_robots(f, "pose"), keys.all_robots(f, "task")),
             answer=(keys.stats(f, "robot", r),),
             token=(keys.alive(f, "robot", r),),
         )

@@ -59,6 +59,8 @@ SUBSCRIPTIONS: dict[str, tuple[Subscription, ...]] = {
             ("tick", m.Clock))),
         Subscription(f"{_F}/tasks/{{id}}", (("task_order", m.Task),)),
         Subscription(f"{_F}/map/boxes/*", (("map_box", m.FusedBox),)),
+        Subscription(f"{_F}/robots/*/pose", (("pose", m.RobotPose),)),
+        Subscription(f"{_F}/robots/*/task", (("task", m.TaskProgress),)),
     ),
     "coordinator": (
         Subscription(f"{_F}/robots/*/*", (

@@ -17,6 +17,10 @@ status). It wires parts that each do one thing, passed in (or built from the con
 - a :class:`~robots.tasking.TaskRunner`: the dispatcher's task (push a box to a goal), the
   pusher and the robot's own track of the pushed box; while a job runs it drives the robot
   instead of the behaviour, and its progress goes out on ``robots/<id>/task``;
+- an :class:`~robots.avoidance.Avoidance`: the other robots' published poses (``on_robot_pose``)
+  and whether they push in contact (``on_robot_task``); ORCA slows and steers the command
+  while the robot drives (exploring, going to a contact, re-positioning), never while it
+  pushes in contact or waits docked (then the others give way);
 - wheel kinematics (robots/kinematics.py) for the commands.
 
 Time is the simulation time carried by the messages: a wheel command is stamped with ``now``
@@ -39,7 +43,8 @@ import numpy as np
 from protocol import frames as F
 from protocol import messages as m
 
-from .behaviour import STOP, Behaviour, Command, State
+from .avoidance import Avoidance, Neighbour, OrcaParams
+from .behaviour import STOP, Behaviour, Command, State, forward_clearance
 from .blob import Blob, BlobDetector
 from .config import RobotConfig
 from .gate import Admit, SampleGate
@@ -54,6 +59,8 @@ from .scan_match import ScanPoints
 from .tasking import PUSH_SLIP_VAR_M2_PER_M, TaskRunner
 
 LOOK_AROUND = Command(0.0, 0.4)  # what a lost robot does: turn slowly where it stands
+COMMITTED_PHASES = ("push", "wait")  # a robot in contact with its box keeps its line
+DODGE_CLEAR_M = 0.3  # free corridor ahead (m) it needs to drive off out of a pusher's way
 
 
 def near_labels(blobs: list[Blob], frame: m.CameraFrame, label_diameter_m: dict[str, float],
@@ -73,7 +80,8 @@ class RobotCore:
                  measurer: BoxMeasurer | None = None,
                  behaviour: Behaviour | None = None,
                  localiser: Localiser | None = None,
-                 tasks: TaskRunner | None = None) -> None:
+                 tasks: TaskRunner | None = None,
+                 avoidance: Avoidance | None = None) -> None:
         c = self.cfg = config
         self.detector = detector
         self.counters: Counter[str] = Counter()
@@ -93,6 +101,8 @@ class RobotCore:
             c.robot_id, c.boxes, c.push_force_n,
             lambda: Pusher(PushParams(), c.behaviour.robot_radius_m, plan),
             lambda: self.measurer.noise.sigma_m, robot_radius_m=c.behaviour.robot_radius_m)
+        self.avoidance = avoidance or Avoidance(OrcaParams(), c.behaviour.robot_radius_m,
+                                                c.max_wheel_speed_m_s)
         self._label_m: dict[str, float] = {}  # per colour, the largest label it is printed on
         for k in c.boxes:
             for colour in k.label_colours:
@@ -151,6 +161,7 @@ class RobotCore:
             self._pending_scan = None
             self._next = {"pose": 0.0, "cmd": 0.0, "status": 0.0, "task": 0.0}
             self.tasks.stand_down()
+            self.avoidance.reset()
             self.behaviour = Behaviour(self.cfg.behaviour, self.behaviour.rng)
             self.behaviour.since = msg.stamp
         return verdict is not Admit.DROP
@@ -243,6 +254,25 @@ class RobotCore:
         self._next["task"] = 0.0  # say at once what it does about it
         return []
 
+    def on_robot_pose(self, msg: m.RobotPose) -> list[m.Message]:
+        """Another robot's published pose (this robot's own is ignored): a neighbour to avoid."""
+        if msg.robot_id == self.cfg.robot_id or msg.frame_id != "map":
+            return []
+        self.counters["neighbour_poses"] += 1
+        P = msg.pose.covariance
+        self.avoidance.neighbour(msg.robot_id, Neighbour(
+            msg.stamp, (msg.pose.x, msg.pose.y, msg.pose.theta),
+            ((float(P[0][0]), float(P[0][1])), (float(P[1][0]), float(P[1][1]))),
+            msg.linear_m_s, msg.angular_rad_s))
+        return []
+
+    def on_robot_task(self, msg: m.TaskProgress) -> list[m.Message]:
+        """Another robot's task progress: pushing in contact or waiting docked, it does not
+        give way, and this robot takes all of the avoiding."""
+        if msg.robot_id != self.cfg.robot_id:
+            self.avoidance.committed(msg.robot_id, msg.stamp, msg.phase in COMMITTED_PHASES)
+        return []
+
     def on_map_box(self, msg: m.FusedBox) -> list[m.Message]:
         """A box of the shared map: an obstacle for the pushed box's path, or the pushed box."""
         self.tasks.on_map_box(msg)
@@ -322,6 +352,8 @@ class RobotCore:
             cmd = STOP if self.tasks.task is not None else cmd
         elif self.localiser.holding:
             cmd = LOOK_AROUND  # turn on the spot: other headings show other walls
+        elif self.tasks.phase not in COMMITTED_PHASES:
+            cmd = self._avoid(now, cmd)
         if self.behaviour.state is State.MEASURE and self.measurer.target is None:
             self.measurer.begin(Target(self.behaviour.target_colour, self._target_blob_size(),
                                        self._fx))
@@ -341,6 +373,19 @@ class RobotCore:
             self._phase = self.tasks.phase
             out.append(self.progress_message())
         return out
+
+    def _avoid(self, now: float, cmd: Command) -> Command:
+        """``cmd`` slowed and steered by ORCA round the other robots. The scan's stop, applied
+        before, still holds: avoidance speeds up only to get out of the way, and only with
+        ``DODGE_CLEAR_M`` free ahead in the scan."""
+        r = self.cfg.behaviour.robot_radius_m
+        clear = forward_clearance(self._points_base, r + 0.03) - r >= DODGE_CLEAR_M
+        v, w = self.avoidance.command(now, self.pose, self.P[:2, :2], self.odometer.twist[0],
+                                      cmd.v_m_s, cmd.omega_rad_s, clear_ahead=clear)
+        if (v, w) == (cmd.v_m_s, cmd.omega_rad_s):
+            return cmd
+        self.counters["avoided"] += 1
+        return Command(v, w)
 
     def _target_blob_size(self) -> float:
         """Size (px) of the centred blob of the target colour, 0 if none is in view."""

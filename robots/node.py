@@ -4,7 +4,9 @@ One subscriber on ``world/robots/<id>/*`` decodes and hands samples to one worke
 (encoders, scans and the robot's ticks through one queue, in the order the world sent them;
 camera frames through a latest-value slot, since a stale frame is worth nothing); the worker
 runs :class:`robots.core.RobotCore` and publishes what it returns. The dispatcher's task
-(``tasks/<id>``) and the map's boxes (``map/boxes/*``) reach the worker through the same queue. A liveliness token
+(``tasks/<id>``), the map's boxes (``map/boxes/*``) and the other robots' poses and task
+phases (``robots/*/pose``, ``robots/*/task``: the neighbours its avoidance keeps clear of) reach
+the worker through the same queue. A liveliness token
 ``boxpush/<fleet>/alive/robot/<id>`` tells the coordinator the robot is there.
 
 Pacing (world_sim/pacing.py): once the worker has handled a tick, and so every sample the world
@@ -80,6 +82,12 @@ class RobotNode:
             subscribe(session, keys.all_map_boxes(fleet), m.FusedBox,
                       lambda msg, _k: self._enqueue("map_box", msg), self.errors,
                       on_delete=lambda k: self._enqueue("map_gone", keys.parse(k).ident)),
+            # The other robots' poses and task phases: the neighbours its avoidance keeps
+            # clear of (its own come back too, and are dropped here).
+            subscribe(session, keys.all_robots(fleet, "pose"), m.RobotPose,
+                      lambda msg, _k: self._neighbour("robot_pose", msg), self.errors),
+            subscribe(session, keys.all_robots(fleet, "task"), m.TaskProgress,
+                      lambda msg, _k: self._neighbour("robot_task", msg), self.errors),
         ]
         self.subs.append(serve_stats(session, keys.stats(fleet, "robot", robot_id),
                                      self.stats_doc))
@@ -97,6 +105,10 @@ class RobotNode:
             self.q.put_nowait((kind, msg))
         except queue.Full:
             self.errors.add("queue_full", RuntimeError(f"{kind} dropped: worker behind"))
+
+    def _neighbour(self, kind: str, msg: m.RobotPose | m.TaskProgress) -> None:
+        if msg.robot_id != self.robot_id:
+            self._enqueue(kind, msg)
 
     def _on_world(self, msg: m.Message, _key: str) -> None:
         if isinstance(msg, m.CameraFrame):
@@ -165,6 +177,10 @@ class RobotNode:
             self._publish(self.core.on_task(msg))
         elif kind == "map_box" and self.core is not None:
             self._publish(self.core.on_map_box(msg))
+        elif kind == "robot_pose" and self.core is not None:
+            self.core.on_robot_pose(msg)
+        elif kind == "robot_task" and self.core is not None:
+            self.core.on_robot_task(msg)
         elif kind == "map_gone" and self.core is not None:
             self.core.tasks.on_map_removed(msg)
 

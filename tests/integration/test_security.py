@@ -67,7 +67,8 @@ def may(ident: str, op: str, key: str) -> bool:
         if ident == "coordinator":
             return k.kind in (*keys.ROBOT_TOPICS, "goal", "clock")
         return ((k.kind in keys.WORLD_ROBOT_TOPICS and own) or k.kind in ("clock", "map", "map_box")
-                or (k.kind == "task_order" and own))
+                or (k.kind == "task_order" and own)
+                or k.kind in ("pose", "task"))  # every robot's: the neighbours it avoids
     if op == "query":
         return ident in ("reader", "goals")
     if op == "answer":
