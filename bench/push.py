@@ -22,7 +22,9 @@ process per robot, the world at realtime factor 0), watched as ``boxpush fleet``
 Figures per case: the fraction of goals delivered within their tolerances against the truth
 at the end (pooled over seeds), sim time to deliver (median and max over delivered goals),
 contacts counted from the truth (robot-robot, robot-wall, box-obstacle; fleet/contacts.py),
-the wall time of each robot's task tick (pusher and tracker, ms: median, p95, max) and the
+the wall time of each robot's task tick (pusher and tracker, ms: median, p95, max), that of
+its avoidance (ORCA, robots/avoidance.py) per control tick, with how many commands it changed
+and how often no velocity met every constraint, and the
 force the robots pushed with (N, from the physics' contact impulses sampled at 5 Hz: median
 and max while in contact, against their traction).
 
@@ -98,10 +100,20 @@ def run_inprocess(case: Case, seed: int) -> dict:
 
     sc = load(case.path).replace(seed=seed)
     ticks: list[float] = []
+    avoids: list[float] = []
     forces: list[float] = []
 
     def instrument(cores):
         for core in cores.values():
+            command = core.avoidance.command
+
+            def timed_avoid(*a, command=command, **kw):
+                t0 = time.perf_counter()
+                try:
+                    return command(*a, **kw)
+                finally:
+                    avoids.append(time.perf_counter() - t0)
+            core.avoidance.command = timed_avoid
             step = core.tasks.step
 
             def timed(*a, step=step, **kw):
@@ -140,6 +152,9 @@ def run_inprocess(case: Case, seed: int) -> dict:
             "wall_s": round(wall, 1), "goals": rep["goals"],
             "delivered_fraction": rep["delivered_fraction"],
             "contacts": res.contact_counter.summary(), "tick_s": ticks, "force_n": forces,
+            "avoid_s": avoids,
+            "avoided": {"changed": sum(c.avoidance.changed for c in res.cores.values()),
+                        "infeasible": sum(c.avoidance.infeasible for c in res.cores.values())},
             "killed": [{"robot_id": r, "at_s": round(t, 2)} for r, t in killed]}
 
 
@@ -196,6 +211,7 @@ def summarise(case: Case, runs: list[dict]) -> dict:
                 for k in ("robot_robot", "robot_wall", "box_obstacle")}
     frac = len(done) / len(rows) if rows else None
     tick_p95 = _ms(ticks, 0.95)
+    avoids = [t for r in runs for t in r.get("avoid_s", ())]
     return {
         "case": case.name, "limit_s": case.limit_s, "runs": len(runs), "goals": len(rows),
         "delivered": len(done), "delivered_fraction": frac,
@@ -204,6 +220,10 @@ def summarise(case: Case, runs: list[dict]) -> dict:
         "contacts": contacts,
         "tick_ms": {"median": _ms(ticks, 0.5), "p95": tick_p95,
                     "max": _ms(ticks, 1.0), "n": len(ticks)},
+        "avoid_ms": {"median": _ms(avoids, 0.5), "p95": _ms(avoids, 0.95),
+                     "max": _ms(avoids, 1.0), "n": len(avoids),
+                     "changed": sum(r.get("avoided", {}).get("changed", 0) for r in runs),
+                     "infeasible": sum(r.get("avoided", {}).get("infeasible", 0) for r in runs)},
         "force_n": {"median": float(np.median(forces)) if forces else None,
                     "max": float(np.max(forces)) if forces else None},
         "failed": sorted({f"{g['goal_id']}: {g.get('reason') or g.get('state')}"
@@ -230,6 +250,11 @@ def table(summaries: list[dict]) -> str:
                    f"{c['robot_wall']:>7d}{c['box_obstacle']:>8d}{fmt(k['p95'], '10.2f')}"
                    f"{fmt(k['max'], '10.2f')}{fmt(f['median'], '10.1f')}{fmt(f['max'], '10.1f')}"
                    f"  {ok}")
+        a = s.get("avoid_ms") or {}
+        if a.get("n"):
+            out.append(f"    avoidance (ORCA) per control tick: median {a['median']:.3f} ms, "
+                       f"p95 {a['p95']:.3f} ms, max {a['max']:.2f} ms over {a['n']} ticks; "
+                       f"{a['changed']} commands changed, {a['infeasible']} infeasible")
         for why in s["failed"]:
             out.append(f"    not delivered: {why}")
     return "\n".join(out)
@@ -282,6 +307,7 @@ def run(args: argparse.Namespace) -> int:
         for r in runs:
             r = dict(r)
             r["tick_ms_median"] = _ms(r.pop("tick_s"), 0.5)
+            r["avoid_ms_median"] = _ms(r.pop("avoid_s", []), 0.5)
             forces = r.pop("force_n")
             r["force_n_max"] = float(max(forces)) if forces else None
             doc["runs"].append(r)
