@@ -43,6 +43,7 @@ its corridor clear (the caller says). A robot that backs up is left as it is.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 EPS = 1e-9
@@ -64,6 +65,7 @@ class OrcaParams:
     # when it is forbidden: everyone passing on the right breaks the symmetric deadlocks
     # (head-on, a crossing) in which reciprocal avoidance only slows both to a halt
     stale_s: float = 1.0  # a neighbour's pose older than this (sim s) is dropped
+    delay_s: float = 0.1  # only poses at least this old are used (see Avoidance)
     standing_m_s: float = 0.02  # a neighbour slower than this is taken as not giving way
     heading_gain_per_s: float = 6.0  # turn rate per rad between the safe and wanted direction
     dodge_m_s: float = 0.3  # the most it drives off at to get out of a committed robot's way
@@ -321,45 +323,74 @@ def predict(n: Neighbour, now: float) -> tuple[tuple[float, float], tuple[float,
 class Avoidance:
     """One robot's ORCA: neighbours in (:meth:`neighbour`, :meth:`committed`), a command out
     (:meth:`command`). ``radius_m`` is every robot's footprint (the fleet's robots are alike),
-    ``max_speed_m_s`` the fastest it drives."""
+    ``max_speed_m_s`` the fastest it drives.
+
+    A neighbour is its newest pose stamped at least ``delay_s`` before ``now``, predicted to
+    ``now``. In a paced fleet another robot's pose stamped ``t - pace_lag_s`` or earlier was
+    published before the world stepped past ``t`` (world_sim/pacing.py), so those are the
+    poses every run has heard by ``now``, however the machine is loaded: the commands, and the
+    run, stay the same from run to run."""
 
     def __init__(self, params: OrcaParams, radius_m: float, max_speed_m_s: float) -> None:
         self.params = params
         self.radius_m = radius_m
         self.max_speed_m_s = max_speed_m_s
-        self.neighbours: dict[str, Neighbour] = {}
-        self._committed: dict[str, tuple[float, bool]] = {}
+        self._heard: dict[str, deque[Neighbour]] = {}
+        self._committed: dict[str, deque[tuple[float, bool]]] = {}
         self.last: Avoided | None = None  # the last avoided velocity (None: nobody near)
         self.changed = 0  # commands changed for avoidance
         self.infeasible = 0  # ticks with no velocity that met every constraint
 
     def neighbour(self, robot_id: str, n: Neighbour) -> None:
-        """Another robot's pose; an older one than already known is ignored."""
-        old = self.neighbours.get(robot_id)
-        if old is None or n.stamp >= old.stamp:
-            self.neighbours[robot_id] = n
+        """Another robot's pose; one older than the newest known is ignored."""
+        q = self._heard.setdefault(robot_id, deque(maxlen=8))
+        if not q or n.stamp > q[-1].stamp:
+            q.append(n)
+
+    @property
+    def neighbours(self) -> dict[str, Neighbour]:
+        """The newest pose heard of each neighbour."""
+        return {rid: q[-1] for rid, q in self._heard.items() if q}
+
+    def _usable(self, robot_id: str, now: float) -> Neighbour | None:
+        """The newest pose of ``robot_id`` stamped ``delay_s`` or more before ``now``."""
+        for n in reversed(self._heard[robot_id]):
+            if n.stamp <= now - self.params.delay_s + 1e-9:
+                return n
+        return None
 
     def committed(self, robot_id: str, stamp: float, committed: bool) -> None:
-        """Whether another robot gives way (False) or not (True: pushing in contact)."""
-        self._committed[robot_id] = (stamp, committed)
+        """Whether another robot gives way (False) or not (True: pushing in contact), as it
+        said at ``stamp``; used from ``delay_s`` after it, as its poses are."""
+        q = self._committed.setdefault(robot_id, deque(maxlen=8))
+        if not q or stamp > q[-1][0]:
+            q.append((stamp, committed))
+
+    def _is_committed(self, robot_id: str, now: float) -> bool:
+        p = self.params
+        for stamp, committed in reversed(self._committed.get(robot_id, ())):
+            if stamp <= now - p.delay_s + 1e-9:
+                return committed and now - stamp <= 2.0 * p.stale_s + 1.0  # said at 2 Hz
+        return False
 
     def reset(self) -> None:
-        self.neighbours.clear()
+        self._heard.clear()
         self._committed.clear()
 
     def agents(self, now: float) -> list[Agent]:
         """The fresh neighbours, each predicted to ``now``; stale ones are dropped."""
         out = []
         p = self.params
-        for rid in sorted(self.neighbours):
-            n = self.neighbours[rid]
-            if abs(now - n.stamp) > p.stale_s:
-                del self.neighbours[rid]
+        for rid in sorted(self._heard):
+            if self._heard[rid][-1].stamp < now - p.stale_s - p.delay_s:  # silent: gone
+                del self._heard[rid]
+                continue
+            n = self._usable(rid, now)
+            if n is None or now - n.stamp > p.stale_s:
                 continue
             pos, vel = predict(n, now)
-            c = self._committed.get(rid)
-            committed = (c is not None and c[1] and now - c[0] <= 2.0 * p.stale_s + 1.0) or (
-                abs(n.linear_m_s) < p.standing_m_s)  # standing: it may not be avoiding
+            # Standing, it may not be avoiding: take all of it too.
+            committed = self._is_committed(rid, now) or abs(n.linear_m_s) < p.standing_m_s
             out.append(Agent(pos, vel, inflated_radius(self.radius_m, n.P_xy, p), committed))
         return out
 

@@ -258,9 +258,11 @@ def test_core_steers_round_a_neighbour_it_heard_and_ignores_its_own_pose():
     c.on_robot_pose(_pose("r1", 0.02, 1.6, 2.0, math.pi, 0.0))  # its own: ignored
     assert c.avoidance.neighbours == {}
     # r2 comes head-on, 0.9 m ahead, and pushes in contact: r1 gives all the way.
-    c.on_robot_pose(_pose("r2", 0.03, 1.9, 2.02, math.pi, 0.25))
-    c.on_robot_task(m.TaskProgress(stamp=0.03, seq=0, source="r2", robot_id="r2", phase="push"))
-    cmd = _last_cmd(c.on_encoders(_enc(0.04, 2)))
+    c.on_robot_pose(_pose("r2", 0.0, 1.9, 2.02, math.pi, 0.25))
+    c.on_robot_task(m.TaskProgress(stamp=0.0, seq=0, source="r2", robot_id="r2", phase="push"))
+    # Not yet: a pose is used once delay_s (0.1 s sim) old, as every run has heard it then.
+    assert c.avoidance.agents(0.04) == []
+    cmd = _last_cmd(c.on_encoders(_enc(0.12, 2)))
     assert cmd is not None and cmd.left_m_s != cmd.right_m_s  # turning away
     assert cmd.left_m_s + cmd.right_m_s < 0.6  # and not faster
     assert c.counters["avoided"] >= 1
@@ -276,7 +278,7 @@ def test_core_pushing_in_contact_keeps_its_line():
     c.tasks.task = object()
     c.tasks.progress = lambda stamp, seq, ready: m.TaskProgress(
         stamp=stamp, seq=seq, source="r1", robot_id="r1", phase="push")
-    c.on_robot_pose(_pose("r2", 0.01, 1.7, 2.0, math.pi, 0.3))
-    cmd = _last_cmd(c.on_encoders(_enc(0.02, 1)))
+    c.on_robot_pose(_pose("r2", 0.0, 1.7, 2.0, math.pi, 0.3))
+    cmd = _last_cmd(c.on_encoders(_enc(0.12, 1)))
     assert cmd.left_m_s == pytest.approx(0.25) and cmd.right_m_s == pytest.approx(0.25)
     assert c.counters["avoided"] == 0
