@@ -590,22 +590,25 @@ def test_the_documented_subscriber_reads_a_secured_fleet(secured_router, creds, 
                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                   env=child_env(BOXPUSH_CREDENTIALS=str(creds),
                                                 BOXPUSH_IDENTITY=who))
-            for who in ("reader", "r2")}
+            for who in ("reader", "r2", "world")}
     try:
         pose = msgs.PoseCov.from_arrays([1.0, 2.0, 0.5], np.diag([0.01, 0.04, 0.0025]))
         deadline = time.monotonic() + 20
         seq = 0
-        while time.monotonic() < deadline and runs["reader"].poll() is None:
+        while time.monotonic() < deadline and (runs["reader"].poll() is None
+                                               or runs["r2"].poll() is None):
             msg = msgs.RobotPose(stamp=0.1 * seq, seq=seq, source="r1", robot_id="r1", pose=pose)
             others["r1"].put(keys.pose(FLEET, "r1"), codec.encode(msg))
             seq += 1
             time.sleep(0.05)
-        out, _ = runs["reader"].communicate(timeout=5)
-        assert runs["reader"].returncode == 0, out
-        assert len([x for x in out.splitlines() if x.startswith("r1 ")]) == 2, out
-        assert "y=2.000 m theta=0.500 rad sigma_xy=(0.100, 0.200) m" in out
-        # r2 may not read r1's pose: same script, r2's credentials, nothing arrives.
-        assert runs["r2"].poll() is None
+        # r2 reads r1's pose too (its avoidance keeps clear of r1).
+        for who in ("reader", "r2"):
+            out, _ = runs[who].communicate(timeout=5)
+            assert runs[who].returncode == 0, out
+            assert len([x for x in out.splitlines() if x.startswith("r1 ")]) == 2, out
+            assert "y=2.000 m theta=0.500 rad sigma_xy=(0.100, 0.200) m" in out
+        # The world may not read r1's pose: same script, the world's credentials, nothing.
+        assert runs["world"].poll() is None
     finally:
         for p in runs.values():
             if p.poll() is None:
