@@ -37,7 +37,10 @@ safe velocity's component along the heading, the wanted turn rate plus a turn to
 slows and steers what the robot wanted (``0 <= v <= v_wanted``), so the laser's stop that came
 before it stays in force; only when standing where it is would be hit (the robot's own velocity
 is forbidden, e.g. a pusher comes at it) may it drive off at up to ``dodge_m_s``, and only with
-its corridor clear (the caller says). A robot that backs up is left as it is.
+its corridor clear (the caller says). A robot that backs up is left as it is. A robot that
+wants to stand (turning on the spot to search, centring, measuring) is standing to the others,
+which give it all the way (a standing neighbour is committed), so it reacts only to committed
+neighbours: it neither turns the other way nor creeps off for one that avoids it anyway.
 """
 
 from __future__ import annotations
@@ -81,6 +84,7 @@ class Agent:
     velocity: tuple[float, float]
     radius_m: float
     committed: bool = False
+    standing: bool = False  # committed only as it stands (turning on the spot, measuring)
 
 
 @dataclass(frozen=True)
@@ -390,8 +394,10 @@ class Avoidance:
                 continue
             pos, vel = predict(n, now)
             # Standing, it may not be avoiding: take all of it too.
-            committed = self._is_committed(rid, now) or abs(n.linear_m_s) < p.standing_m_s
-            out.append(Agent(pos, vel, inflated_radius(self.radius_m, n.P_xy, p), committed))
+            pushing = self._is_committed(rid, now)
+            standing = not pushing and abs(n.linear_m_s) < p.standing_m_s
+            out.append(Agent(pos, vel, inflated_radius(self.radius_m, n.P_xy, p),
+                             pushing or standing, standing))
         return out
 
     def command(self, now: float, pose, P_xy, linear_m_s: float, v_wanted: float,
@@ -401,6 +407,11 @@ class Avoidance:
         its forward speed now; ``clear_ahead``: its corridor is free, so it may drive off (at
         most ``dodge_m_s``) when staying put would be hit."""
         others = self.agents(now)
+        if v_wanted < self.params.standing_m_s:
+            # Wanting to stand (turning on the spot, measuring), it is standing to the others:
+            # they take it as committed and give it all the way. So it moves for none of
+            # them, only out of a committed robot's way (a pusher's, a docked robot's).
+            others = [o for o in others if o.committed and not o.standing]
         self.last = None
         if not others or v_wanted < 0.0:
             return v_wanted, omega_wanted

@@ -196,6 +196,23 @@ def test_a_diff_drive_robot_goes_round_a_robot_that_keeps_its_line():
     assert closest_blind < 2 * R
 
 
+def test_a_robot_turning_on_the_spot_moves_only_for_a_committed_one():
+    # r1 stands at the origin searching (turning on the spot); b drives at it, 0.8 m away.
+    def cmd(committed):
+        a = Avoidance(OrcaParams(), R, 0.5)
+        a.neighbour("b", Neighbour(0.0, (0.8, 0.05, math.pi), ((0.0, 0.0), (0.0, 0.0)), 0.3))
+        a.committed("b", 0.0, committed)
+        out = a.command(0.1, (0.0, 0.0, 0.0), ((1e-4, 0.0), (0.0, 1e-4)), 0.0, 0.0, -0.6,
+                        clear_ahead=True)
+        return out, a
+    # b avoids (r1 stands, so b takes all of it): r1 keeps turning as it searched.
+    (v, w), a = cmd(False)
+    assert (v, w) == (0.0, -0.6) and a.changed == 0 and a.last is None
+    # b pushes in contact and keeps its line: r1 gets out of its way.
+    (v, w), a = cmd(True)
+    assert a.changed == 1 and (v > 0.0 or w != -0.6)
+
+
 def test_stale_neighbours_are_dropped():
     a = Avoidance(OrcaParams(), R, 0.5)
     a.neighbour("b", Neighbour(0.0, (0.5, 0.0, math.pi), ((0.0, 0.0), (0.0, 0.0)), 0.2))
