@@ -13,11 +13,20 @@ from protocol.stats import nees_band, quantile
 from world_sim.scenario import DENSE_SCENARIO, load
 
 
+# The boxes the map confirmed in the run: a confirmed track not observed for 30 sim s goes
+# stale (coordinator/tracks.py) and is confirmed again when seen. Eight explorers do not look
+# at every box every 30 s: which boxes are confirmed at the last instant changes with any small
+# change of a robot's path (seeds 1, 2, 3 and 7, with or without avoidance: 9-10 of the 10
+# confirmed at 120 s, 3-7 at 90 s), while a box once confirmed stays in the map, confirmed or
+# stale (all 10 in each of those runs but one, without avoidance, that never confirmed b08).
+MAPPED = ("confirmed", "stale")
+
+
 @pytest.fixture(scope="module")
 def dense():
     sc = load(DENSE_SCENARIO)
     run = inprocess.run(sc, duration_s=120.0, coordinator=True)
-    return run, score_map(run.map.boxes, run.truth(), states=("confirmed",))
+    return run, score_map(run.map.boxes, run.truth(), states=MAPPED)
 
 
 def test_every_box_confirmed_and_no_false_ones(dense):
