@@ -108,8 +108,13 @@ def test_a_restart_told_by_the_edge_resets_even_without_a_jump_back(detector):
     c = core(detector)
     for k in range(40):
         c.on_encoders(enc(0.02 * k + 0.02, k, ticks(0.01 * k), ticks(0.01 * k)))
+    c.on_robot_pose(m.RobotPose(stamp=0.7, seq=7, source="r2", robot_id="r2",
+                                pose=m.PoseCov.from_arrays(np.array([1.5, 2.0, 0.0]),
+                                                           np.eye(3) * 1e-4), linear_m_s=0.2))
+    assert set(c.avoidance.neighbours) == {"r2"}
     c.world_restarted(0.02)
     assert c.counters["world_restarts"] == 1 and c.now == 0.02
+    assert c.avoidance.neighbours == {}  # nor the old world's neighbours
     np.testing.assert_allclose(c.pose, [1.0, 2.0, 0.5])
     # the new world's first sample (seq 0, ticks from 0) is taken, no interval from the old one
     assert c.on_encoders(enc(0.02, 0, 0, 0))
