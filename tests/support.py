@@ -142,9 +142,13 @@ def finish(p, timeout=120):
     try:
         return p.communicate(timeout=timeout)
     finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
+        if p.poll() is None:  # failed or timed out: stop it as a user would, so that it
+            p.terminate()     # stops every process it started (SIGKILL would orphan them)
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
 
 
 class LocalFleet:

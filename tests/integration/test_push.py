@@ -31,13 +31,18 @@ def scenario_with(tmp_path: Path, robots: tuple[str, ...], goals: tuple[str, ...
     return path
 
 
+# A fleet of real processes at realtime factor 0 runs as fast as the CPUs let it: 240 sim s took
+# over 300 wall s on a loaded 2-CPU machine. The run's own limit (finish) is 900 s.
+FLEET_TIMEOUT_S = 900
+
+
 def fleet_report(tmp_path: Path, scenario: Path, duration_s: float) -> dict:
     port = free_port()
     p = start_fleet(port, "--scenario", str(scenario), "--duration", str(duration_s),
                     "--realtime-factor", "0", "--json", "--quiet", "--state-dir",
                     str(tmp_path / "state"))
     try:
-        out, err = finish(p, 900)
+        out, err = finish(p, FLEET_TIMEOUT_S)
     finally:
         assert children_of(port) == []
     assert p.returncode == 0, err[-3000:]
@@ -46,6 +51,7 @@ def fleet_report(tmp_path: Path, scenario: Path, duration_s: float) -> dict:
     return rep
 
 
+@pytest.mark.timeout(FLEET_TIMEOUT_S + 60)
 def test_one_robot_delivers_a_box(tmp_path):
     # Three robots map the world; the light box's goal needs one of them.
     rep = fleet_report(tmp_path, scenario_with(tmp_path, ("r1", "r2", "r3"), ("g-b2",)), 150.0)
@@ -56,6 +62,7 @@ def test_one_robot_delivers_a_box(tmp_path):
     assert rep["contacts"] == {"robot_robot": 0, "robot_wall": 0, "box_obstacle": 0}
 
 
+@pytest.mark.timeout(FLEET_TIMEOUT_S + 60)
 def test_two_robots_deliver_a_box_too_heavy_for_one(tmp_path):
     rep = fleet_report(tmp_path, REPO / "scenarios" / "heavy.toml", 240.0)
     rows = {g["box"]: g for g in rep["goals"]}
