@@ -30,7 +30,8 @@ Method: a lattice search (hybrid A*: continuous poses, a grid of ``cell_m`` x ``
 the cone of the pushed face (three directions), rotate in place by one heading bin, and change
 the pushed face (a re-position of the robot, ``reposition_cost_m``). From every node expanded
 an analytic shot is tried first: [rotate to a heading whose face points at the goal] ->
-translate straight to the goal -> rotate to the goal heading (the final heading correction). In
+translate straight to the goal -> rotate to the goal heading (the final heading correction); a
+turn of ``min_turn_rad`` or less is no segment, the translation holds the heading instead. In
 open floor the start node's shot is the answer (a few ms); the search is for cluttered floors,
 and once the start's shots fail its heuristic is a wall-aware cost-to-go (Dijkstra over a
 coarse grid of where the box centre fits); it stops ``polish_expansions`` after the first path
@@ -131,6 +132,8 @@ class PathParams:
     heading_bins: int = 24  # closed-set headings; also the rotation step (15 deg)
     step_m: float = 0.3  # translation step
     crab_rad: float = math.radians(10.0)  # translation cone about the face normal
+    min_turn_rad: float = math.radians(1.0)  # a smaller turn is no segment of its own: the
+    # translation holds the box heading (a team would dock as a couple for a turn of nothing)
     pivot_offset_m: float = 0.4  # rotate: contact this far from a long face's middle
     box_clearance_m: float = 0.05
     robot_clearance_m: float = 0.05
@@ -646,7 +649,7 @@ class _Search:
         gx, gy, gth = self.goal
         dist = math.hypot(gx - pose[0], gy - pose[1])
         if dist < 1e-6:
-            if abs(wrap_angle(gth - pose[2])) < 1e-9:
+            if abs(wrap_angle(gth - pose[2])) <= p.min_turn_rad:
                 return 0.0, []
             k = self.best_rot_face(pose[:2], pose[2], gth, face)
             if k is None:
@@ -664,7 +667,8 @@ class _Search:
                 r1, r2 = wrap_angle(th1 - pose[2]), wrap_angle(gth - th1)
                 crab = abs(wrap_angle(th1 - centre)) > 1e-6
                 cost = (dist * (1.0 + p.crab_cost * crab) + self._rot_cost(r1) + self._rot_cost(r2)
-                        + p.reposition_cost_m * ((k != face) + (abs(r2) > 1e-9 and k % 2 == 0)))
+                        + p.reposition_cost_m * ((k != face)
+                                                 + (abs(r2) > p.min_turn_rad and k % 2 == 0)))
                 options.append((cost, k, th1, r1, r2))
         options.sort(key=lambda o: o[0])
         legs = self._legs(pose, face)
@@ -674,13 +678,14 @@ class _Search:
             if not self.line_free(pose[:2], (gx, gy), th1, k):
                 continue
             moves = []
-            if abs(r1) > 1e-9:
+            turn_last = abs(r2) > p.min_turn_rad
+            if abs(r1) > p.min_turn_rad:
                 kr = self.best_rot_face(pose[:2], pose[2], th1, face)
                 if kr is None:
                     continue
                 moves.append((np.array([pose[0], pose[1], th1]), kr, ROTATE))
-            moves.append((np.array([gx, gy, th1]), k, TRANSLATE))
-            if abs(r2) > 1e-9:
+            moves.append((np.array([gx, gy, th1 if turn_last else gth]), k, TRANSLATE))
+            if turn_last:
                 kr = self.best_rot_face((gx, gy), th1, gth, k)
                 if kr is None:
                     continue
@@ -721,12 +726,15 @@ class _Search:
             if not ok or not moves:
                 continue
             r2 = wrap_angle(gth - pose[2])
-            if abs(r2) > 1e-9:
+            if abs(r2) > p.min_turn_rad:
                 kr = self.best_rot_face(at[:2], pose[2], gth, cur)
                 if kr is None:
                     continue
                 cost += self._rot_cost(r2) + (kr != cur) * p.reposition_cost_m
                 moves.append((np.array([at[0], at[1], gth]), kr, ROTATE))
+            else:  # the last translation holds the goal heading
+                end, k, kind = moves[-1]
+                moves[-1] = (np.array([end[0], end[1], gth]), k, kind)
             if best is None or cost < best[0]:
                 best = (cost, moves)
         return best

@@ -103,8 +103,8 @@ def check_motion_model(path: BoxPath, params: PathParams, team_size=1):
     assert len(path.faces) == len(path.kinds) == len(w) - 1
     for i, (face, kind) in enumerate(zip(path.faces, path.kinds)):
         a, b = w[i], w[i + 1]
-        if kind == TRANSLATE:
-            assert abs(wrap(b[2] - a[2])) < 1e-9
+        if kind == TRANSLATE:  # (a turn below min_turn_rad is left to the translation)
+            assert abs(wrap(b[2] - a[2])) <= params.min_turn_rad + 1e-9
             d = b[:2] - a[:2]
             assert np.linalg.norm(d) > 0
             off = wrap(math.atan2(d[1], d[0]) - (a[2] + push_angle(face)))
@@ -178,6 +178,30 @@ def test_team_of_two_pushes_only_the_long_faces():
     path = BoxPlanner(None, R, PARAMS).plan((0, 0, 0), (3, 0.5, 0.3), L, W, team_size=2)
     assert isinstance(path, BoxPath)
     check_motion_model(path, PathParams(), team_size=2)
+
+
+@pytest.mark.parametrize("team_size", [1, 2])
+def test_a_turn_of_almost_nothing_is_left_to_the_translation(team_size):
+    # A box seen 0.02 deg off its goal heading: one translation that ends on the goal heading,
+    # no turn in place (for a team, a turn is a couple: both would dock again for nothing).
+    start = (3.0, 2.0, math.radians(-0.02))
+    path = BoxPlanner(None, R, PARAMS).plan(start, (3.0, 4.5, 0.0), 1.2, 0.6,
+                                            team_size=team_size)
+    assert path.kinds == (TRANSLATE,) and path.faces == (3,)
+    assert path.waypoints[-1] == pytest.approx([3.0, 4.5, 0.0], abs=1e-3)
+    # A turn just above the threshold is still a segment of its own.
+    turned = (3.0, 2.0, -2.0 * PARAMS.min_turn_rad)
+    path = BoxPlanner(None, R, PARAMS).plan(turned, (3.0, 4.5, 0.0), 1.2, 0.6,
+                                            team_size=team_size)
+    assert ROTATE in path.kinds
+    assert path.waypoints[-1] == pytest.approx([3.0, 4.5, 0.0], abs=1e-3)
+
+
+def test_a_short_residual_ends_on_the_goal_heading():
+    # After a push, 4 cm short and 0.3 deg turned: the rest is one short translation.
+    path = BoxPlanner(None, R, PARAMS).plan((3.0, 4.46, 0.005), (3.0, 4.5, 0.0), L, W)
+    assert path.kinds == (TRANSLATE,)
+    assert path.waypoints[-1] == pytest.approx([3.0, 4.5, 0.0], abs=1e-3)
 
 
 def test_team_offsets_split_the_face():
