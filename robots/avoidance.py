@@ -400,6 +400,11 @@ class Avoidance:
                              pushing or standing, standing))
         return out
 
+    def positions(self, now: float) -> list[tuple[float, float]]:
+        """Where the fresh neighbours are at ``now`` (map, m), heard as :meth:`agents` hears
+        them (their poses stamped ``delay_s`` or more before it, predicted on)."""
+        return [a.position for a in self.agents(now)]
+
     def command(self, now: float, pose, P_xy, linear_m_s: float, v_wanted: float,
                 omega_wanted: float, clear_ahead: bool = False) -> tuple[float, float]:
         """The ``(v, omega)`` to drive: the wanted one, slowed and steered by ORCA among the

@@ -302,7 +302,7 @@ class RobotCore:
         at = self.pose_at(scan.stamp)
         if at is None:
             return []
-        obs = self.tasks.on_scan(scan, at)
+        obs = self.tasks.on_scan(scan, at, robots=self.avoidance.positions(scan.stamp))
         if obs is None:
             self.counters["pushed_box_unfitted"] += 1
             return []

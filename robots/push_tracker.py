@@ -11,8 +11,12 @@ short one: the prediction can); a fit's heading is known only modulo pi, so it i
 branch nearer the estimate. The fit, composed with the robot's pose at the scan's stamp
 (robots/localisation.py), corrects the estimate when it lies within ``max_jump_m`` and
 ``max_turn_rad`` of the prediction and inside the chi-square gate of the predicted covariance
-plus its own; a fit outside is counted and dropped (a wall or a team mate taken for the box). Each accepted fit is also a :class:`protocol.messages.BoxObservation`
-for the map, so the coordinator follows the moving box.
+plus its own; a fit outside is counted and dropped (a wall or a team mate taken for the box).
+The beams that end on another robot (within ``robot_mask_m`` of where its published pose puts it
+at the scan's time) are read as misses first: a team mate pressed on the same face would be
+taken for the box's end, and the estimate would walk along the face. Each accepted fit is also
+a :class:`protocol.messages.BoxObservation` for the map, so the coordinator follows the moving
+box.
 
 An estimate that went wrong (a face seen alone slid along itself while the box turned) would
 gate every true fit out for good, so the track is taken up again from the fits themselves:
@@ -60,6 +64,9 @@ class TrackParams:
     reacquire_m: float = 0.5
     agree_m: float = 0.03
     agree_rad: float = math.radians(3.0)
+    robot_mask_m: float = 0.25  # beams ending this near another robot's centre are no box (a
+    # 0.2 m disc, its published pose a few cm off): a team mate beside the pushed face, whose
+    # body a fit would take for the box's end
 
 
 @dataclass(frozen=True)
@@ -89,6 +96,7 @@ class PushTracker:
         self.carried_m = 0.0  # how far the estimate was carried since the last accepted fit
         self.priors_refused = 0
         self.reacquired = 0
+        self.masked = 0  # beams read as misses: they ended on another robot
         self.others: list[tuple[float, float]] = []  # centres of the other boxes it knows
         self._outside: list[tuple[np.ndarray, np.ndarray]] = []  # recent gated fits (z, R)
 
@@ -158,8 +166,10 @@ class PushTracker:
         margin = self.params.window_margin_rad
         return (max(lo - margin, scan.angle_min_rad), min(hi + margin, scan.angle_max_rad))
 
-    def scan(self, scan: m.Scan, at: tuple[np.ndarray, np.ndarray]) -> Fitted | None:
-        """Fit the box in ``scan``, taken with the robot at ``at`` (pose, covariance)."""
+    def scan(self, scan: m.Scan, at: tuple[np.ndarray, np.ndarray], robots=()) -> Fitted | None:
+        """Fit the box in ``scan``, taken with the robot at ``at`` (pose, covariance); the
+        beams that end on another robot (``robots``: map ``(x, y)`` at the scan's time) are
+        read as misses."""
         self.predict(scan.stamp)
         pose, P_robot = at
         window = self.window(scan, pose)
@@ -167,7 +177,7 @@ class PushTracker:
             return None
         laser = F.compose(pose, scan.mount.as_array())
         mount = scan.mount.as_array()
-        view = ScanView.from_scan(scan, self.sigma_r)
+        view = self._without_robots(ScanView.from_scan(scan, self.sigma_r), laser, robots)
         p = self.params
         stale = scan.stamp - self.last_fit_s >= p.reacquire_s
         fit = self._fit(view, window, F.relative(laser, self.x))
@@ -208,6 +218,25 @@ class PushTracker:
             size=m.BoxSize(box_type=self.kind.name, length_m=self.kind.length_m,
                            width_m=self.kind.width_m))
         return Fitted(self.pose, self.P.copy(), obs)
+
+    def _without_robots(self, view: ScanView, laser, robots) -> ScanView:
+        """``view`` with the beams that end within ``robot_mask_m`` of a robot in ``robots``
+        turned into misses."""
+        if not len(robots):
+            return view
+        r = view.ranges
+        ok = np.isfinite(r)
+        ends = F.transform_points(laser, np.c_[np.where(ok, r, 0.0) * np.cos(view.angles),
+                                               np.where(ok, r, 0.0) * np.sin(view.angles)])
+        near = np.zeros(r.shape, bool)
+        for x, y in robots:
+            near |= np.hypot(ends[:, 0] - x, ends[:, 1] - y) < self.params.robot_mask_m
+        near &= ok
+        if not near.any():
+            return view
+        self.masked += int(near.sum())
+        return ScanView(np.where(near, np.inf, r), view.angles, view.sigma_r, view.range_min_m,
+                        view.range_max_m)
 
     def _fit(self, view: ScanView, window, seed):
         """The known-size box fitted in ``window`` from ``seed`` (laser frame), or None."""

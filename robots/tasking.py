@@ -135,8 +135,9 @@ class TaskRunner:
     def on_map_removed(self, box_id: str) -> None:
         self.map_boxes.pop(box_id, None)
 
-    def on_scan(self, scan: m.Scan, at) -> m.BoxObservation | None:
-        """The pushed box fitted in ``scan`` (robot at ``at``), as an observation for the map,
+    def on_scan(self, scan: m.Scan, at, robots=()) -> m.BoxObservation | None:
+        """The pushed box fitted in ``scan`` (robot at ``at``; the other robots at the scan's
+        time at ``robots``, map ``(x, y)``: their beams are no box), as an observation for the map,
         or None. Every fit corrects the robot's own estimate; the map gets one per scan while
         the box moves (phase ``push``), one per ``REPORT_AT_REST_S`` otherwise (consecutive fits
         of a box at rest share their errors: more would make the map overconfident)."""
@@ -144,7 +145,7 @@ class TaskRunner:
             return None
         self.tracker.others = [(b.pose.x, b.pose.y) for b in self.map_boxes.values()
                                if b.box_id != self.task.box_id]
-        fitted = self.tracker.scan(scan, at)
+        fitted = self.tracker.scan(scan, at, robots)
         if fitted is None:
             return None
         if self.phase != "push" and scan.stamp - self._reported_s < REPORT_AT_REST_S:

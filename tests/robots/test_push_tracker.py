@@ -160,3 +160,37 @@ def test_a_box_nearer_another_known_box_is_not_taken_up(sc):
     # The same view, but the map knows another box nearer the fits than the estimate is.
     e, tr = look_from_afar(sc, np.array([0.15, 0.12, math.radians(30)]), others=[(3.05, 2.0)])
     assert tr.reacquired == 0 and tr.fits == 0
+
+
+def docked_beside_a_team_mate(mate_known: bool, seconds: float = 5.0):
+    """r1 and r3 docked side by side on the heavy box's 1.2 m -y face (scenarios/heavy.toml),
+    r1 tracking it from the truth; ``mate_known``: r1 is told where r3 is (its published pose,
+    2 cm off). Returns the estimate's error at the end and the tracker."""
+    hv = scenario.load(scenario.SCENARIO_DIR / "heavy.toml")
+    w = World(hv)
+    w.teleport("r1", (2.7, 1.49, math.pi / 2))
+    w.teleport("r3", (3.3, 1.49, math.pi / 2))
+    w.teleport("r2", (8.0, 6.0, 0.0))
+    s = Sampler(w)
+    kind = next(b for b in describe(hv, "r1").boxes if b.length_m > 1.1)
+    tr = PushTracker(kind, sigma_r=0.01)
+    tr.reset(np.array(w.box_pose("heavy")), np.diag([0.01, 0.01, 0.01]) ** 2, 0.0)
+    mate = [np.array(w.robot_pose("r3")[:2]) + (0.02, -0.01)] if mate_known else []
+    while w.time < seconds:
+        w.step()
+        for scan in s.sample(lambda rid: False).scans:
+            if scan.robot_id == "r1":
+                tr.scan(scan, (np.array(w.robot_pose("r1")), np.eye(3) * 1e-6), mate)
+    e = tr.pose - np.array(w.box_pose("heavy"))
+    e[2] = math.remainder(e[2], math.pi)
+    return e, tr
+
+
+def test_a_team_mate_beside_the_face_is_not_taken_for_the_box():
+    # Told nothing, r1's fits take r3's body, pressed on the same face, for part of the box:
+    # the estimate walks along the face (6 cm in 5 s). Its beams read as misses, it stays.
+    e, tr = docked_beside_a_team_mate(mate_known=False)
+    assert abs(e[0]) > 0.05, e
+    e, tr = docked_beside_a_team_mate(mate_known=True)
+    assert tr.masked > 0 and tr.fits >= 45  # nearly every scan of 5 s at 10 Hz
+    assert np.hypot(*e[:2]) < 0.02 and abs(math.degrees(e[2])) < 2.0, e
