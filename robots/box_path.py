@@ -134,6 +134,9 @@ class PathParams:
     crab_rad: float = math.radians(10.0)  # translation cone about the face normal
     min_turn_rad: float = math.radians(1.0)  # a smaller turn is no segment of its own: the
     # translation holds the box heading (a team would dock as a couple for a turn of nothing)
+    skip_residual_m: float = 0.02  # a residual along a box axis that no pushable face moves (a
+    # team pushes the long faces only) is left when at most this (rather than turning the box to
+    # crab it in: for a team a couple, one robot round the box and back)
     pivot_offset_m: float = 0.4  # rotate: contact this far from a long face's middle
     box_clearance_m: float = 0.05
     robot_clearance_m: float = 0.05
@@ -713,6 +716,8 @@ class _Search:
                     continue
                 k = (2 if e > 0 else 0) if axis == 0 else (3 if e > 0 else 1)
                 if k not in self.faces:
+                    if abs(e) <= p.skip_residual_m:
+                        continue
                     ok = False
                     break
                 step = np.array([c, s]) * e if axis == 0 else np.array([-s, c]) * e

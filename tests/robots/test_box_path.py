@@ -204,6 +204,21 @@ def test_a_short_residual_ends_on_the_goal_heading():
     assert path.waypoints[-1] == pytest.approx([3.0, 4.5, 0.0], abs=1e-3)
 
 
+def test_a_team_leaves_a_small_residual_across_its_faces():
+    # The heavy box after its push, 1.5 cm beside and 3 cm short of its goal: a team (long faces
+    # only) pushes the 3 cm and leaves the 1.5 cm (inside the 3 cm aim) rather than turn the
+    # box to crab it in; one robot, which can push any face, takes the box to the goal itself.
+    start, goal = (2.985, 4.47, 0.0), (3.0, 4.5, 0.0)
+    team = BoxPlanner(None, R, PARAMS).plan(start, goal, 1.2, 0.6, team_size=2)
+    assert team.kinds == (TRANSLATE,) and team.faces == (3,)
+    assert team.waypoints[-1] == pytest.approx([2.985, 4.5, 0.0], abs=1e-3)
+    one = BoxPlanner(None, R, PARAMS).plan(start, goal, 1.2, 0.6)
+    assert one.waypoints[-1] == pytest.approx([3.0, 4.5, 0.0], abs=1e-3)
+    # Beyond skip_residual_m across, the team still gets the whole goal.
+    far = BoxPlanner(None, R, PARAMS).plan((2.95, 4.47, 0.0), goal, 1.2, 0.6, team_size=2)
+    assert far.waypoints[-1] == pytest.approx([3.0, 4.5, 0.0], abs=1e-3)
+
+
 def test_team_offsets_split_the_face():
     assert team_offsets(1, L, W, 1) == [0.0]
     assert team_offsets(1, L, W, 2) == [pytest.approx(-0.25), pytest.approx(0.25)]
