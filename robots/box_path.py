@@ -134,7 +134,7 @@ class PathParams:
     crab_rad: float = math.radians(10.0)  # translation cone about the face normal
     min_turn_rad: float = math.radians(1.0)  # a smaller turn is no segment of its own: the
     # translation holds the box heading (a team would dock as a couple for a turn of nothing)
-    skip_residual_m: float = 0.02  # a residual along a box axis that no pushable face moves (a
+    skip_residual_m: float = 0.025  # a residual along a box axis that no pushable face moves (a
     # team pushes the long faces only) is left when at most this (rather than turning the box to
     # crab it in: for a team a couple, one robot round the box and back)
     pivot_offset_m: float = 0.4  # rotate: contact this far from a long face's middle
