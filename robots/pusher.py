@@ -34,7 +34,8 @@ Phases (:attr:`PushStep.phase`, exact strings):
   correct the robot's pose along it: :attr:`Pusher.looks` counts these views, and the caller
   widens its box estimate's covariance then), face the box again and hold ``check_s`` (fitted
   whole with the corrected pose). A residual is re-planned (along the box axes, or a turn in
-  place).
+  place). A robot not pushing that finds its estimate inside the aim looks again too (it was
+  carried by a push), unless it has not pushed since a look that found the box short.
 * ``stalled``: pushing, but the box has moved less than ``stall_move_m`` in ``stall_s`` (too
   heavy, blocked; ``team_stall_s`` in a team, whose members may arrive one after the other
   while ``go`` stays true); the robot stops.
@@ -206,6 +207,7 @@ class Pusher:
         self._carry_from: np.ndarray | None = None  # the robot's position at the last carry
         self._check_since: float | None = None  # backed off to check the box, since
         self._pushed = False  # this job has pushed the box (its estimate was carried)
+        self._pushed_since_check = False  # ... since its last look again
         self.looks = 0  # views of the walls across the push direction taken at the end
         self._best: tuple[float, float] | None = None  # (least distance left, since)
 
@@ -287,7 +289,7 @@ class Pusher:
         self.obstacles = list(obstacles) + self.wrecks
         self.seg = 0
         self.replans = 0
-        self._pushed = False
+        self._pushed = self._pushed_since_check = False
         self._box_seen = now
         self._progress.clear()
         self._best = None
@@ -388,10 +390,13 @@ class Pusher:
             if not self._pushed:  # there already: nothing moved it, nothing to look again at
                 self._go(DONE, "")
                 return PushStep(STOP, DONE, "")
-            # Inside by an estimate the push carried (e.g. waiting while a team mate checks):
-            # look again first, as at the end of the path.
-            self._check()
-            return PushStep(STOP, self.phase, self.reason)
+            if self._pushed_since_check:
+                # Inside by an estimate the push carried (e.g. waiting while a team mate
+                # checks): look again first, as at the end of the path. (Not pushed since the
+                # last look, which found it short: that verdict stands, or an estimate at the
+                # aim's edge would send the robot back to look again and again.)
+                self._check()
+                return PushStep(STOP, self.phase, self.reason)
         if self.phase in (APPROACH, REPOSITION):
             cmd = self._approach(now, robot, box, go, points_base)
         elif self.phase == WAIT:
@@ -449,6 +454,7 @@ class Pusher:
                 self.looks += 1
             if now - self._check_since < p.check_s:
                 return STOP
+            self._pushed_since_check = False
             if self._delivered(box):
                 self._go(DONE, "")
                 return STOP
@@ -728,7 +734,7 @@ class Pusher:
                 sp = float(np.linalg.norm(v))
                 ang = math.copysign(p.cone_rad, ang)
                 v = sp * np.array([math.cos(push_dir + ang), math.sin(push_dir + ang)])
-        self._pushed = True
+        self._pushed = self._pushed_since_check = True
         self._watch_stall(now, box)
         if self.phase == STALLED:
             return STOP

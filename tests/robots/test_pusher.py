@@ -247,6 +247,24 @@ def test_a_team_member_inside_by_a_carried_estimate_looks_again_before_done():
     assert step.phase == "reposition" and p2._stage == "check"
 
 
+def test_a_look_that_found_the_box_short_stands_until_the_box_is_pushed_again():
+    # Heavy seed 19: the look found the box 3.6 cm off (aim 3 cm); on the way back to dock,
+    # the estimate at rest wobbled to 2.8 cm, inside, and sent the members to look again, and
+    # again, for 90 s, never pushing the 1 cm left.
+    p, robot, box, t = _pushed_to_the_goal()
+    short = np.array([0.3 - 0.036, 0.0, 0.0])
+    while p.phase == "reposition" and p.reason == "backing off to check the box" and t < 30.0:
+        robot = _drive(robot, p.step(t, robot, short.copy(), go=True), 0.02)
+        t += 0.02
+    assert p.phase == "reposition" and p.reason.endswith("short of the goal (checked)"), p.reason
+    inside = np.array([0.3 - 0.028, 0.0, 0.0])
+    for _ in range(50):
+        step = p.step(t, robot, inside.copy(), go=True)
+        assert p._stage not in ("check", "look", "refit") and step.phase != "done"
+        robot = _drive(robot, step, 0.02)
+        t += 0.02
+
+
 def test_a_box_already_at_its_target_is_done_without_a_look():
     p = Pusher(PushParams(), 0.2, None)
     p.start(PushJob(1.0, 0.5, (3.0, 0.0, 0.0), team_size=2), (3.01, 0.0, 0.01))
