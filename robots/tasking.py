@@ -9,7 +9,8 @@ of the pushed box driven, the robot's :class:`protocol.messages.TaskProgress` ou
 * ``on_map_box``: the map's boxes (obstacles; the pushed box's map pose is the tracker's prior
   while the robot's own fits do not agree).
 * ``on_scan``: the robot's own laser fit of the pushed box at the scan's stamp corrects the
-  tracker; an accepted fit is returned as an observation for the map.
+  tracker (the beams that end on another robot, a neighbour or a wreck, are misses); an accepted
+  fit is returned as an observation for the map.
 * ``step``: the command of this control tick, or None when no job runs (the robot explores).
   When the pusher has looked again at the end of a push (``Pusher.looks``: its pose corrected
   by the walls across the push direction), the tracker's covariance is widened to
@@ -38,6 +39,8 @@ PUSH_SLIP_VAR_M2_PER_M = 0.003  # slip along the heading while pushing: ~5 cm pe
 
 LOOK_AGAIN_SIGMA = (0.08, math.radians(3.0))  # m, rad: the box estimate widened to at least
 # this when the pusher looks at it again after its pose was corrected (robots/pusher.py, done)
+WRECK_ROLL_M = 0.2  # how far a robot that left may have rolled on past its last pose (at up to
+# 0.35 m/s until its drive's 0.5 s command timeout): its beams are no box that far
 REPORT_AT_REST_S = 1.0  # sim s between the map reports of a box the robot does not move
 
 
@@ -145,7 +148,7 @@ class TaskRunner:
             return None
         self.tracker.others = [(b.pose.x, b.pose.y) for b in self.map_boxes.values()
                                if b.box_id != self.task.box_id]
-        fitted = self.tracker.scan(scan, at, robots)
+        fitted = self.tracker.scan(scan, at, list(robots) + self._wreck_centres())
         if fitted is None:
             return None
         if self.phase != "push" and scan.stamp - self._reported_s < REPORT_AT_REST_S:
@@ -189,6 +192,18 @@ class TaskRunner:
         side = 2.0 * self.robot_radius_m
         th = task.box_pose.theta
         return [Rect((p.x, p.y, th), side, side) for p in task.avoid]
+
+    def _wreck_centres(self) -> list[tuple[float, float]]:
+        """Where the task's wrecks may stand: from each last pose on along its heading by up
+        to ``WRECK_ROLL_M`` (a robot that died driving rolled on until its drive's command
+        timed out), every 0.1 m; the push tracker reads their beams as misses (a wreck pressed
+        on the box, taken for part of it, was reacquired as the box half a turn round)."""
+        out = []
+        for p in self.task.avoid:
+            for k in range(int(round(WRECK_ROLL_M / 0.1)) + 1):
+                s = 0.1 * k
+                out.append((p.x + s * math.cos(p.theta), p.y + s * math.sin(p.theta)))
+        return out
 
     # --- the control tick -------------------------------------------------------------------
 

@@ -11,7 +11,7 @@ from fleet.robot_config import describe
 from protocol import messages as m
 from robots.behaviour import STOP
 from robots.pusher import PushStep
-from robots.tasking import LOOK_AGAIN_SIGMA, TaskRunner
+from robots.tasking import LOOK_AGAIN_SIGMA, WRECK_ROLL_M, TaskRunner
 from world_sim import scenario
 
 
@@ -54,3 +54,31 @@ def test_a_look_again_widens_the_box_estimate_once():
     tr.tracker.P = np.diag([0.003, 0.003, 0.001]) ** 2
     tr.step(0.3, np.array([3.0, 1.4, math.pi / 2]), None)
     assert math.sqrt(tr.tracker.P[1, 1]) < 0.01  # the same look is not taken twice
+
+
+def test_the_beams_on_neighbours_and_on_wrecks_are_no_box():
+    # A robot that died pushing may have rolled on up to WRECK_ROLL_M past its last pose (heavy
+    # kill seed 3: 0.18 m, pressed on the box, whose fits took it for part of the box).
+    sc = scenario.load(scenario.DEFAULT_SCENARIO)
+    kinds = describe(sc, "r2").boxes
+    k = kinds[0]
+    tr = TaskRunner("r2", kinds, 78.0, LookingPusher, lambda: 0.01)
+    tr.on_task(m.Task(stamp=0.0, seq=0, source="coordinator", robot_id="r2", goal_id="g1",
+                      box_id="m1", box_pose=m.Pose2D(x=4.4, y=2.0, theta=0.0),
+                      box_size=m.BoxSize(box_type=k.name, length_m=k.length_m,
+                                         width_m=k.width_m),
+                      target=m.Pose2D(x=5.5, y=2.0, theta=0.0), team=("r2",),
+                      avoid=(m.Pose2D(x=3.65, y=2.0, theta=0.0),)), 0.0)
+    seen = []
+
+    class Spy:
+        def scan(self, scan, at, robots):
+            seen.append(list(robots))
+
+    tr.tracker.scan = Spy().scan
+    tr.on_scan(None, None, robots=[(6.0, 3.0)])
+    (robots,) = seen
+    assert robots[0] == (6.0, 3.0)
+    wreck = np.array(robots[1:])
+    np.testing.assert_allclose(wreck[:, 1], 2.0)
+    assert wreck[:, 0].min() == 3.65 and wreck[:, 0].max() == 3.65 + WRECK_ROLL_M
