@@ -21,9 +21,11 @@ box.
 An estimate that went wrong (a face seen alone slid along itself while the box turned) would
 gate every true fit out for good, so the track is taken up again from the fits themselves:
 when no fit has been accepted for ``reacquire_s`` and the last ``reacquire_fits`` fits, each of
-two faces (a corner seen: the rectangle is pinned), within ``reacquire_m`` of the estimate and
-nearer it than any other box the robot knows (``others``), agree with one another within
-``agree_m`` and ``agree_rad``, the estimate restarts from the newest (``reacquired``).
+two faces (a corner seen: the rectangle is pinned), within ``reacquire_m`` and
+``reacquire_rad`` of the estimate (modulo pi: a quarter turn swaps the long and short sides,
+and a corner seen with short stretches of its faces fits both) and nearer it than any other
+box the robot knows (``others``), agree with one another within ``agree_m`` and ``agree_rad``,
+the estimate restarts from the newest (``reacquired``).
 
 Process noise (``q_xy_m2_s``, ``q_theta_rad2_s``) is the motion a pushed box may make unseen per
 second; at rest it is the coordinator's slow drift. Nothing here imports zenoh.
@@ -62,6 +64,9 @@ class TrackParams:
     reacquire_s: float = 1.0
     reacquire_fits: int = 5
     reacquire_m: float = 0.5
+    reacquire_rad: float = math.radians(60.0)  # and within this of its heading (modulo pi): a
+    # corner seen with short stretches of its faces fits the rectangle turned a quarter turn
+    # too (long and short sides swapped), which is no way back but a new error
     agree_m: float = 0.03
     agree_rad: float = math.radians(3.0)
     robot_mask_m: float = 0.25  # beams ending this near another robot's centre are no box (a
@@ -267,7 +272,7 @@ class PushTracker:
         p = self.params
         pose, P_robot, mount = robot
         tries = [fit] if fit is not None else []
-        for turn in (math.pi / 6, -math.pi / 6, math.pi / 3, -math.pi / 3, math.pi / 2):
+        for turn in (math.pi / 6, -math.pi / 6, math.pi / 3, -math.pi / 3):
             seeded = np.array([self.x[0], self.x[1], F.wrap_angle(self.x[2] + turn)])
             f = self._fit(view, window, F.relative(laser, seeded))
             if f is not None:
@@ -279,7 +284,8 @@ class PushTracker:
             z, R = self._branch(box_in_map(pose, P_robot, mount, f.pose,
                                            F.symmetrize(f.covariance)))
             near = math.hypot(*(z[:2] - self.x[:2]))
-            if near > p.reacquire_m or any(math.hypot(z[0] - ox, z[1] - oy) < near
+            turned = abs(math.remainder(z[2] - self.x[2], math.pi))
+            if near > p.reacquire_m or turned > p.reacquire_rad or any(math.hypot(z[0] - ox, z[1] - oy) < near
                                            for ox, oy in self.others):
                 continue
             if best is None or f.residual_m < best[0].residual_m:

@@ -156,6 +156,14 @@ def test_an_estimate_gone_wrong_is_taken_up_again_from_corner_fits(sc):
     assert np.hypot(*e[:2]) < 0.01 and abs(math.degrees(e[2])) < 1.0, e
 
 
+def test_a_fit_a_quarter_turn_from_the_estimate_is_not_taken_up(sc):
+    # Kill seed 2: a corner seen with short stretches of its faces fits the rectangle turned a
+    # quarter turn too; the track was taken up at 90 deg and the box delivered half a turn
+    # round. Beyond reacquire_rad (60 deg) of the estimate, corner fits restart nothing.
+    e, tr = look_from_afar(sc, np.array([0.0, 0.0, math.radians(80)]))
+    assert tr.reacquired == 0
+
+
 def test_a_box_nearer_another_known_box_is_not_taken_up(sc):
     # The same view, but the map knows another box nearer the fits than the estimate is.
     e, tr = look_from_afar(sc, np.array([0.15, 0.12, math.radians(30)]), others=[(3.05, 2.0)])
