@@ -171,10 +171,13 @@ class PushTracker:
         margin = self.params.window_margin_rad
         return (max(lo - margin, scan.angle_min_rad), min(hi + margin, scan.angle_max_rad))
 
-    def scan(self, scan: m.Scan, at: tuple[np.ndarray, np.ndarray], robots=()) -> Fitted | None:
+    def scan(self, scan: m.Scan, at: tuple[np.ndarray, np.ndarray], robots=(),
+             wrecks=()) -> Fitted | None:
         """Fit the box in ``scan``, taken with the robot at ``at`` (pose, covariance); the
         beams that end on another robot (``robots``: map ``(x, y)`` at the scan's time) are
-        read as misses."""
+        read as misses, and for the corner fits that may take the track up again also those
+        that end where a robot that left may stand (``wrecks``: map ``(x, y)``; not for the
+        fits from the estimate, whose short face a wreck beside it would hide)."""
         self.predict(scan.stamp)
         pose, P_robot = at
         window = self.window(scan, pose)
@@ -205,6 +208,9 @@ class PushTracker:
         if not taken:
             if not stale:
                 return None
+            if len(wrecks):
+                view = self._without_robots(view, laser, wrecks)
+                fit = self._fit(view, window, F.relative(laser, self.x))
             found = self._corner_fit(view, window, laser, (pose, P_robot, mount), fit)
             if found is None:
                 self._outside = []

@@ -9,8 +9,9 @@ of the pushed box driven, the robot's :class:`protocol.messages.TaskProgress` ou
 * ``on_map_box``: the map's boxes (obstacles; the pushed box's map pose is the tracker's prior
   while the robot's own fits do not agree).
 * ``on_scan``: the robot's own laser fit of the pushed box at the scan's stamp corrects the
-  tracker (the beams that end on another robot, a neighbour or a wreck, are misses); an accepted
-  fit is returned as an observation for the map.
+  tracker (the beams that end on another robot are misses; for the corner fits that may take
+  the track up again, also those on a wreck); an accepted fit is returned as an observation for
+  the map.
 * ``step``: the command of this control tick, or None when no job runs (the robot explores).
   When the pusher has looked again at the end of a push (``Pusher.looks``: its pose corrected
   by the walls across the push direction), the tracker's covariance is widened to
@@ -148,7 +149,7 @@ class TaskRunner:
             return None
         self.tracker.others = [(b.pose.x, b.pose.y) for b in self.map_boxes.values()
                                if b.box_id != self.task.box_id]
-        fitted = self.tracker.scan(scan, at, list(robots) + self._wreck_centres())
+        fitted = self.tracker.scan(scan, at, robots, self._wreck_centres())
         if fitted is None:
             return None
         if self.phase != "push" and scan.stamp - self._reported_s < REPORT_AT_REST_S:
@@ -196,8 +197,9 @@ class TaskRunner:
     def _wreck_centres(self) -> list[tuple[float, float]]:
         """Where the task's wrecks may stand: from each last pose on along its heading by up
         to ``WRECK_ROLL_M`` (a robot that died driving rolled on until its drive's command
-        timed out), every 0.1 m; the push tracker reads their beams as misses (a wreck pressed
-        on the box, taken for part of it, was reacquired as the box half a turn round)."""
+        timed out), every 0.1 m; the push tracker's corner fits read their beams as misses (a
+        wreck pressed on the box, taken for part of it, was reacquired as the box half a turn
+        round)."""
         out = []
         for p in self.task.avoid:
             for k in range(int(round(WRECK_ROLL_M / 0.1)) + 1):

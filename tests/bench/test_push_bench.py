@@ -13,9 +13,7 @@ from support import REPO
 
 def test_a_killed_pusher_leaves_its_box_to_another_and_the_goals_are_delivered():
     # Seed 1 (in process: the same run on any machine): r3 is killed pushing b3 at 14.85 s,
-    # b3 is finished by another robot, and so are b2 and b4. b1 is not found within the 300 s
-    # (two robots left, busy, and exploring only between tasks: its one observation expires),
-    # so 3 of 4: the >= 90 % target is the bench's, over seeds (bench/RESULTS.md, kill).
+    # b3 is finished by another robot, and so are b1, b2 and b4 (the >= 90 % target).
     r = push.run_inprocess(push.CASES["kill"], seed=1)
     assert len(r["killed"]) == 1, r["killed"]
     victim, at = r["killed"][0]["robot_id"], r["killed"][0]["at_s"]
@@ -23,7 +21,7 @@ def test_a_killed_pusher_leaves_its_box_to_another_and_the_goals_are_delivered()
     mine = goals["g-b3"]
     assert mine["delivered"] and mine["time_s"] > at, (victim, mine)
     assert mine["error_m"] <= 0.05 and mine["heading_error_deg"] <= 5.0, mine
-    assert r["delivered_fraction"] >= 0.75, r["goals"]
+    assert r["delivered_fraction"] >= 0.9, r["goals"]
     assert r["contacts"]["robot_robot"] == 0, r["contacts"]
     s = push.summarise(push.CASES["kill"], [r])
     assert s["pass"]["robot_robot"]

@@ -56,7 +56,7 @@ def test_a_look_again_widens_the_box_estimate_once():
     assert math.sqrt(tr.tracker.P[1, 1]) < 0.01  # the same look is not taken twice
 
 
-def test_the_beams_on_neighbours_and_on_wrecks_are_no_box():
+def test_the_tracker_is_told_of_the_neighbours_and_where_wrecks_may_stand():
     # A robot that died pushing may have rolled on up to WRECK_ROLL_M past its last pose (heavy
     # kill seed 3: 0.18 m, pressed on the box, whose fits took it for part of the box).
     sc = scenario.load(scenario.DEFAULT_SCENARIO)
@@ -72,13 +72,13 @@ def test_the_beams_on_neighbours_and_on_wrecks_are_no_box():
     seen = []
 
     class Spy:
-        def scan(self, scan, at, robots):
-            seen.append(list(robots))
+        def scan(self, scan, at, robots, wrecks):
+            seen.append((list(robots), list(wrecks)))
 
     tr.tracker.scan = Spy().scan
     tr.on_scan(None, None, robots=[(6.0, 3.0)])
-    (robots,) = seen
-    assert robots[0] == (6.0, 3.0)
-    wreck = np.array(robots[1:])
+    ((robots, wrecks),) = seen
+    assert robots == [(6.0, 3.0)]
+    wreck = np.array(wrecks)
     np.testing.assert_allclose(wreck[:, 1], 2.0)
     assert wreck[:, 0].min() == 3.65 and wreck[:, 0].max() == 3.65 + WRECK_ROLL_M
