@@ -291,8 +291,8 @@ class PushTracker:
                                            F.symmetrize(f.covariance)))
             near = math.hypot(*(z[:2] - self.x[:2]))
             turned = abs(math.remainder(z[2] - self.x[2], math.pi))
-            if near > p.reacquire_m or turned > p.reacquire_rad or any(math.hypot(z[0] - ox, z[1] - oy) < near
-                                           for ox, oy in self.others):
+            if (near > p.reacquire_m or turned > p.reacquire_rad
+                    or any(math.hypot(z[0] - ox, z[1] - oy) < near for ox, oy in self.others)):
                 continue
             if best is None or f.residual_m < best[0].residual_m:
                 best = (f, z, R)

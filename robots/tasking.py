@@ -141,8 +141,8 @@ class TaskRunner:
 
     def on_scan(self, scan: m.Scan, at, robots=()) -> m.BoxObservation | None:
         """The pushed box fitted in ``scan`` (robot at ``at``; the other robots at the scan's
-        time at ``robots``, map ``(x, y)``: their beams are no box), as an observation for the map,
-        or None. Every fit corrects the robot's own estimate; the map gets one per scan while
+        time at ``robots``, map ``(x, y)``: their beams are no box), as an observation for the
+        map, or None. Every fit corrects the robot's own estimate; the map gets one per scan while
         the box moves (phase ``push``), one per ``REPORT_AT_REST_S`` otherwise (consecutive fits
         of a box at rest share their errors: more would make the map overconfident)."""
         if not self.tracking:
