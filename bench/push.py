@@ -253,7 +253,8 @@ def table(summaries: list[dict]) -> str:
            f"{'tick max':>10s}{'force med':>10s}{'force max':>10s}  targets"]
     for s in summaries:
         t, c, k, f = s["time_to_deliver_s"], s["contacts"], s["tick_ms"], s["force_n"]
-        fmt = lambda v, spec: "-" if v is None else format(v, spec)  # noqa: E731
+        fmt = lambda v, spec: (format("-", ">" + spec.split(".")[0]) if v is None  # noqa: E731
+                               else format(v, spec))
         ok = " ".join(f"{n}:{'PASS' if v else 'FAIL'}" for n, v in s["pass"].items())
         out.append(f"{s['case']:<9s}{s['runs']:>5d}{s['goals']:>6d}"
                    f"{fmt(100 * s['delivered_fraction'] if s['delivered_fraction'] is not None else None, '10.1f')}%"

@@ -53,3 +53,13 @@ def test_summaries_count_goals_contacts_and_targets():
     assert s["pass"] == {"delivered": False, "robot_robot": False, "tick": True}
     assert s["failed"] == ["g2: no path"]
     json.dumps(s)
+
+
+def test_a_real_process_run_without_ticks_keeps_the_table_in_columns():
+    # --processes measures no task ticks or forces: their columns show "-", right-aligned.
+    run = {"goals": [{"goal_id": "g1", "delivered": True, "time_s": 50.0}],
+           "contacts": {"robot_robot": 0, "robot_wall": 0, "box_obstacle": 0},
+           "tick_s": [], "force_n": [], "wall_s": 1.0}
+    header, row = push.table([push.summarise(push.CASES["heavy"], [run])]).splitlines()[:2]
+    assert row.index("delivered:") == header.index("targets")
+    assert row.split()[-7:-3] == ["-", "-", "-", "-"]
