@@ -302,12 +302,16 @@ class BoxPlanner:
     # --- planning ---------------------------------------------------------------------------
 
     def plan(self, start, goal, length_m: float, width_m: float, obstacles: Iterable[Rect] = (),
-             team_size: int = 1) -> BoxPath | Refusal:
+             team_size: int = 1, skip_residual_m: float | None = None) -> BoxPath | Refusal:
         """A path for a ``length_m`` x ``width_m`` box from pose ``start`` to pose ``goal``
-        pushed by ``team_size`` robots, or the reason there is none."""
+        pushed by ``team_size`` robots, or the reason there is none. ``skip_residual_m``: the
+        residual across the faces a team cannot push that may be left (default: the params';
+        a job with a tighter tolerance passes less)."""
         t0 = time.perf_counter()
         search = _Search(self, np.asarray(start, float), np.asarray(goal, float), float(length_m),
                          float(width_m), list(obstacles), int(team_size))
+        if skip_residual_m is not None:
+            search.skip_residual_m = min(float(skip_residual_m), self.params.skip_residual_m)
         out = search.run()
         ms = 1e3 * (time.perf_counter() - t0)
         if isinstance(out, BoxPath):
@@ -334,6 +338,7 @@ class _Search:
         self.start = np.array([start[0], start[1], wrap_angle(start[2])])
         self.goal = np.array([goal[0], goal[1], wrap_angle(goal[2])])
         self.L, self.W, self.team = length_m, width_m, max(1, team)
+        self.skip_residual_m = p.skip_residual_m
         self.obstacles = obstacles
         self.field = planner.field(obstacles, [self.start, self.goal])
         slack = p.field_cell_m * math.sqrt(0.5) + 0.5 * p.sample_m
@@ -660,6 +665,9 @@ class _Search:
             cost = self._rot_cost(wrap_angle(gth - pose[2])) + (k != face) * p.reposition_cost_m
             return cost, [(self.goal.copy(), k, ROTATE)]
         phi = math.atan2(gy - pose[1], gx - pose[0])
+        # A first turn within min_turn_rad is left to the translation; the last one too only
+        # when the whole turn is that small (the two left out could add up to twice that).
+        small = abs(wrap_angle(gth - pose[2])) <= p.min_turn_rad
         options = []
         for k in self.faces:
             centre = wrap_angle(phi - push_angle(k))  # the heading that pushes k straight at it
@@ -668,10 +676,13 @@ class _Search:
             cand += [wrap_angle(centre + p.crab_rad), wrap_angle(centre - p.crab_rad), centre]
             for th1 in cand:
                 r1, r2 = wrap_angle(th1 - pose[2]), wrap_angle(gth - th1)
+                if abs(r1) <= p.min_turn_rad:  # no first turn: the translation takes it
+                    r1 = 0.0
+                    if small:  # nor a last one: the translation ends on the goal heading
+                        r2 = 0.0
                 crab = abs(wrap_angle(th1 - centre)) > 1e-6
                 cost = (dist * (1.0 + p.crab_cost * crab) + self._rot_cost(r1) + self._rot_cost(r2)
-                        + p.reposition_cost_m * ((k != face)
-                                                 + (abs(r2) > p.min_turn_rad and k % 2 == 0)))
+                        + p.reposition_cost_m * ((k != face) + (abs(r2) > 1e-9 and k % 2 == 0)))
                 options.append((cost, k, th1, r1, r2))
         options.sort(key=lambda o: o[0])
         legs = self._legs(pose, face)
@@ -681,14 +692,13 @@ class _Search:
             if not self.line_free(pose[:2], (gx, gy), th1, k):
                 continue
             moves = []
-            turn_last = abs(r2) > p.min_turn_rad
-            if abs(r1) > p.min_turn_rad:
+            if abs(r1) > 1e-9:
                 kr = self.best_rot_face(pose[:2], pose[2], th1, face)
                 if kr is None:
                     continue
                 moves.append((np.array([pose[0], pose[1], th1]), kr, ROTATE))
-            moves.append((np.array([gx, gy, th1 if turn_last else gth]), k, TRANSLATE))
-            if turn_last:
+            moves.append((np.array([gx, gy, th1 if abs(r2) > 1e-9 else gth]), k, TRANSLATE))
+            if abs(r2) > 1e-9:
                 kr = self.best_rot_face((gx, gy), th1, gth, k)
                 if kr is None:
                     continue
@@ -716,7 +726,7 @@ class _Search:
                     continue
                 k = (2 if e > 0 else 0) if axis == 0 else (3 if e > 0 else 1)
                 if k not in self.faces:
-                    if abs(e) <= p.skip_residual_m:
+                    if abs(e) <= self.skip_residual_m:
                         continue
                     ok = False
                     break

@@ -197,6 +197,18 @@ def test_a_turn_of_almost_nothing_is_left_to_the_translation(team_size):
     assert path.waypoints[-1] == pytest.approx([3.0, 4.5, 0.0], abs=1e-3)
 
 
+def test_two_small_turns_do_not_add_up_to_a_larger_one_left_out():
+    # 1.8 deg between the start and goal headings, the goal at a bearing 0.9 deg off the box's
+    # +y axis: each of the two turns of the straight shot is under 1 deg, but together they
+    # are not; the box must still end on its goal heading.
+    goal = (3.0 + 2.5 * math.cos(math.radians(90.9)), 2.0 + 2.5 * math.sin(math.radians(90.9)),
+            math.radians(1.8))
+    path = BoxPlanner(None, R, PARAMS).plan((3.0, 2.0, 0.0), goal, L, W)
+    check_motion_model(path, PARAMS)
+    assert path.waypoints[-1] == pytest.approx(list(goal), abs=1e-6)
+    assert ROTATE in path.kinds
+
+
 def test_a_short_residual_ends_on_the_goal_heading():
     # After a push, 4 cm short and 0.3 deg turned: the rest is one short translation.
     path = BoxPlanner(None, R, PARAMS).plan((3.0, 4.46, 0.005), (3.0, 4.5, 0.0), L, W)
