@@ -304,8 +304,14 @@ class Pusher:
         job = self.job
         assert job is not None
         self._last_replan = now
+        # A residual a team leaves across its faces, with the other axis stopped within
+        # final_stop_m, must stay inside the aim (a tighter tolerance leaves less).
+        p = self.params
+        aim = p.aim_fraction * job.tolerance_m
+        skip = math.sqrt(max(aim * aim - p.final_stop_m ** 2, 0.0))
         out = self.planner.plan(box, job.target if goal is None else goal, job.box_length_m,
-                                job.box_width_m, self.obstacles, job.team_size)
+                                job.box_width_m, self.obstacles, job.team_size,
+                                skip_residual_m=skip)
         if isinstance(out, Refusal):
             self.path = None
             self._go(FAILED, out.reason)

@@ -270,3 +270,13 @@ def test_a_box_already_at_its_target_is_done_without_a_look():
     p.start(PushJob(1.0, 0.5, (3.0, 0.0, 0.0), team_size=2), (3.01, 0.0, 0.01))
     assert p.step(0.0, (2.0, 0.0, 0.0), (3.01, 0.0, 0.01), go=False).phase == "done"
     assert p.looks == 0
+
+
+def test_a_team_leaves_a_residual_across_its_faces_only_inside_the_jobs_aim():
+    # 1.5 cm beside and 3 cm short: within a 5 cm tolerance (aim 3 cm) the team leaves the
+    # 1.5 cm; within a 2 cm one (aim 1.2 cm) it cannot, and the path ends on the target.
+    for tol, end_x in ((0.05, 2.985), (0.02, 3.0)):
+        p = Pusher(PushParams(), 0.2, None)
+        job = PushJob(1.2, 0.6, (3.0, 4.5, 0.0), tolerance_m=tol, team_size=2)
+        assert p.start(job, (2.985, 4.47, 0.0)) is None
+        assert p.path.waypoints[-1][:2] == pytest.approx([end_x, 4.5], abs=1e-3), tol
