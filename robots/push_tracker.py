@@ -101,7 +101,8 @@ class PushTracker:
         self.carried_m = 0.0  # how far the estimate was carried since the last accepted fit
         self.priors_refused = 0
         self.reacquired = 0
-        self.masked = 0  # beams read as misses: they ended on another robot
+        self.masked = 0  # beams read as misses: they ended on another robot (or, for the corner
+        # fits, where a wreck may stand)
         self.others: list[tuple[float, float]] = []  # centres of the other boxes it knows
         self._outside: list[tuple[np.ndarray, np.ndarray]] = []  # recent gated fits (z, R)
 
@@ -209,8 +210,10 @@ class PushTracker:
             if not stale:
                 return None
             if len(wrecks):
-                view = self._without_robots(view, laser, wrecks)
-                fit = self._fit(view, window, F.relative(laser, self.x))
+                masked = self._without_robots(view, laser, wrecks)
+                if masked is not view:  # the fit from the estimate again, without the wrecks
+                    view = masked
+                    fit = self._fit(view, window, F.relative(laser, self.x))
             found = self._corner_fit(view, window, laser, (pose, P_robot, mount), fit)
             if found is None:
                 self._outside = []

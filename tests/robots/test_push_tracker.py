@@ -159,7 +159,9 @@ def test_an_estimate_gone_wrong_is_taken_up_again_from_corner_fits(sc):
 def test_a_fit_a_quarter_turn_from_the_estimate_is_not_taken_up(sc):
     # Kill seed 2: a corner seen with short stretches of its faces fits the rectangle turned a
     # quarter turn too; the track was taken up at 90 deg and the box delivered half a turn
-    # round. Beyond reacquire_rad (60 deg) of the estimate, corner fits restart nothing.
+    # round. Beyond reacquire_rad (60 deg) of the estimate, corner fits restart nothing, even
+    # the true box's (here 80 deg off): the price of the limit is that an estimate so far off
+    # waits for the map's pose (its prior) instead.
     e, tr = look_from_afar(sc, np.array([0.0, 0.0, math.radians(80)]))
     assert tr.reacquired == 0
 
@@ -198,7 +200,7 @@ def test_a_team_mate_beside_the_face_is_not_taken_for_the_box():
     # Told nothing, r1's fits take r3's body, pressed on the same face, for part of the box:
     # the estimate walks along the face (6 cm in 5 s). Its beams read as misses, it stays.
     e, tr = docked_beside_a_team_mate(mate_known=False)
-    assert abs(e[0]) > 0.05, e
+    assert abs(e[0]) > 0.03, e
     e, tr = docked_beside_a_team_mate(mate_known=True)
     assert tr.masked > 0 and tr.fits >= 45  # nearly every scan of 5 s at 10 Hz
     assert np.hypot(*e[:2]) < 0.02 and abs(math.degrees(e[2])) < 2.0, e

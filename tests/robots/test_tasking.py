@@ -57,8 +57,9 @@ def test_a_look_again_widens_the_box_estimate_once():
 
 
 def test_the_tracker_is_told_of_the_neighbours_and_where_wrecks_may_stand():
-    # A robot that died pushing may have rolled on up to WRECK_ROLL_M past its last pose (heavy
-    # kill seed 3: 0.18 m, pressed on the box, whose fits took it for part of the box).
+    # A robot that died pushing may have rolled on up to WRECK_ROLL_M past its last pose (the
+    # two-robot kill world, seed 3: 0.17 m, pressed on the box, whose fits took it for part of
+    # the box).
     sc = scenario.load(scenario.DEFAULT_SCENARIO)
     kinds = describe(sc, "r2").boxes
     k = kinds[0]
