@@ -1,7 +1,7 @@
 """Boxes pushed to goals by real processes over Zenoh: one robot on a light box; two robots on a
 box too heavy for one. (A pusher killed mid-push is tested in process, where the moment of the
 kill is exact: tests/bench/test_push_bench.py. The same world in process, over kill delays of
-1-8 s and 3 seeds, delivers 24 of 24 (bench/RESULTS.md, kill), but the real-process test, with
+1-8 s and 3 seeds, delivers 23 of 24 (bench/RESULTS.md, kill), but the real-process test, with
 the pusher killed within a fraction of a second of its push, failed its one run here on commit
 01206cb: the survivor found its way to the box blocked three times for 30 s beside the wreck
 standing at the face it needed. It stays out until that is fixed.)"""
