@@ -154,7 +154,12 @@ class PushTracker:
                 and math.hypot(*(pose[:2] - self.x[:2])) > self.params.max_jump_m):
             self.priors_refused += 1
             return
+        # The corner fits gathered towards taking the track up again stay: they are the robot's
+        # own sightings, not the estimate, and the map (every 0.2 s) would otherwise clear them
+        # before the reacquire_fits-th came, keeping a stale map pose for good.
+        outside = self._outside
         self.reset(pose, P, max(stamp, self.stamp))
+        self._outside = outside
 
     def window(self, scan: m.Scan, robot_pose) -> tuple[float, float] | None:
         """Bearings (laser frame) spanned by the predicted box's corners, with a margin."""

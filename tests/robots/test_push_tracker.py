@@ -128,9 +128,10 @@ def test_loosen_widens_the_covariance_to_a_floor_only(sc):
     np.testing.assert_allclose(tr.pose, [3.0, 2.0, 0.0])
 
 
-def look_from_afar(sc, prior_error, seconds=2.0, others=()):
+def look_from_afar(sc, prior_error, seconds=2.0, others=(), map_every_s=None):
     """r1 stands 1.6 m off b1's -x, -y corner, looking at it (both faces in view); the tracker
-    starts from the truth plus ``prior_error``: the final error and the tracker."""
+    starts from the truth plus ``prior_error``: the final error and the tracker. With
+    ``map_every_s``, the map repeats that wrong pose (sure of it, 2 cm) that often."""
     w = World(sc)
     w.teleport("r1", (1.6, 0.9, math.atan2(2.0 - 0.9, 3.0 - 1.6)))
     s = Sampler(w)
@@ -138,8 +139,13 @@ def look_from_afar(sc, prior_error, seconds=2.0, others=()):
     tr.reset(np.array(w.box_pose("b1")) + prior_error, np.diag([0.05, 0.05, 0.05]) ** 2, 0.0)
     tr.moving = False
     tr.others = list(others)
+    stale = np.array(w.box_pose("b1")) + prior_error
+    next_map = 0.0 if map_every_s else math.inf
     while w.time < seconds:
         w.step()
+        if w.time >= next_map:
+            tr.prior(stale, np.diag([0.02, 0.02, 0.02]) ** 2, w.time)
+            next_map += map_every_s
         for scan in s.sample(lambda rid: False).scans:
             if scan.robot_id == "r1":
                 tr.scan(scan, (np.array(w.robot_pose("r1")), np.eye(3) * 1e-8))
@@ -153,6 +159,16 @@ def test_an_estimate_gone_wrong_is_taken_up_again_from_corner_fits(sc):
     # fits seeded about it that see two faces, and agree scan after scan, restart the track.
     e, tr = look_from_afar(sc, np.array([0.15, 0.12, math.radians(30)]))
     assert tr.reacquired == 1
+    assert np.hypot(*e[:2]) < 0.01 and abs(math.degrees(e[2])) < 1.0, e
+
+
+def test_a_stale_map_pose_repeated_does_not_keep_the_track_from_being_taken_up(sc):
+    # Kill seed 2 in the two-robot world: the dying pusher rolled the box on 0.2 m unseen, so
+    # the map kept it behind, and the map's pose came every 0.2 s to the survivor at rest. Each
+    # prior cleared the corner fits gathered to take the track up, so the 5th never came: every
+    # fit was gated for 90 s, and the survivor's route ran into the true box.
+    e, tr = look_from_afar(sc, np.array([-0.2, 0.0, 0.0]), seconds=3.0, map_every_s=0.2)
+    assert tr.reacquired >= 1
     assert np.hypot(*e[:2]) < 0.01 and abs(math.degrees(e[2])) < 1.0, e
 
 
