@@ -189,6 +189,7 @@ class Pusher:
         self.path: BoxPath | None = None
         self.obstacles: list[Rect] = []
         self.wrecks: list[Rect] = []  # of the obstacles, those that never move (robots that left)
+        self._boxes: list[Rect] = []  # the others: the map's other boxes
         self.phase = FAILED
         self.reason = "no job"
         self.seg = 0
@@ -285,8 +286,8 @@ class Pusher:
         never move (the path keeps its clearance from them as from the boxes, and the scan
         stop lets the robot come as near as that: they stop it only on touching)."""
         self.job = job
-        self.wrecks = list(wrecks)
-        self.obstacles = list(obstacles) + self.wrecks
+        self._boxes = list(obstacles)
+        self.set_wrecks(wrecks)
         self.seg = 0
         self.replans = 0
         self._pushed = self._pushed_since_check = False
@@ -298,6 +299,12 @@ class Pusher:
             return why
         self._go(APPROACH, "")
         return None
+
+    def set_wrecks(self, wrecks) -> None:
+        """Where the robots that left stand now (:class:`robots.box_path.Rect`): the next plan,
+        route and scan stop go by these."""
+        self.wrecks = list(wrecks)
+        self.obstacles = self._boxes + self.wrecks
 
     def _plan(self, box, now: float, goal=None) -> str | None:
         """Plan from ``box`` to the target (or to ``goal``, a pose on the way)."""

@@ -34,6 +34,7 @@ from .box_path import Rect, rect_signed_distance
 from .config import BoxType
 from .push_tracker import PushTracker, TrackParams
 from .pusher import PushJob
+from .wrecks import wreck_centres, wreck_rect
 
 PUSH_SLIP_VAR_M2_PER_M = 0.003  # slip along the heading while pushing: ~5 cm per metre, 1 sigma
 
@@ -65,6 +66,7 @@ class TaskRunner:
         self.tasks_refused = 0
         self._reported_s = -math.inf
         self._looks = 0
+        self._wrecks_placed = False  # the wrecks no longer follow the box estimate
 
     @property
     def active(self) -> bool:
@@ -124,8 +126,9 @@ class TaskRunner:
                       slot=task.slot, team_size=max(1, len(task.team)))
         self.pusher = self.make_pusher()
         self._looks = getattr(self.pusher, "looks", 0)
+        self._wrecks_placed = False
         why = self.pusher.start(job, self.tracker.pose, self._obstacles(task.box_id), now,
-                                wrecks=self._wrecks(task))
+                                wrecks=self._wrecks(task, self.tracker.pose))
         if why:
             self._fail(why)
             return
@@ -186,26 +189,39 @@ class TaskRunner:
             out.append(Rect((b.pose.x, b.pose.y, b.pose.theta), length, width))
         return out
 
-    def _wrecks(self, task: m.Task) -> list[Rect]:
-        """Robots that left the fleet near the box (the task's ``avoid``): they stand where they
-        stopped, each the square round a disc of this robot's size, turned like the box (one
-        stopped against a face then lies flat on it)."""
-        side = 2.0 * self.robot_radius_m
-        th = task.box_pose.theta
-        return [Rect((p.x, p.y, th), side, side) for p in task.avoid]
+    def _wrecks(self, task: m.Task, box_pose) -> list[Rect]:
+        """Robots that left the fleet near the box (the task's ``avoid``): each the rectangle
+        round its disc swept from its last pose on along its heading, as far as it may have
+        rolled before meeting the box at ``box_pose`` (robots/wrecks.py)."""
+        k = self.tracker.kind
+        return [wreck_rect((p.x, p.y, p.theta), box_pose, k.length_m, k.width_m,
+                           self.robot_radius_m, WRECK_ROLL_M) for p in task.avoid]
+
+    def _place_wrecks(self) -> None:
+        """Until this robot pushes, where the wrecks stand follows its box estimate: a dying
+        pusher rolled on with its box unseen, so the map's pose that began the job put the box,
+        and the wreck flush with it, behind where its own fits find them. Pushed by this robot,
+        the box no longer bounds the wreck, which stays where it was last placed."""
+        if self._wrecks_placed or not self.task.avoid or not hasattr(self.pusher, "set_wrecks"):
+            return
+        if self.phase == "push":
+            self._wrecks_placed = True
+            return
+        rects = self._wrecks(self.task, self.tracker.pose)
+        def moved(a: Rect, b: Rect) -> bool:
+            return (abs(a.length_m - b.length_m) > 0.01
+                    or math.hypot(a.pose[0] - b.pose[0], a.pose[1] - b.pose[1]) > 0.01)
+
+        if len(rects) != len(self.pusher.wrecks) or any(
+                moved(a, b) for a, b in zip(self.pusher.wrecks, rects)):
+            self.pusher.set_wrecks(rects)
 
     def _wreck_centres(self) -> list[tuple[float, float]]:
-        """Where the task's wrecks may stand: from each last pose on along its heading by up
-        to ``WRECK_ROLL_M`` (a robot that died driving rolled on until its drive's command
-        timed out), every 0.1 m; the push tracker's corner fits read their beams as misses (a
-        wreck pressed on the box, taken for part of it, was reacquired as the box half a turn
-        round)."""
-        out = []
-        for p in self.task.avoid:
-            for k in range(int(round(WRECK_ROLL_M / 0.1)) + 1):
-                s = 0.1 * k
-                out.append((p.x + s * math.cos(p.theta), p.y + s * math.sin(p.theta)))
-        return out
+        """Where the task's wrecks may stand, whatever the box did (robots/wrecks.py): the
+        push tracker's corner fits read their beams as misses (a wreck pressed on the box,
+        taken for part of it, was reacquired as the box half a turn round)."""
+        return [c for p in self.task.avoid
+                for c in wreck_centres((p.x, p.y, p.theta), WRECK_ROLL_M)]
 
     # --- the control tick -------------------------------------------------------------------
 
@@ -217,6 +233,7 @@ class TaskRunner:
             return STOP
         self.tracker.moving = self.phase == "push"
         self.tracker.predict(now)
+        self._place_wrecks()
         if hasattr(self.pusher, "carried"):
             d = self.pusher.carried(pose, self.tracker.pose, points_base)
             # the robot's slip (robots/core.py) moves the carried box estimate with it

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from fleet.robot_config import describe
 from protocol import messages as m
@@ -83,3 +84,55 @@ def test_the_tracker_is_told_of_the_neighbours_and_where_wrecks_may_stand():
     wreck = np.array(wrecks)
     np.testing.assert_allclose(wreck[:, 1], 2.0)
     assert wreck[:, 0].min() == 3.65 and wreck[:, 0].max() == 3.65 + WRECK_ROLL_M
+
+
+class WreckPusher(LookingPusher):
+    """Records where it is told the wrecks stand; reports the phase it is given."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.wrecks, self.phase = [], "approach"
+
+    def start(self, job, box_pose, obstacles, now, wrecks=()):
+        self.wrecks = list(wrecks)
+        return None
+
+    def set_wrecks(self, wrecks):
+        self.wrecks = list(wrecks)
+
+    def step(self, now, robot, box, go=True, points_base=None):
+        return PushStep(STOP, self.phase, "")
+
+
+def test_the_wreck_follows_the_box_estimate_until_this_robot_pushes():
+    # Kill seed 2 in the two-robot world: the pusher died at x = 2.44 and rolled on with its box
+    # 0.19 m unseen; the map, and so the task, kept the box where the push left it. Placed at
+    # its last pose, the wreck left a gap at the face it stood flush with, the planner turned
+    # the box into it and the box jammed.
+    sc = scenario.load(scenario.DEFAULT_SCENARIO)
+    kinds = describe(sc, "r2").boxes
+    k = kinds[0]
+    pusher = WreckPusher()
+    tr = TaskRunner("r2", kinds, 78.0, lambda: pusher, lambda: 0.01)
+    tr.on_task(m.Task(stamp=0.0, seq=0, source="coordinator", robot_id="r2", goal_id="g1",
+                      box_id="m1", box_pose=m.Pose2D(x=3.14, y=2.0, theta=0.0),
+                      box_size=m.BoxSize(box_type=k.name, length_m=k.length_m,
+                                         width_m=k.width_m),
+                      target=m.Pose2D(x=5.5, y=2.0, theta=0.0), team=("r2",),
+                      avoid=(m.Pose2D(x=2.44, y=2.0, theta=0.0),)), 0.0)
+
+    def front(rect):
+        return rect.pose[0] + 0.5 * rect.length_m
+
+    (w,) = pusher.wrecks
+    assert front(w) == pytest.approx(2.64, abs=0.011)  # flush with the box the map has
+    tr.tracker.reset(np.array([3.33, 2.0, 0.0]), np.eye(3) * 1e-6, 0.0)  # its own fits
+    tr.step(0.1, np.array([4.5, 2.0, math.pi]), None)
+    (w,) = pusher.wrecks
+    assert front(w) == pytest.approx(2.83, abs=0.011)  # flush with the box it sees
+    assert w.pose[0] - 0.5 * w.length_m == pytest.approx(2.24)  # from its last pose on
+    pusher.phase = "push"
+    tr.step(0.2, np.array([4.5, 2.0, math.pi]), None)
+    tr.tracker.reset(np.array([3.6, 2.0, 0.0]), np.eye(3) * 1e-6, 0.2)  # pushed away
+    tr.step(0.3, np.array([4.5, 2.0, math.pi]), None)
+    assert pusher.wrecks == [w]  # the wreck did not follow the box it no longer bounds
