@@ -160,7 +160,9 @@ def run_inprocess(case: Case, seed: int) -> dict:
     return {"case": case.name, "seed": seed, "sim_s": round(res.world.time, 2),
             "wall_s": round(wall, 1), "goals": rep["goals"],
             "delivered_fraction": rep["delivered_fraction"],
-            "contacts": res.contact_counter.summary(), "tick_s": ticks, "force_n": forces,
+            "contacts": res.contact_counter.summary(),
+            "contact_events": contact_events(res.contact_counter),
+            "tick_s": ticks, "force_n": forces,
             "avoid_s": avoids,
             "avoided": {"changed": sum(c.avoidance.changed for c in res.cores.values()),
                         "infeasible": sum(c.avoidance.infeasible for c in res.cores.values())},
@@ -202,8 +204,17 @@ def run_processes(case: Case, tmp: Path) -> dict:
     return {"case": case.name, "seed": sc.seed, "sim_s": round(obs.sim_time, 2),
             "wall_s": round(wall, 1), "goals": rep["goals"],
             "delivered_fraction": rep["delivered_fraction"],
-            "contacts": obs.contacts.summary() if obs.contacts else None, "tick_s": [],
+            "contacts": obs.contacts.summary() if obs.contacts else None,
+            "contact_events": contact_events(obs.contacts), "tick_s": [],
             "force_n": []}
+
+
+def contact_events(counter) -> list[dict]:
+    """Each contact's onset from the truth, for a run's JSON: who touched what, when (sim s)."""
+    if counter is None:
+        return []
+    return [{"kind": c.kind, "a": c.a, "b": c.b, "at_s": round(c.stamp, 2)}
+            for c in counter.events]
 
 
 def _ms(values, q) -> float | None:

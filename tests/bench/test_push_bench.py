@@ -22,7 +22,8 @@ def test_a_killed_pusher_leaves_its_box_to_another_and_the_goals_are_delivered()
     assert mine["delivered"] and mine["time_s"] > at, (victim, mine)
     assert mine["error_m"] <= 0.05 and mine["heading_error_deg"] <= 5.0, mine
     assert r["delivered_fraction"] >= 0.9, r["goals"]
-    assert r["contacts"]["robot_robot"] == 0, r["contacts"]
+    assert r["contacts"]["robot_robot"] == 0, r["contact_events"]
+    assert all(e["kind"] != "robot_robot" for e in r["contact_events"])
     s = push.summarise(push.CASES["kill"], [r])
     assert s["pass"]["robot_robot"]
     assert s["tick_ms"]["n"] > 1000 and s["tick_ms"]["p95"] is not None
