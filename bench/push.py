@@ -12,7 +12,11 @@ Cases (``--cases``), each a scenario with ``[[goals]]``:
   process: its core is dropped and the dispatcher told it left, as liveliness tells it; its body
   stays where it stopped), in at most 300 sim s;
 * **kill-late**: the same, the pusher killed 4 sim s into its push (its box has moved and may
-  stand against the body); ``--kill-after S`` sets the delay of both kill cases.
+  stand against the body);
+* **kill-two**: scenarios/push.toml cut to r1, r2 and the goal of b1 (the world of the
+  real-process test, tests/integration/test_push.py), the pusher killed 0.6 sim s into its
+  push: its drive rolls it on with the box, unseen, before its command times out, and the
+  survivor alone finishes the box; ``--kill-after S`` sets the delay of every kill case.
 
 By default each case runs in this process (fleet.inprocess.run: world, robot cores, the
 coordinator's core and its dispatcher, the very code the processes run) once per seed
@@ -62,6 +66,19 @@ class Case:
     limit_s: float
     kill: bool = False
     kill_after_s: float = 0.0  # sim s into the first push
+    robots: tuple[str, ...] = ()  # the scenario cut to these robots and goals (empty: all)
+    goals: tuple[str, ...] = ()
+
+    def scenario(self):
+        """The case's world (cut down when ``robots`` or ``goals`` say so)."""
+        sc = load(self.path)
+        if self.robots:
+            sc = sc.replace(robots=tuple(r for r in sc.robots if r.robot_id in self.robots))
+        if self.goals:
+            kept = tuple(g for g in sc.goals if g.goal_id in self.goals)
+            boxes = {g.box_id for g in kept}
+            sc = sc.replace(boxes=tuple(b for b in sc.boxes if b.box_id in boxes), goals=kept)
+        return sc
 
 
 CASES = {
@@ -71,6 +88,8 @@ CASES = {
     "kill": Case("kill", REPO / "scenarios" / "push.toml", 300.0, kill=True),
     "kill-late": Case("kill-late", REPO / "scenarios" / "push.toml", 300.0, kill=True,
                       kill_after_s=4.0),
+    "kill-two": Case("kill-two", REPO / "scenarios" / "push.toml", 300.0, kill=True,
+                     kill_after_s=0.6, robots=("r1", "r2"), goals=("g-b1",)),
 }
 TARGET_DELIVERED = 0.95
 TARGET_DELIVERED_KILL = 0.90
@@ -104,7 +123,7 @@ def push_forces(world) -> list[float]:
 def run_inprocess(case: Case, seed: int) -> dict:
     from fleet import inprocess
 
-    sc = load(case.path).replace(seed=seed)
+    sc = case.scenario().replace(seed=seed)
     ticks: list[float] = []
     avoids: list[float] = []
     forces: list[float] = []
@@ -284,13 +303,13 @@ def table(summaries: list[dict]) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--cases", default="default,dense,heavy,kill,kill-late",
+    parser.add_argument("--cases", default="default,dense,heavy,kill,kill-late,kill-two",
                         help=f"comma-separated cases: {', '.join(CASES)}")
     parser.add_argument("--seeds", type=int, default=20, help="runs per case, in process")
     parser.add_argument("--seed", type=int, default=1, help="the first seed")
     parser.add_argument("--kill-after", type=float, metavar="S",
                         help="kill cases: kill the pusher S sim s into its push (kill: 0, "
-                             "kill-late: 4)")
+                             "kill-late: 4, kill-two: 0.6)")
     parser.add_argument("--processes", action="store_true",
                         help="one run per case as real processes instead")
     parser.add_argument("--json", nargs="?", const="-", metavar="PATH",

@@ -30,6 +30,23 @@ def test_a_killed_pusher_leaves_its_box_to_another_and_the_goals_are_delivered()
     assert "kill" in push.table([s])
 
 
+def test_the_survivor_finishes_a_box_its_dying_team_mate_rolled_on_unseen():
+    # kill-two, seed 2: r1 is killed 0.6 s into its push and rolls on 0.19 m with b1 before its
+    # drive times out. The map kept the box where the push left it; the survivor's tracker
+    # took the box up again only once the map's updates stopped clearing its corner fits, and
+    # the wreck, left at its last pose, had a gap at the face it was flush with, into which
+    # the planner turned the box (it jammed: "the way to the box has been blocked for 30 s").
+    case = push.CASES["kill-two"]
+    sc = case.scenario()
+    assert [r.robot_id for r in sc.robots] == ["r1", "r2"]
+    assert [g.goal_id for g in sc.goals] == ["g-b1"] and [b.box_id for b in sc.boxes] == ["b1"]
+    r = push.run_inprocess(case, seed=2)
+    assert [k["robot_id"] for k in r["killed"]] == ["r1"]
+    (g,) = r["goals"]
+    assert g["delivered"] and g["error_m"] <= 0.05 and g["heading_error_deg"] <= 5.0, g
+    assert r["contact_events"] == [], r["contact_events"]
+
+
 def test_bad_cases_are_refused_with_the_list():
     out = subprocess.run([sys.executable, "-m", "fleet.cli", "bench", "push", "--cases", "nope"],
                          capture_output=True, text=True, cwd=REPO, timeout=60)
