@@ -1,20 +1,24 @@
 """Boxes pushed to goals by real processes over Zenoh: one robot on a light box; two robots on a
-box too heavy for one. (A pusher killed mid-push is tested in process, where the moment of the
-kill is exact: tests/bench/test_push_bench.py. The same world in process, over kill delays of
-1-8 s and 3 seeds, delivers 23 of 24 (bench/RESULTS.md, kill), but the real-process test, with
-the pusher killed within a fraction of a second of its push, failed its one run here on commit
-01206cb: the survivor found its way to the box blocked three times for 30 s beside the wreck
-standing at the face it needed. It stays out until that is fixed.)"""
+box too heavy for one; a pusher killed mid-push (SIGKILL) whose box the other robot finishes
+(also tested in process, where the moment of the kill is exact: tests/bench/test_push_bench.py;
+the same two-robot world in process over kill delays: bench/RESULTS.md, kill)."""
 
 from __future__ import annotations
 
 import json
+import os
+import signal
+import time
 from pathlib import Path
 
 import pytest
 
+from fleet.goal_cli import put_goals
+from fleet.observer import Observer
 from protocol.schema import toml_text
-from support import REPO, children_of, finish, free_port, start_fleet
+from protocol.session import make_config, open_session
+from support import (REPO, Procs, children_of, finish, free_port, robot_config_files,
+                     router_endpoint, start_fleet, wait_port)
 from world_sim.scenario import load
 
 pytestmark = pytest.mark.integration
@@ -72,3 +76,56 @@ def test_two_robots_deliver_a_box_too_heavy_for_one(tmp_path):
     assert heavy["delivered"], heavy
     assert heavy["error_m"] <= 0.05 and heavy["heading_error_deg"] <= 5.0, heavy
     assert rep["contacts"]["robot_robot"] == 0, rep["contacts"]
+
+
+@pytest.mark.timeout(FLEET_TIMEOUT_S + 60)
+def test_a_pusher_killed_mid_push_leaves_its_box_to_another_robot(tmp_path):
+    path = scenario_with(tmp_path, ("r1", "r2"), ("g-b1",))
+    sc = load(path)
+    fleet = "killtest"
+    port = free_port()
+    ep = router_endpoint(port)
+    common = ["--connect", ep, "--fleet", fleet]
+    procs = Procs(tmp_path / "logs")
+    try:
+        procs.boxpush("router", "router", "--listen", ep, "--fleet", fleet)
+        wait_port(port)
+        procs.boxpush("coordinator", "coordinator", "--state-dir", str(tmp_path / "state"),
+                      *common)
+        robots = {}
+        for rid, cfg in zip(("r1", "r2"), robot_config_files(tmp_path / "robots", sc, "r1",
+                                                              "r2")):
+            robots[rid] = procs.boxpush(f"robot-{rid}", "robot", cfg, *common)
+        # Real time, so the kill lands within a fraction of a sim second of the push starting
+        # (where it lands decides where the wreck stands: bench push's kill case).
+        procs.boxpush("world", "world", "--scenario", str(path), "--realtime-factor", "1",
+                      "--await", "coordinator/coordinator", "--await", "robot/r1",
+                      "--await", "robot/r2", *common)
+        with open_session(make_config(connect=[ep], connect_timeout_s=20.0, env={})) as s:
+            obs = Observer(s, fleet, scenario=sc)
+            try:
+                assert put_goals(s, fleet, sc, timeout_s=60.0) == 1
+                victim = None
+                deadline = time.monotonic() + 420.0
+                while time.monotonic() < deadline:
+                    st = obs.goal_status.get("g-b1")
+                    if st is not None and st.state in ("delivered", "failed"):
+                        break
+                    if victim is None and st is not None and st.state == "pushing":
+                        victim = st.robots[0]
+                        os.kill(robots[victim].pid, signal.SIGKILL)
+                        killed_at = obs.sim_time
+                    time.sleep(0.05)
+                rep = obs.goal_report()
+            finally:
+                obs.close()
+    finally:
+        procs.stop_all()
+        assert children_of(port) == []
+    assert victim is not None, "nobody ever pushed"
+    st = obs.goal_status["g-b1"]
+    assert st.state == "delivered", (st.state, st.reason, procs.log("coordinator")[-3000:])
+    assert victim not in st.robots
+    (row,) = rep["goals"]
+    assert row["delivered"] and row["time_s"] > killed_at, row
+    assert row["error_m"] <= 0.05 and row["heading_error_deg"] <= 5.0, row
