@@ -74,7 +74,8 @@ from .floor_plan import FloorPlan
 APPROACH, PUSH, REPOSITION, WAIT, DONE, STALLED, FAILED = (
     "approach", "push", "reposition", "wait", "done", "stalled", "failed")
 PHASES = (APPROACH, PUSH, REPOSITION, WAIT, DONE, STALLED, FAILED)
-CHECK_STAGES = ("check", "look", "refit")  # back off, look across the push, look at the box
+CHECK_STAGES = ("check", "look", "refit")
+WRECK_REPLAN_M = 0.05  # a wreck placed this far from where the path went round it: plan again  # back off, look across the push, look at the box
 
 
 @dataclass(frozen=True)
@@ -190,6 +191,8 @@ class Pusher:
         self.obstacles: list[Rect] = []
         self.wrecks: list[Rect] = []  # of the obstacles, those that never move (robots that left)
         self._boxes: list[Rect] = []  # the others: the map's other boxes
+        self._planned_wrecks: list[Rect] = []  # the wrecks the path was planned round
+        self._wrecks_moved = False
         self.phase = FAILED
         self.reason = "no job"
         self.seg = 0
@@ -301,16 +304,23 @@ class Pusher:
         return None
 
     def set_wrecks(self, wrecks) -> None:
-        """Where the robots that left stand now (:class:`robots.box_path.Rect`): the next plan,
-        route and scan stop go by these."""
+        """Where the robots that left stand now (:class:`robots.box_path.Rect`): the route and
+        scan stop go by these, and a robot not yet docking plans again when one stands more
+        than ``WRECK_REPLAN_M`` from where the path was planned round it."""
         self.wrecks = list(wrecks)
         self.obstacles = self._boxes + self.wrecks
+        planned = self._planned_wrecks
+        self._wrecks_moved = self.path is not None and (len(planned) != len(self.wrecks) or any(
+            math.hypot(a.pose[0] - b.pose[0], a.pose[1] - b.pose[1]) > WRECK_REPLAN_M
+            or abs(a.length_m - b.length_m) > WRECK_REPLAN_M
+            for a, b in zip(planned, self.wrecks)))
 
     def _plan(self, box, now: float, goal=None) -> str | None:
         """Plan from ``box`` to the target (or to ``goal``, a pose on the way)."""
         job = self.job
         assert job is not None
         self._last_replan = now
+        self._planned_wrecks, self._wrecks_moved = list(self.wrecks), False
         # A residual a team leaves across its faces, with the other axis stopped within
         # final_stop_m, must stay inside the aim (a tighter tolerance leaves less).
         p = self.params
@@ -410,6 +420,10 @@ class Pusher:
                 # aim's edge would send the robot back to look again and again.)
                 self._check()
                 return PushStep(STOP, self.phase, self.reason)
+        if (self._wrecks_moved and self.phase in (APPROACH, REPOSITION)
+                and self._stage in ("", "route", "back")):
+            cmd = self._replan_or_reposition(now, box, "a wreck seen elsewhere", force=True)
+            return PushStep(cmd, self.phase, self.reason)
         if self.phase in (APPROACH, REPOSITION):
             cmd = self._approach(now, robot, box, go, points_base)
         elif self.phase == WAIT:

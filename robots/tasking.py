@@ -27,6 +27,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from protocol import frames as F
 from protocol import messages as m
 
 from .behaviour import STOP, Command
@@ -34,7 +35,7 @@ from .box_path import Rect, rect_signed_distance
 from .config import BoxType
 from .push_tracker import PushTracker, TrackParams
 from .pusher import PushJob
-from .wrecks import wreck_centres, wreck_rect
+from .wrecks import sight, wreck_centres, wreck_rect
 
 PUSH_SLIP_VAR_M2_PER_M = 0.003  # slip along the heading while pushing: ~5 cm per metre, 1 sigma
 
@@ -43,6 +44,7 @@ LOOK_AGAIN_SIGMA = (0.08, math.radians(3.0))  # m, rad: the box estimate widened
 # this when the pusher looks at it again after its pose was corrected (robots/pusher.py, done)
 WRECK_ROLL_M = 0.2  # how far a robot that left may have rolled on past its last pose (at up to
 # 0.35 m/s until its drive's 0.5 s command timeout): its beams are no box that far
+SIGHT_OFF_M = 0.04  # returns this near a known box are no wreck
 REPORT_AT_REST_S = 1.0  # sim s between the map reports of a box the robot does not move
 
 
@@ -67,6 +69,7 @@ class TaskRunner:
         self._reported_s = -math.inf
         self._looks = 0
         self._wrecks_placed = False  # the wrecks no longer follow the box estimate
+        self._sighted: dict[int, tuple[float, float]] = {}
 
     @property
     def active(self) -> bool:
@@ -127,6 +130,7 @@ class TaskRunner:
         self.pusher = self.make_pusher()
         self._looks = getattr(self.pusher, "looks", 0)
         self._wrecks_placed = False
+        self._sighted: dict[int, tuple[float, float]] = {}  # wreck index -> its disc's centre
         why = self.pusher.start(job, self.tracker.pose, self._obstacles(task.box_id), now,
                                 wrecks=self._wrecks(task, self.tracker.pose))
         if why:
@@ -152,6 +156,8 @@ class TaskRunner:
             return None
         self.tracker.others = [(b.pose.x, b.pose.y) for b in self.map_boxes.values()
                                if b.box_id != self.task.box_id]
+        if self.task.avoid:
+            self._sight_wrecks(scan, at[0], robots)
         fitted = self.tracker.scan(scan, at, robots, self._wreck_centres())
         if fitted is None:
             return None
@@ -194,20 +200,27 @@ class TaskRunner:
         round its disc swept from its last pose on along its heading, as far as it may have
         rolled before meeting the box at ``box_pose`` (robots/wrecks.py)."""
         k = self.tracker.kind
-        return [wreck_rect((p.x, p.y, p.theta), box_pose, k.length_m, k.width_m,
-                           self.robot_radius_m, WRECK_ROLL_M) for p in task.avoid]
+        side = 2.0 * self.robot_radius_m
+        return [Rect((*self._sighted[i], float(box_pose[2])), side, side) if i in self._sighted
+                else wreck_rect((p.x, p.y, p.theta), box_pose, k.length_m, k.width_m,
+                                self.robot_radius_m, WRECK_ROLL_M)
+                for i, p in enumerate(task.avoid)]
 
     def _place_wrecks(self) -> None:
         """Until this robot pushes, where the wrecks stand follows its box estimate: a dying
         pusher rolled on with its box unseen, so the map's pose that began the job put the box,
         and the wreck flush with it, behind where its own fits find them. Pushed by this robot,
         the box no longer bounds the wreck, which stays where it was last placed."""
-        if self._wrecks_placed or not self.task.avoid or not hasattr(self.pusher, "set_wrecks"):
+        if not self.task.avoid or not hasattr(self.pusher, "set_wrecks"):
             return
         if self.phase == "push":
             self._wrecks_placed = True
+        if self._wrecks_placed and not self._sighted:
             return
         rects = self._wrecks(self.task, self.tracker.pose)
+        if self._wrecks_placed and len(rects) == len(self.pusher.wrecks):
+            rects = [new if i in self._sighted else old
+                     for i, (old, new) in enumerate(zip(self.pusher.wrecks, rects))]
         def moved(a: Rect, b: Rect) -> bool:
             return (abs(a.length_m - b.length_m) > 0.01
                     or math.hypot(a.pose[0] - b.pose[0], a.pose[1] - b.pose[1]) > 0.01)
@@ -216,12 +229,37 @@ class TaskRunner:
                 moved(a, b) for a, b in zip(self.pusher.wrecks, rects)):
             self.pusher.set_wrecks(rects)
 
+    def _sight_wrecks(self, scan: m.Scan, pose, robots) -> None:
+        """Each wreck's disc looked for in ``scan`` (robot at ``pose``) among the returns off the
+        pushed box, the other boxes and the other robots (robots/wrecks.py): a robot that died
+        turning, or was pushed on by its box, stands where no last pose and heading put it."""
+        laser = F.compose(pose, scan.mount.as_array())
+        r = scan.ranges.astype(float)
+        hit = np.isfinite(r) & (r < scan.range_max_m - 1e-6) & (r > scan.range_min_m)
+        if hit.sum() < 8:
+            return
+        pts = F.transform_points(laser, np.column_stack([r[hit] * np.cos(scan.angles[hit]),
+                                                         r[hit] * np.sin(scan.angles[hit])]))
+        k = self.tracker.kind
+        off = rect_signed_distance(pts, self.tracker.x, k.length_m, k.width_m) > SIGHT_OFF_M
+        for o in self._obstacles(self.task.box_id):
+            off &= rect_signed_distance(pts, o.pose, o.length_m, o.width_m) > SIGHT_OFF_M
+        for x, y in robots:
+            off &= np.hypot(pts[:, 0] - x, pts[:, 1] - y) > self.track_params.robot_mask_m
+        pts = pts[off]
+        for i, p in enumerate(self.task.avoid):
+            c = sight(pts, laser[:2], (p.x, p.y, p.theta), WRECK_ROLL_M, self.robot_radius_m,
+                      self.sigma_r())
+            if c is not None:
+                self._sighted[i] = c
+
     def _wreck_centres(self) -> list[tuple[float, float]]:
         """Where the task's wrecks may stand, whatever the box did (robots/wrecks.py): the
         push tracker's corner fits read their beams as misses (a wreck pressed on the box,
         taken for part of it, was reacquired as the box half a turn round)."""
-        return [c for p in self.task.avoid
-                for c in wreck_centres((p.x, p.y, p.theta), WRECK_ROLL_M)]
+        return [c for i, p in enumerate(self.task.avoid)
+                for c in ([self._sighted[i]] if i in self._sighted
+                          else wreck_centres((p.x, p.y, p.theta), WRECK_ROLL_M))]
 
     # --- the control tick -------------------------------------------------------------------
 

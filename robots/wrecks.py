@@ -53,3 +53,66 @@ def wreck_centres(last, roll_max_m: float, step_m: float = 0.1) -> list[tuple[fl
         d = step_m * k
         out.append((last[0] + d * math.cos(last[2]), last[1] + d * math.sin(last[2])))
     return out
+
+
+def fit_disc(points, radius_m: float, seed_xy, iterations: int = 10):
+    """The centre of a disc of known ``radius_m`` through ``points`` (N, 2): Gauss-Newton on
+    the radial residuals from ``seed_xy``; ``(centre, rms)`` or None if it does not converge."""
+    pts = np.asarray(points, float)
+    c = np.asarray(seed_xy, float).copy()
+    for _ in range(iterations):
+        d = pts - c
+        rho = np.hypot(d[:, 0], d[:, 1])
+        if (rho < 1e-9).any():
+            return None
+        res = rho - radius_m
+        J = -d / rho[:, None]  # d(res)/d(c)
+        try:
+            step = np.linalg.lstsq(J, -res, rcond=None)[0]
+        except np.linalg.LinAlgError:
+            return None
+        c = c + step
+        if np.hypot(*step) < 1e-5:
+            break
+    res = np.hypot(*(pts - c).T) - radius_m
+    return c, float(np.sqrt(np.mean(res ** 2)))
+
+
+def _line_rms(points) -> float:
+    """The rms distance of ``points`` from their best straight line."""
+    q = np.asarray(points, float) - np.mean(points, axis=0)
+    return float(np.linalg.svd(q, compute_uv=False)[-1] / math.sqrt(len(q)))
+
+
+def sight(points_map, laser_xy, last, roll_max_m: float, radius_m: float, sigma_r: float,
+          min_points: int = 8):
+    """Where the wreck last published at ``last`` stands, seen in ``points_map`` (the scan's
+    returns in the map frame, those on the box, other boxes and other robots already taken
+    out): the disc of ``radius_m`` fitted to the returns within its reach (``roll_max_m`` from
+    the last pose, plus the radius and 5 cm), its centre (x, y) or None. A fit is taken when it
+    uses ``min_points`` returns or more (after the ones off it by more than 3 sigma are
+    dropped), fits them within 2.5 ``sigma_r`` rms, better than a straight line does by half
+    (a stretch of wall or face is no robot), and its centre lies within reach."""
+    pts = np.asarray(points_map, float).reshape(-1, 2)
+    reach = roll_max_m + radius_m + 0.05
+    near = pts[np.hypot(pts[:, 0] - last[0], pts[:, 1] - last[1]) <= reach]
+    if len(near) < min_points:
+        return None
+    for _ in range(2):  # fit, drop the returns off the disc (a wall behind it), fit again
+        mid = near.mean(axis=0)
+        away = mid - np.asarray(laser_xy, float)
+        seed = mid + 0.7 * radius_m * away / max(float(np.hypot(*away)), 1e-9)
+        out = fit_disc(near, radius_m, seed)
+        if out is None:
+            return None
+        c, rms = out
+        keep = np.abs(np.hypot(*(near - c).T) - radius_m) <= 3.0 * sigma_r
+        if keep.all():
+            break
+        near = near[keep]
+        if len(near) < min_points:
+            return None
+    if (rms > 2.5 * sigma_r or rms > 0.5 * _line_rms(near)
+            or math.hypot(c[0] - last[0], c[1] - last[1]) > roll_max_m + 0.05):
+        return None
+    return float(c[0]), float(c[1])

@@ -65,6 +65,22 @@ def test_a_wreck_planned_round_is_passed_slowly_and_stops_only_on_touching():
     assert touching.command.v_m_s == 0.0
 
 
+def test_a_wreck_seen_elsewhere_before_docking_is_planned_round_again():
+    # The box (1 x 0.5 at the origin) goes 3 m along +x, pushed on its -x face. A wreck
+    # thought clear of that face is seen standing behind it: the path is planned again, on
+    # another face.
+    p = Pusher(PushParams(), 0.2, None)
+    p.start(PushJob(1.0, 0.5, (3.0, 0.0, 0.0)), (0.0, 0.0, 0.0),
+            wrecks=[Rect((-1.6, 1.2, 0.0), 0.4, 0.4)])
+    assert p.path.faces[0] == 2
+    p.set_wrecks([Rect((-1.6, 1.22, 0.0), 0.4, 0.4)])  # a couple of cm: the same place
+    assert p.step(0.0, (-2.0, 1.5, 0.0), (0.0, 0.0, 0.0)).reason == ""
+    p.set_wrecks([Rect((-0.71, 0.0, 0.0), 0.4, 0.4)])  # flush with the -x face
+    step = p.step(0.1, (-2.0, 1.5, 0.0), (0.0, 0.0, 0.0))
+    assert step.reason == "re-planned: a wreck seen elsewhere", step
+    assert p.path is not None and p.path.faces[0] != 2
+
+
 def test_a_box_already_at_its_target_is_done():
     p = Pusher(PushParams(), 0.2, None)
     p.start(PushJob(1.0, 0.5, (3.0, 0.0, 0.0)), (3.01, 0.0, 0.01))

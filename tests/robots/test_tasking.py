@@ -78,7 +78,8 @@ def test_the_tracker_is_told_of_the_neighbours_and_where_wrecks_may_stand():
             seen.append((list(robots), list(wrecks)))
 
     tr.tracker.scan = Spy().scan
-    tr.on_scan(None, None, robots=[(6.0, 3.0)])
+    tr._sight_wrecks = lambda *a: None  # no scan here to look for the wreck in
+    tr.on_scan(None, (None, None), robots=[(6.0, 3.0)])
     ((robots, wrecks),) = seen
     assert robots == [(6.0, 3.0)]
     wreck = np.array(wrecks)
@@ -136,3 +137,36 @@ def test_the_wreck_follows_the_box_estimate_until_this_robot_pushes():
     tr.tracker.reset(np.array([3.6, 2.0, 0.0]), np.eye(3) * 1e-6, 0.2)  # pushed away
     tr.step(0.3, np.array([4.5, 2.0, math.pi]), None)
     assert pusher.wrecks == [w]  # the wreck did not follow the box it no longer bounds
+
+
+def test_a_wreck_seen_by_the_laser_stands_where_its_disc_is():
+    # Kill seed 15: r3 died turning against its box and stood 0.13 m from its last pose,
+    # turned 80 deg; a survivor docking by the wreck's old place touched it. r2 here sees r1
+    # (the wreck) 0.13 m from the last pose its task names, and places it there.
+    from world_sim.sampler import Sampler
+    from world_sim.world import World
+
+    sc = scenario.load(scenario.DEFAULT_SCENARIO)
+    w = World(sc)
+    w.teleport("r1", (2.3, 2.0, 0.48))  # beside b1's -x face (b1 at (3, 2))
+    w.teleport("r2", (1.2, 2.6, -0.5))
+    kinds = describe(sc, "r2").boxes
+    k = kinds[0]
+    pusher = WreckPusher()
+    tr = TaskRunner("r2", kinds, 78.0, lambda: pusher, lambda: 0.01)
+    tr.on_task(m.Task(stamp=0.0, seq=0, source="coordinator", robot_id="r2", goal_id="g1",
+                      box_id="m1", box_pose=m.Pose2D(x=3.0, y=2.0, theta=0.0),
+                      box_size=m.BoxSize(box_type=k.name, length_m=k.length_m,
+                                         width_m=k.width_m),
+                      target=m.Pose2D(x=5.5, y=2.0, theta=0.0), team=("r2",),
+                      avoid=(m.Pose2D(x=2.24, y=1.89, theta=1.89),)), 0.0)
+    s = Sampler(w)
+    while w.time < 0.5:
+        w.step()
+        for scan in s.sample(lambda rid: False).scans:
+            if scan.robot_id == "r2":
+                tr.on_scan(scan, (np.array(w.robot_pose("r2")), np.eye(3) * 1e-8))
+        tr.step(w.time, np.array(w.robot_pose("r2")), None)
+    (wreck,) = pusher.wrecks
+    assert math.hypot(wreck.pose[0] - 2.3, wreck.pose[1] - 2.0) < 0.02, wreck
+    assert wreck.length_m == pytest.approx(0.4) and wreck.width_m == pytest.approx(0.4)
