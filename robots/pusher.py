@@ -74,8 +74,8 @@ from .floor_plan import FloorPlan
 APPROACH, PUSH, REPOSITION, WAIT, DONE, STALLED, FAILED = (
     "approach", "push", "reposition", "wait", "done", "stalled", "failed")
 PHASES = (APPROACH, PUSH, REPOSITION, WAIT, DONE, STALLED, FAILED)
-CHECK_STAGES = ("check", "look", "refit")
-WRECK_REPLAN_M = 0.05  # a wreck placed this far from where the path went round it: plan again  # back off, look across the push, look at the box
+CHECK_STAGES = ("check", "look", "refit")  # back off, look across the push, look at the box
+WRECK_REPLAN_M = 0.05  # a wreck placed this far from where the path went round it: plan again
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,10 @@ of the pushed box driven, the robot's :class:`protocol.messages.TaskProgress` ou
 * ``on_scan``: the robot's own laser fit of the pushed box at the scan's stamp corrects the
   tracker (the beams that end on another robot are misses; for the corner fits that may take
   the track up again, also those on a wreck); an accepted fit is returned as an observation for
-  the map.
+  the map. The task's wrecks are looked for in the same scan (robots/wrecks.py): one sighted
+  stands where its disc is; one not (yet) sighted, from its last pose on along its heading as
+  far as the box estimate leaves free, placed again as the estimate moves until this robot
+  pushes.
 * ``step``: the command of this control tick, or None when no job runs (the robot explores).
   When the pusher has looked again at the end of a push (``Pusher.looks``: its pose corrected
   by the walls across the push direction), the tracker's covariance is widened to
@@ -48,6 +51,13 @@ SIGHT_OFF_M = 0.04  # returns this near a known box are no wreck
 REPORT_AT_REST_S = 1.0  # sim s between the map reports of a box the robot does not move
 
 
+def _moved(a: Rect, b: Rect, by_m: float) -> bool:
+    """Whether rectangle ``b`` stands more than ``by_m`` from ``a`` or is that much longer or
+    shorter."""
+    return (abs(a.length_m - b.length_m) > by_m
+            or math.hypot(a.pose[0] - b.pose[0], a.pose[1] - b.pose[1]) > by_m)
+
+
 class TaskRunner:
     def __init__(self, robot_id: str, catalogue: tuple[BoxType, ...], push_force_n: float,
                  make_pusher: Callable[[], object], sigma_r: Callable[[], float],
@@ -69,7 +79,7 @@ class TaskRunner:
         self._reported_s = -math.inf
         self._looks = 0
         self._wrecks_placed = False  # the wrecks no longer follow the box estimate
-        self._sighted: dict[int, tuple[float, float]] = {}
+        self._sighted: dict[int, tuple[float, float]] = {}  # wreck index -> its disc's centre
 
     @property
     def active(self) -> bool:
@@ -130,7 +140,7 @@ class TaskRunner:
         self.pusher = self.make_pusher()
         self._looks = getattr(self.pusher, "looks", 0)
         self._wrecks_placed = False
-        self._sighted: dict[int, tuple[float, float]] = {}  # wreck index -> its disc's centre
+        self._sighted = {}
         why = self.pusher.start(job, self.tracker.pose, self._obstacles(task.box_id), now,
                                 wrecks=self._wrecks(task, self.tracker.pose))
         if why:
@@ -210,7 +220,8 @@ class TaskRunner:
         """Until this robot pushes, where the wrecks stand follows its box estimate: a dying
         pusher rolled on with its box unseen, so the map's pose that began the job put the box,
         and the wreck flush with it, behind where its own fits find them. Pushed by this robot,
-        the box no longer bounds the wreck, which stays where it was last placed."""
+        the box no longer bounds the wreck, which stays where it was last placed unless the
+        laser sights it (``_sight_wrecks``)."""
         if not self.task.avoid or not hasattr(self.pusher, "set_wrecks"):
             return
         if self.phase == "push":
@@ -218,15 +229,11 @@ class TaskRunner:
         if self._wrecks_placed and not self._sighted:
             return
         rects = self._wrecks(self.task, self.tracker.pose)
-        if self._wrecks_placed and len(rects) == len(self.pusher.wrecks):
-            rects = [new if i in self._sighted else old
-                     for i, (old, new) in enumerate(zip(self.pusher.wrecks, rects))]
-        def moved(a: Rect, b: Rect) -> bool:
-            return (abs(a.length_m - b.length_m) > 0.01
-                    or math.hypot(a.pose[0] - b.pose[0], a.pose[1] - b.pose[1]) > 0.01)
-
-        if len(rects) != len(self.pusher.wrecks) or any(
-                moved(a, b) for a, b in zip(self.pusher.wrecks, rects)):
+        old = self.pusher.wrecks
+        if self._wrecks_placed and len(rects) == len(old):
+            rects = [new if i in self._sighted else was
+                     for i, (was, new) in enumerate(zip(old, rects))]
+        if len(rects) != len(old) or any(_moved(a, b, 0.01) for a, b in zip(old, rects)):
             self.pusher.set_wrecks(rects)
 
     def _sight_wrecks(self, scan: m.Scan, pose, robots) -> None:

@@ -1,10 +1,14 @@
-"""Where a robot that left the fleet may stand: its last published pose, and on along its heading.
+"""Where a robot that left the fleet may stand: its last published pose and on along its heading,
+or where the laser sees its disc.
 
 A robot that dies driving rolls on until its drive's command watchdog stops it (at up to 0.35 m/s
 for the world's 0.5 s: ``roll_max_m``); one that was pushing a box rolls only until its disc meets
 the box, and pushes it on. So the wreck's extent is its disc swept from the last pose along the
 heading by the run that is free before the disc touches the box (as this robot sees the box),
 at most ``roll_max_m``: flush with the face it was pushing, or the whole run in open floor.
+A robot that died turning, or was pushed on by the box it pressed, stands where no last pose and
+heading put it: :func:`sight` fits its disc (of the robot's known radius) to the scan's returns
+within its reach, and a fit that is better than a straight line's says where it is.
 
 Conventions: map frame (REP-103), SI units, radians; poses ``[x, y, theta]``; a box is
 ``(pose, length_m, width_m)``. Nothing here imports zenoh or the simulator.
