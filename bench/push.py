@@ -35,8 +35,8 @@ force the robots pushed with (N, from the physics' contact impulses sampled at 5
 and max while in contact, against their traction).
 
 Targets, printed PASS/FAIL (the exit code does not depend on them): >= 95 % delivered within
-tolerance in the case's limit (the kill case: >= 90 %), 0 robot-robot contacts, <= 20 ms per
-tick (p95).
+tolerance in the case's limit (the kill cases: >= 90 %), 0 robot-robot contacts, <= 20 ms per
+tick (p95; ``-`` and null in the JSON when no tick was measured, as in real processes).
 
 ``--json [PATH]``: the JSON document on stdout instead of the table, or written to PATH.
 """
@@ -272,7 +272,7 @@ def summarise(case: Case, runs: list[dict]) -> dict:
         "pass": {"delivered": frac is not None and frac >= (TARGET_DELIVERED_KILL if case.kill
                                                            else TARGET_DELIVERED),
                  "robot_robot": contacts["robot_robot"] == 0,
-                 "tick": tick_p95 is None or tick_p95 <= TARGET_TICK_MS},
+                 "tick": None if tick_p95 is None else tick_p95 <= TARGET_TICK_MS},
         "wall_s": round(sum(r["wall_s"] for r in runs), 1),
     }
 
@@ -285,7 +285,8 @@ def table(summaries: list[dict]) -> str:
         t, c, k, f = s["time_to_deliver_s"], s["contacts"], s["tick_ms"], s["force_n"]
         fmt = lambda v, spec: (format("-", ">" + spec.split(".")[0]) if v is None  # noqa: E731
                                else format(v, spec))
-        ok = " ".join(f"{n}:{'PASS' if v else 'FAIL'}" for n, v in s["pass"].items())
+        ok = " ".join(f"{n}:{'-' if v is None else 'PASS' if v else 'FAIL'}"
+                      for n, v in s["pass"].items())
         out.append(f"{s['case']:<9s}{s['runs']:>5d}{s['goals']:>6d}"
                    f"{fmt(100 * s['delivered_fraction'] if s['delivered_fraction'] is not None else None, '10.1f')}%"
                    f"{fmt(t['median'], '10.1f')}{fmt(t['max'], '8.1f')}{c['robot_robot']:>5d}"

@@ -81,3 +81,4 @@ def test_a_real_process_run_without_ticks_keeps_the_table_in_columns():
     header, row = push.table([push.summarise(push.CASES["heavy"], [run])]).splitlines()[:2]
     assert row.index("delivered:") == header.index("targets")
     assert row.split()[-7:-3] == ["-", "-", "-", "-"]
+    assert row.split()[-1] == "tick:-"  # not measured, so neither passed nor failed
