@@ -105,22 +105,28 @@ class WreckPusher(LookingPusher):
         return PushStep(STOP, self.phase, "")
 
 
+def wreck_runner(box_x: float, wreck) -> tuple[TaskRunner, WreckPusher]:
+    """r2's task runner on a task to push the default world's box kind at (box_x, 2) to
+    (5.5, 2), with one robot that left at ``wreck`` (x, y, theta)."""
+    kinds = describe(scenario.load(scenario.DEFAULT_SCENARIO), "r2").boxes
+    k = kinds[0]
+    pusher = WreckPusher()
+    tr = TaskRunner("r2", kinds, 78.0, lambda: pusher, lambda: 0.01)
+    tr.on_task(m.Task(stamp=0.0, seq=0, source="coordinator", robot_id="r2", goal_id="g1",
+                      box_id="m1", box_pose=m.Pose2D(x=box_x, y=2.0, theta=0.0),
+                      box_size=m.BoxSize(box_type=k.name, length_m=k.length_m,
+                                         width_m=k.width_m),
+                      target=m.Pose2D(x=5.5, y=2.0, theta=0.0), team=("r2",),
+                      avoid=(m.Pose2D(x=wreck[0], y=wreck[1], theta=wreck[2]),)), 0.0)
+    return tr, pusher
+
+
 def test_the_wreck_follows_the_box_estimate_until_this_robot_pushes():
     # Kill seed 2 in the two-robot world: the pusher died at x = 2.44 and rolled on with its box
     # 0.19 m unseen; the map, and so the task, kept the box where the push left it. Placed at
     # its last pose, the wreck left a gap at the face it stood flush with, the planner turned
     # the box into it and the box jammed.
-    sc = scenario.load(scenario.DEFAULT_SCENARIO)
-    kinds = describe(sc, "r2").boxes
-    k = kinds[0]
-    pusher = WreckPusher()
-    tr = TaskRunner("r2", kinds, 78.0, lambda: pusher, lambda: 0.01)
-    tr.on_task(m.Task(stamp=0.0, seq=0, source="coordinator", robot_id="r2", goal_id="g1",
-                      box_id="m1", box_pose=m.Pose2D(x=3.14, y=2.0, theta=0.0),
-                      box_size=m.BoxSize(box_type=k.name, length_m=k.length_m,
-                                         width_m=k.width_m),
-                      target=m.Pose2D(x=5.5, y=2.0, theta=0.0), team=("r2",),
-                      avoid=(m.Pose2D(x=2.44, y=2.0, theta=0.0),)), 0.0)
+    tr, pusher = wreck_runner(3.14, (2.44, 2.0, 0.0))
 
     def front(rect):
         return rect.pose[0] + 0.5 * rect.length_m
@@ -150,16 +156,7 @@ def test_a_wreck_seen_by_the_laser_stands_where_its_disc_is():
     w = World(sc)
     w.teleport("r1", (2.3, 2.0, 0.48))  # beside b1's -x face (b1 at (3, 2))
     w.teleport("r2", (1.2, 2.6, -0.5))
-    kinds = describe(sc, "r2").boxes
-    k = kinds[0]
-    pusher = WreckPusher()
-    tr = TaskRunner("r2", kinds, 78.0, lambda: pusher, lambda: 0.01)
-    tr.on_task(m.Task(stamp=0.0, seq=0, source="coordinator", robot_id="r2", goal_id="g1",
-                      box_id="m1", box_pose=m.Pose2D(x=3.0, y=2.0, theta=0.0),
-                      box_size=m.BoxSize(box_type=k.name, length_m=k.length_m,
-                                         width_m=k.width_m),
-                      target=m.Pose2D(x=5.5, y=2.0, theta=0.0), team=("r2",),
-                      avoid=(m.Pose2D(x=2.24, y=1.89, theta=1.89),)), 0.0)
+    tr, pusher = wreck_runner(3.0, (2.24, 1.89, 1.89))
     s = Sampler(w)
     while w.time < 0.5:
         w.step()
