@@ -1,7 +1,7 @@
 """Boxes pushed to goals by real processes over Zenoh: one robot on a light box; two robots on a
 box too heavy for one; a pusher killed mid-push (SIGKILL) whose box the other robot finishes
-(also tested in process, where the moment of the kill is exact: tests/bench/test_push_bench.py;
-the same two-robot world in process over kill delays: bench/RESULTS.md, kill)."""
+(also tested in process, where the moment of the kill is exact, as bench push's kill-two case:
+tests/bench/test_push_bench.py, and over 20 seeds in bench/RESULTS.md)."""
 
 from __future__ import annotations
 
@@ -97,7 +97,7 @@ def test_a_pusher_killed_mid_push_leaves_its_box_to_another_robot(tmp_path):
                                                               "r2")):
             robots[rid] = procs.boxpush(f"robot-{rid}", "robot", cfg, *common)
         # Real time, so the kill lands within a fraction of a sim second of the push starting
-        # (where it lands decides where the wreck stands: bench push's kill case).
+        # (where it lands decides where the wreck stands: bench push's kill cases).
         procs.boxpush("world", "world", "--scenario", str(path), "--realtime-factor", "1",
                       "--await", "coordinator/coordinator", "--await", "robot/r1",
                       "--await", "robot/r2", *common)
