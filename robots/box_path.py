@@ -308,10 +308,11 @@ class BoxPlanner:
         residual across the faces a team cannot push that may be left (default: the params';
         a job with a tighter tolerance passes less)."""
         t0 = time.perf_counter()
-        search = _Search(self, np.asarray(start, float), np.asarray(goal, float), float(length_m),
-                         float(width_m), list(obstacles), int(team_size))
+        skip = self.params.skip_residual_m
         if skip_residual_m is not None:
-            search.skip_residual_m = min(float(skip_residual_m), self.params.skip_residual_m)
+            skip = min(float(skip_residual_m), skip)
+        search = _Search(self, np.asarray(start, float), np.asarray(goal, float), float(length_m),
+                         float(width_m), list(obstacles), int(team_size), skip)
         out = search.run()
         ms = 1e3 * (time.perf_counter() - t0)
         if isinstance(out, BoxPath):
@@ -332,13 +333,14 @@ def plan_box_path(start, goal, length_m: float, width_m: float, plan: FloorPlan 
 class _Search:
     """One planning problem (internal)."""
 
-    def __init__(self, planner: BoxPlanner, start, goal, length_m, width_m, obstacles, team):
+    def __init__(self, planner: BoxPlanner, start, goal, length_m, width_m, obstacles, team,
+                 skip_residual_m: float):
         self.p = p = planner.params
         self.r = planner.robot_radius_m
         self.start = np.array([start[0], start[1], wrap_angle(start[2])])
         self.goal = np.array([goal[0], goal[1], wrap_angle(goal[2])])
         self.L, self.W, self.team = length_m, width_m, max(1, team)
-        self.skip_residual_m = p.skip_residual_m
+        self.skip_residual_m = skip_residual_m
         self.obstacles = obstacles
         self.field = planner.field(obstacles, [self.start, self.goal])
         slack = p.field_cell_m * math.sqrt(0.5) + 0.5 * p.sample_m
