@@ -70,6 +70,7 @@ from .behaviour import STOP, Command, forward_clearance
 from .box_path import (ROTATE, BoxPath, BoxPlanner, PathParams, Rect, Refusal, face_frame,
                        face_half_length, rect_signed_distance, team_offsets)
 from .floor_plan import FloorPlan
+from .wrecks import moved
 
 APPROACH, PUSH, REPOSITION, WAIT, DONE, STALLED, FAILED = (
     "approach", "push", "reposition", "wait", "done", "stalled", "failed")
@@ -311,9 +312,7 @@ class Pusher:
         self.obstacles = self._boxes + self.wrecks
         planned = self._planned_wrecks
         self._wrecks_moved = self.path is not None and (len(planned) != len(self.wrecks) or any(
-            math.hypot(a.pose[0] - b.pose[0], a.pose[1] - b.pose[1]) > WRECK_REPLAN_M
-            or abs(a.length_m - b.length_m) > WRECK_REPLAN_M
-            for a, b in zip(planned, self.wrecks)))
+            moved(a, b, WRECK_REPLAN_M) for a, b in zip(planned, self.wrecks)))
 
     def _plan(self, box, now: float, goal=None) -> str | None:
         """Plan from ``box`` to the target (or to ``goal``, a pose on the way)."""

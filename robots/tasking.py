@@ -38,7 +38,8 @@ from .box_path import Rect, rect_signed_distance
 from .config import BoxType
 from .push_tracker import PushTracker, TrackParams
 from .pusher import PushJob
-from .wrecks import sight, wreck_centres, wreck_rect
+from .scan_match import ScanPoints
+from .wrecks import moved, sight, wreck_centres, wreck_rect
 
 PUSH_SLIP_VAR_M2_PER_M = 0.003  # slip along the heading while pushing: ~5 cm per metre, 1 sigma
 
@@ -49,13 +50,6 @@ WRECK_ROLL_M = 0.2  # how far a robot that left may have rolled on past its last
 # 0.35 m/s until its drive's 0.5 s command timeout): its beams are no box that far
 SIGHT_OFF_M = 0.04  # returns this near a known box are no wreck
 REPORT_AT_REST_S = 1.0  # sim s between the map reports of a box the robot does not move
-
-
-def _moved(a: Rect, b: Rect, by_m: float) -> bool:
-    """Whether rectangle ``b`` stands more than ``by_m`` from ``a`` or is that much longer or
-    shorter."""
-    return (abs(a.length_m - b.length_m) > by_m
-            or math.hypot(a.pose[0] - b.pose[0], a.pose[1] - b.pose[1]) > by_m)
 
 
 class TaskRunner:
@@ -233,20 +227,19 @@ class TaskRunner:
         if self._wrecks_placed and len(rects) == len(old):
             rects = [new if i in self._sighted else was
                      for i, (was, new) in enumerate(zip(old, rects))]
-        if len(rects) != len(old) or any(_moved(a, b, 0.01) for a, b in zip(old, rects)):
+        if len(rects) != len(old) or any(moved(a, b, 0.01) for a, b in zip(old, rects)):
             self.pusher.set_wrecks(rects)
 
     def _sight_wrecks(self, scan: m.Scan, pose, robots) -> None:
         """Each wreck's disc looked for in ``scan`` (robot at ``pose``) among the returns off the
         pushed box, the other boxes and the other robots (robots/wrecks.py): a robot that died
         turning, or was pushed on by its box, stands where no last pose and heading put it."""
-        laser = F.compose(pose, scan.mount.as_array())
-        r = scan.ranges.astype(float)
-        hit = np.isfinite(r) & (r < scan.range_max_m - 1e-6) & (r > scan.range_min_m)
-        if hit.sum() < 8:
+        beams = ScanPoints.from_scan(scan.ranges, scan.angles, scan.mount.as_array(),
+                                     scan.range_max_m, min_range_m=scan.range_min_m)
+        if len(beams) < 8:
             return
-        pts = F.transform_points(laser, np.column_stack([r[hit] * np.cos(scan.angles[hit]),
-                                                         r[hit] * np.sin(scan.angles[hit])]))
+        pts = beams.in_map(pose)[0]
+        laser_xy = F.transform_points(pose, [beams.origin])[0]
         k = self.tracker.kind
         off = rect_signed_distance(pts, self.tracker.x, k.length_m, k.width_m) > SIGHT_OFF_M
         for o in self._obstacles(self.task.box_id):
@@ -255,7 +248,7 @@ class TaskRunner:
             off &= np.hypot(pts[:, 0] - x, pts[:, 1] - y) > self.track_params.robot_mask_m
         pts = pts[off]
         for i, p in enumerate(self.task.avoid):
-            c = sight(pts, laser[:2], (p.x, p.y, p.theta), WRECK_ROLL_M, self.robot_radius_m,
+            c = sight(pts, laser_xy, (p.x, p.y, p.theta), WRECK_ROLL_M, self.robot_radius_m,
                       self.sigma_r())
             if c is not None:
                 self._sighted[i] = c

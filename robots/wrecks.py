@@ -25,6 +25,13 @@ from .box_path import Rect, rect_signed_distance
 ROLL_STEP_M = 0.01
 
 
+def moved(a: Rect, b: Rect, by_m: float) -> bool:
+    """Whether rectangle ``b`` stands more than ``by_m`` from ``a`` or is that much longer or
+    shorter (a wreck placed again)."""
+    return (abs(a.length_m - b.length_m) > by_m
+            or math.hypot(a.pose[0] - b.pose[0], a.pose[1] - b.pose[1]) > by_m)
+
+
 def free_run(last, box_pose, box_length_m: float, box_width_m: float, radius_m: float,
              roll_max_m: float) -> float:
     """How far a disc of ``radius_m`` at ``last`` may have rolled along its heading, at most
