@@ -216,7 +216,7 @@ def test_a_team_mate_beside_the_face_is_not_taken_for_the_box():
     # Told nothing, r1's fits take r3's body, pressed on the same face, for part of the box:
     # the estimate walks along the face (6 cm in 5 s). Its beams read as misses, it stays.
     e, tr = docked_beside_a_team_mate(mate_known=False)
-    assert abs(e[0]) > 0.03, e
+    assert abs(e[0]) > 0.05, e
     e, tr = docked_beside_a_team_mate(mate_known=True)
     assert tr.masked > 0 and tr.fits >= 45  # nearly every scan of 5 s at 10 Hz
     assert np.hypot(*e[:2]) < 0.02 and abs(math.degrees(e[2])) < 2.0, e
