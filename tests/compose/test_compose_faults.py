@@ -2,9 +2,12 @@
 either router's death. Marked ``compose``; skipped without a Docker engine (a failure under
 ``CI=true``), like tests/compose/test_compose.py, whose helpers these share.
 
-* ``docker compose up --attach fleet`` in the foreground, then SIGINT to its process group (what
-  Ctrl-C at a terminal sends): compose stops every service, and no container of the project is
-  left running, each having exited 0.
+* ``docker compose up --attach fleet`` in the foreground on a pseudo-terminal, then SIGINT to its
+  process group (what Ctrl-C at a terminal sends): compose stops every service, and no container
+  of the project is left running, each having exited 0. The terminal matters: with its output
+  not on a terminal, the docker CLI (26.1 and later) also closes the compose plugin's socket
+  on SIGINT, a second path by which the interruption reaches compose that a terminal's Ctrl-C
+  does not take.
 * ``docker compose -f compose.mesh.yaml up -d --wait fleet``; from the host, a client given both
   routers' published ports watches; ``docker compose kill router-a``: within 5 s every robot's
   poses arrive again and the coordinator's map (its sim clock moving on) has every robot alive;
@@ -20,9 +23,11 @@ from __future__ import annotations
 
 import json
 import os
+import pty
 import signal
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from datetime import datetime, timezone
@@ -80,16 +85,47 @@ def mesh():
         c.down()
 
 
+def _on_a_terminal(argv: list[str], out_path: Path, env: dict):
+    """Start ``argv`` in a new session with stdout and stderr on a pseudo-terminal, stdin from
+    /dev/null; a thread copies what it prints to ``out_path`` until it closes the terminal.
+    Returns the process and the thread."""
+    main, sub = pty.openpty()
+    try:
+        proc = subprocess.Popen(argv, stdout=sub, stderr=sub, stdin=subprocess.DEVNULL, env=env,
+                                cwd=REPO, start_new_session=True)
+    except BaseException:
+        os.close(main)
+        raise
+    finally:
+        os.close(sub)
+
+    def copy() -> None:
+        with open(out_path, "wb") as out:
+            try:
+                while chunk := os.read(main, 65536):
+                    out.write(chunk.replace(b"\r\n", b"\n"))
+                    out.flush()
+            except OSError:  # EIO: every holder of the terminal's other end has closed it
+                pass
+            finally:
+                os.close(main)
+
+    copier = threading.Thread(target=copy, name="up-terminal", daemon=True)
+    copier.start()
+    return proc, copier
+
+
 @pytest.mark.timeout(UP_TIMEOUT_S + 300)
 def test_ctrl_c_on_up_attach_fleet_stops_every_container(compose, tmp_path):
     c = compose
     build = c.run("build", timeout=UP_TIMEOUT_S)
     assert build.returncode == 0, build.stderr[-3000:]
     out_path = tmp_path / "up.log"
-    with open(out_path, "w") as out:
-        up = subprocess.Popen(c.argv("up", "--attach", "fleet"), stdout=out,
-                              stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=c.env,
-                              cwd=REPO, start_new_session=True)
+    # On a terminal, as a user's Ctrl-C is: see the module's docstring. Plain progress, no
+    # colours and no keyboard menu keep the terminal's text readable as lines.
+    argv = ["docker", "compose", "--ansi", "never", "--progress", "plain",
+            *c.argv("up", "--attach", "fleet", "--menu=false")[2:]]
+    up, copier = _on_a_terminal(argv, out_path, env=c.env)
     try:
         def fleet_prints():
             assert up.poll() is None, f"up exited {up.returncode}:\n{out_path.read_text()[-3000:]}"
@@ -107,10 +143,12 @@ def test_ctrl_c_on_up_attach_fleet_stops_every_container(compose, tmp_path):
         if up.poll() is None:
             os.killpg(up.pid, signal.SIGKILL)
             up.wait()
+        copier.join(10)
     states = {x["Service"]: (x["State"], x["ExitCode"]) for x in c.containers()}
     assert {s for s, (st, _) in states.items() if st == "running"} == set(), \
         f"left running after Ctrl-C: {states}\n{out_path.read_text()[-3000:]}"
-    assert states == {s: ("exited", 0) for s in SERVICES | ONE_SHOT}, states
+    assert states == {s: ("exited", 0) for s in SERVICES | ONE_SHOT}, \
+        f"{states}\n{out_path.read_text()[-3000:]}\n{c.logs(tail=10)}"
     assert rc in (0, 130), rc
     assert took < 2 * STOP_GRACE_S, f"stopping took {took:.1f} s"
     print(f"Ctrl-C: every container stopped in {took:.1f} s (compose exit code {rc})")
