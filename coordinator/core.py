@@ -60,7 +60,10 @@ def measurements_from(batch: msgs.BoxObservations, min_var=(1e-8, 1e-8, 1e-10)) 
 
 
 PUSH_HOLD_S = 2.0  # sim s a box counts as pushed after a robot last said so
-PUSHING = ("push", "reposition", "wait")  # the phases of a robot at a box it moves
+PUSHING = ("push",)  # the phase of a robot whose box moves: in contact, pushing. Backing off
+# and going round it (reposition) or waiting docked for a team (wait), the box is at rest; the
+# pushed process noise over those stretches (tens of seconds unseen, at times) let another
+# box's fit 1.8 m away pass the association gate and take the pushed box's track
 
 
 class Coordinator:
@@ -80,13 +83,13 @@ class Coordinator:
         self.events: list[str] = []  # human-readable life-cycle events, drained by the node
         self.pushed: dict[str, float] = {}  # box id -> sim time a robot last said it pushes it
 
-    def pushing(self, box_id: str, stamp_s: float) -> None:
-        """A robot says it works at box ``box_id`` at ``stamp_s`` (its phase is one of
-        :data:`PUSHING`): the box is on the move from then
-        until ``PUSH_HOLD_S`` after the last such word (tracked with the pushed process noise,
-        under its own id, rather than re-identified when it has moved)."""
-        if box_id not in self.tracks:  # not a box of the map (any more): nothing to hold
-            return
+    def pushing(self, box_id: str, stamp_s: float, phase: str = "push") -> None:
+        """A robot says it works at box ``box_id`` at ``stamp_s`` in ``phase`` (its
+        TaskProgress): in one of :data:`PUSHING` the box is on the move from then until
+        ``PUSH_HOLD_S`` after the last such word (tracked with the pushed process noise, under
+        its own id, rather than re-identified when it has moved); in any other it is not."""
+        if phase not in PUSHING or box_id not in self.tracks:  # at rest, or not a box of the
+            return  # map (any more): nothing to hold
         self.pushed[box_id] = max(self.pushed.get(box_id, -math.inf), float(stamp_s))
 
     def _is_pushed(self, box_id: str, stamp_s: float) -> bool:

@@ -57,7 +57,7 @@ from protocol.session import (
 from protocol.stats import CHI2_3_999
 
 from .association import AssociationConfig
-from .core import PUSHING, Changes, Coordinator, assemble, fused_box
+from .core import Changes, Coordinator, assemble, fused_box
 from .dispatch_edge import DispatchEdge
 from .fusion import FusionConfig
 from .ordering import ObservationOrder
@@ -269,8 +269,8 @@ class CoordinatorNode:
             self.dispatch.goal(item[1], item[2], item[3], self._sim_now())
         elif item[0] == "progress":
             p = item[1]
-            if p.phase in PUSHING and p.box_id:
-                self.core.pushing(p.box_id, p.stamp)
+            if p.box_id:
+                self.core.pushing(p.box_id, p.stamp, p.phase)
             d.progress(p)
         else:
             d.robot_pose(item[1])

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from coordinator.core import PUSHING, assemble, fused_box
+from coordinator.core import assemble, fused_box
 from coordinator.dispatch import Dispatcher
 from protocol import messages as m
 from robots import label_calibration
@@ -296,8 +296,8 @@ def run(scenario, robot_ids=None, duration_s: float = 60.0, detector: BlobDetect
                 if isinstance(out, (m.RobotPose, m.TaskProgress)):  # robots/*/pose, */task
                     _to_neighbours(cores, out)
                 if isinstance(out, m.TaskProgress) and res.dispatcher is not None:
-                    if out.phase in PUSHING and out.box_id:
-                        feed.coord.pushing(out.box_id, out.stamp)
+                    if out.box_id:
+                        feed.coord.pushing(out.box_id, out.stamp, out.phase)
                     res.dispatcher.progress(out)
                 if isinstance(out, m.WheelCommand):
                     commands.push(out.robot_id, out.stamp, out.seq, out.left_m_s, out.right_m_s,

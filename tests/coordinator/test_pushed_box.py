@@ -76,3 +76,25 @@ def test_what_robots_say_they_push_is_kept_only_for_boxes_of_the_map():
     assert coord.pushed == {bid: 2.0}
     coord.tick(1e6)  # long unseen: removed
     assert bid not in coord.tracks and coord.pushed == {}
+
+
+def test_a_box_at_rest_between_pushes_does_not_take_another_box_seen_nearby():
+    """Backing off and going round its box (reposition) or waiting docked (wait), a pusher
+    holds the box still: the map keeps the slow drift for it, and another robot's fit of a
+    box 1.8 m away, 23 s later, is a box of its own, not the pushed one moved (with the pushed
+    process noise over those 23 s it passed the association gate and took that track)."""
+    coord, box = push(True)
+    (bid,) = coord.tracks
+    before = coord.tracks[bid].mean.copy()
+    t = 22.0
+    rng = np.random.default_rng(5)
+    while t < 45.0:
+        coord.pushing(bid, t, "reposition")
+        t += 0.5
+    other = box + np.array([-0.1, 1.8, 1.0])
+    coord.process_batch(seen(other, F.compose(other, [-1.0, 0.0, 0.0]), t, rng, 1000))
+    assert len(coord.tracks) == 2
+    assert np.allclose(coord.tracks[bid].mean, before)
+    assert not coord._is_pushed(bid, t)
+    coord.pushing(bid, t, "push")
+    assert coord._is_pushed(bid, t)
