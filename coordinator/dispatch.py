@@ -41,7 +41,11 @@ class DispatchParams:
 
     unknown_grace_s: float = 20.0  # a box the map does not know (or lost) fails the goal after this
     find_grace_s: float = 300.0  # ... named by where it is: the robots may not have found it
-    # yet (they explore only while they have no task)
+    # yet (they explore only while they have no task, and a robot is sent to look: look_after_s)
+    look_after_s: float = 10.0  # a goal's box named by where it is, not in the map this long:
+    # a free robot is sent to look for it there (a Task with look; robots/look.py)
+    look_s: float = 150.0  # a look ends after this (its ring of viewpoints gone round once);
+    # another robot, or the same once every other has looked, may look next
     avoid_radius_m: float = 3.0  # robots that left this near a box are obstacles in its tasks
     margin: float = 0.8  # a team pushes with at most margin x the sum of its members' forces
     max_team: int = 6  # largest team: a box that needs more fails; a stall grows a team to it
@@ -107,6 +111,9 @@ class _Goal:
     sigma_m: float = 0.0  # the map's box: largest position deviation (1 sigma)
     sigma_deg: float = 0.0  # ... heading deviation
     done_since: float | None = None  # a member of the team said done, since
+    looker: str = ""  # the robot sent to look for the box (the goal not resolved yet)
+    look_since: float = 0.0
+    looked: dict[str, float] = field(default_factory=dict)  # robot -> when its look ended
 
     @property
     def active(self) -> bool:
@@ -202,6 +209,7 @@ class Dispatcher:
                         self._error(f"goal {g.goal.goal_id}: {e!r}")
                         self._fail(g, f"internal error: {e}")
             self._assign()
+            self._send_lookers()
             out = self._outputs()
             self._prune()
             return out
@@ -250,7 +258,8 @@ class Dispatcher:
                 "barred": dict(g.barred), "needs": g.needs, "needs_floor": g.needs_floor,
                 "missing_since": g.missing_since, "delivered_s": g.delivered_s,
                 "ended_s": g.ended_s, "error_m": g.error_m,
-                "heading_error_deg": g.heading_error_deg,
+                "heading_error_deg": g.heading_error_deg, "looker": g.looker,
+                "look_since": g.look_since, "looked": dict(g.looked),
             } for g in self._sorted_goals()],
         }
 
@@ -283,6 +292,8 @@ class Dispatcher:
                 g.delivered_s, g.ended_s = float(e["delivered_s"]), float(e["ended_s"])
                 g.error_m = float(e["error_m"])
                 g.heading_error_deg = float(e["heading_error_deg"])
+                g.looker, g.look_since = str(e.get("looker", "")), float(e.get("look_since", 0))
+                g.looked = {str(k): float(v) for k, v in e.get("looked", {}).items()}
             except (KeyError, TypeError, ValueError, AttributeError) as err:
                 raise ValueError(f"{SCHEMA}: goals[{i}]: {err}") from None
             d.goals[g.goal.goal_id] = g
@@ -317,6 +328,8 @@ class Dispatcher:
             else:
                 self._standdown.update(old.team)
                 g.reserved = old.team
+            if old.looker:
+                self._standdown.add(old.looker)
 
     def _resolve(self, g: _Goal) -> bool:
         """Find the goal's box in the map; check the target. False while it waits or failed."""
@@ -438,8 +451,16 @@ class Dispatcher:
     def _follow(self, g: _Goal) -> None:
         """One goal's step: resolve, errors, impatience, progress, delivery."""
         p = self.params
-        if not g.box_id and not self._resolve(g):
-            return
+        if not g.box_id:
+            if not self._resolve(g):
+                if g.active and g.looker:
+                    self._follow_look(g)
+                return
+            if g.looker:  # found: the looker may take the push at once (it is nearest)
+                self.events.append(f"{g.goal.goal_id}: {g.box_id} found while {g.looker} "
+                                   "looked")
+                g.reserved = (g.looker,)
+                self._end_look(g)
         box = self.map.get(g.box_id)
         if box is None:
             box = self._successor(g)
@@ -622,9 +643,14 @@ class Dispatcher:
 
     def _free(self) -> list[str]:
         """Robots that may take any task: usable, ready and on no team."""
-        busy = {r for g in self.goals.values() if g.active for r in g.team}
+        busy = self._busy()
         return [rid for rid in sorted(self.robots) if rid not in busy and self._usable(rid)
                 and self.robots[rid].progress.ready]
+
+    def _busy(self) -> set[str]:
+        """Robots on a team or looking for a box."""
+        return {r for g in self.goals.values() if g.active
+                for r in g.team + ((g.looker,) if g.looker else ())}
 
     def _assign(self) -> None:
         """Free robots to waiting goals: optimal assignment over goal slots, all-or-nothing.
@@ -651,7 +677,7 @@ class Dispatcher:
     def _assign_to(self, waiting: list[_Goal]) -> None:
         p = self.params
         free = self._free()
-        busy = {r for g in self.goals.values() if g.active for r in g.team}
+        busy = self._busy()
         reserved = {r for g in waiting for r in g.reserved
                     if r not in busy and self._usable(r)}
         rows = sorted(set(free) | reserved)
@@ -751,6 +777,69 @@ class Dispatcher:
     def _dissolve(self, g: _Goal) -> None:
         self._standdown.update(g.team)
         g.team, g.go, g.done_since = (), False, None
+        self._end_look(g)
+
+    # --- looking for a box the map does not have -------------------------------------------
+
+    def _send_lookers(self) -> None:
+        """A goal whose box is named by where it is, not found there for ``look_after_s``,
+        gets a free robot sent to look (the nearest, by optimal assignment over such goals;
+        a robot that has looked for this goal only once every other free one has)."""
+        p = self.params
+        goals = [g for g in self._sorted_goals()
+                 if g.active and not g.box_id and g.goal.near and not g.looker
+                 and self.now_s - g.received_s >= p.look_after_s]
+        free = self._free()
+        if not goals or not free:
+            return
+        cost = np.full((len(free), len(goals)), FORBIDDEN)
+        for j, g in enumerate(goals):
+            fresh = [r for r in free if r not in g.looked] or free
+            x, y = g.goal.near
+            for i, rid in enumerate(free):
+                if rid in fresh:
+                    q = self.robots[rid].pose.pose
+                    cost[i, j] = math.hypot(q.x - x, q.y - y)
+        for i, j in zip(*linear_sum_assignment(cost)):
+            if cost[i, j] < FORBIDDEN:
+                g, rid = goals[j], free[i]
+                g.looker, g.look_since = rid, self.now_s
+                self._standdown.discard(rid)
+                self.events.append(f"{g.goal.goal_id}: {rid} sent to look for its box")
+
+    def _follow_look(self, g: _Goal) -> None:
+        """The looker's health: it ends the look when it left, fell silent, stayed lost,
+        failed, never took the task, or has looked for ``look_s``."""
+        p, rid = self.params, g.looker
+        r = self._robot(rid)
+        if r.heard_s == -math.inf:  # never heard (e.g. after a restart): a grace
+            r.heard_s = self.now_s
+        m = r.progress
+        mine = m is not None and m.goal_id == g.goal.goal_id and m.stamp >= g.look_since
+        why = ""
+        if r.gone:
+            why = f"{rid} left"
+        elif self.now_s - r.heard_s > p.silence_s:
+            why = f"{rid} silent for {self.now_s - r.heard_s:.1f} s"
+        elif r.bad_since is not None and self.now_s - r.bad_since > p.lost_s:
+            why = f"{rid} {r.pose.localisation if r.pose else 'lost'}"
+        elif mine and m.phase == "failed":
+            why = f"{rid} failed" + (f": {m.reason}" if m.reason else "")
+        elif not mine and self.now_s - g.look_since > p.take_s:
+            why = f"{rid} has not taken the look"
+        elif self.now_s - g.look_since >= p.look_s:
+            why = f"{rid} looked for {p.look_s:g} s"
+        if why:
+            self.events.append(f"{g.goal.goal_id}: look ended: {why}")
+            self._end_look(g)
+        else:
+            g.reason += f"; {rid} looks for it"
+
+    def _end_look(self, g: _Goal) -> None:
+        if g.looker:
+            g.looked[g.looker] = self.now_s
+            self._standdown.add(g.looker)
+            g.looker = ""
 
     def _fail(self, g: _Goal, reason: str) -> None:
         self._dissolve(g)
@@ -777,6 +866,8 @@ class Dispatcher:
                     self._fail(g, f"cannot make its tasks: {e}")
                     continue
                 want.update(mine)
+            elif g.active and g.looker:
+                want[g.looker] = self._look_task(g)
         for rid in sorted(self._standdown):
             if rid not in want:
                 want[rid] = self._idle(rid)
@@ -805,8 +896,8 @@ class Dispatcher:
 
     def _task_changed(self, a: msgs.Task, b: msgs.Task) -> bool:
         if (a.goal_id, a.box_id, a.team, a.slot, a.go, a.tolerance_m, a.tolerance_deg,
-                len(a.avoid)) != (b.goal_id, b.box_id, b.team, b.slot, b.go, b.tolerance_m,
-                                  b.tolerance_deg, len(b.avoid)):
+                len(a.avoid), a.look) != (b.goal_id, b.box_id, b.team, b.slot, b.go,
+                                          b.tolerance_m, b.tolerance_deg, len(b.avoid), b.look):
             return True
         if (a.box_size.box_type, a.box_size.length_m, a.box_size.width_m) != \
                 (b.box_size.box_type, b.box_size.length_m, b.box_size.width_m):
@@ -826,6 +917,14 @@ class Dispatcher:
             box_size=b.size, target=g.goal.pose, tolerance_m=g.goal.tolerance_m,
             tolerance_deg=g.goal.tolerance_deg, team=g.team, slot=slot, go=g.go,
             avoid=self._wrecks(b))
+
+    def _look_task(self, g: _Goal) -> msgs.Task:
+        x, y = g.goal.near
+        return msgs.Task(
+            stamp=self.now_s, seq=0, source=self.source, robot_id=g.looker,
+            goal_id=g.goal.goal_id, box_pose=msgs.Pose2D(x=float(x), y=float(y), theta=0.0),
+            target=g.goal.pose, tolerance_m=g.goal.tolerance_m,
+            tolerance_deg=g.goal.tolerance_deg, team=(g.looker,), slot=0, go=True, look=True)
 
     def _wrecks(self, b: msgs.FusedBox) -> tuple[msgs.Pose2D, ...]:
         """The last poses of robots that left, within ``avoid_radius_m`` of box ``b``: a robot

@@ -406,8 +406,10 @@ GOAL_STATES = ("pending", "assigned", "pushing", "delivered", "failed", "cancell
 map puts the box inside the tolerance; ``failed`` refused or given up (``reason`` says why);
 ``cancelled`` withdrawn by its owner."""
 
-PUSH_PHASES = ("idle", "approach", "push", "reposition", "wait", "done", "stalled", "failed")
-"""What a robot does for its task: ``idle`` no task; ``approach`` driving to its contact point;
+PUSH_PHASES = ("idle", "look", "approach", "push", "reposition", "wait", "done", "stalled",
+               "failed")
+"""What a robot does for its task: ``idle`` no task; ``look`` looking for the goal's box round
+the place the goal names (a task with ``look``); ``approach`` driving to its contact point;
 ``push`` in contact, moving the box; ``reposition`` backing off to a new contact; ``wait``
 holding for team mates or a robot in the way; ``done`` the box is inside the tolerance as the
 robot sees it; ``stalled`` pushing without the box moving; ``failed`` no path (``reason``)."""
@@ -476,7 +478,9 @@ class Task(Message):
     (formation: slot ``i`` of ``n`` pushes the face at offset ``(i + 1/2) / n - 1/2`` of its
     length); a member at its contact point reports ``wait`` until a task with ``go`` comes (the
     dispatcher sends it when every member waits); ``box_pose`` is the map's estimate when the task was made; a task is re-sent when the
-    map moves the box."""
+    map moves the box. A task with ``look`` has no box yet: the goal names its box by where it
+    is and the map has none there, so the robot looks for it round ``box_pose``'s ``(x, y)``
+    (robots/look.py); ``box_id`` is then empty and ``team`` this robot alone."""
 
     SCHEMA: ClassVar[str] = "boxpush.Task"
     robot_id: str = fld(NAME, doc="robot the task is for")
@@ -498,11 +502,15 @@ class Task(Message):
     avoid: tuple[Pose2D, ...] = fld(List(Nested(Pose2D), 100), default=(),
                                     doc="where robots that left the fleet stand near the box "
                                         "(their last poses): obstacles for the box and the pusher")
+    look: bool = fld(Bool(), default=False,
+                     doc="look for the goal's box round ``box_pose`` (no map box yet)")
 
     def _check(self) -> None:
         if self.goal_id and (self.robot_id not in self.team
                              or self.team.index(self.robot_id) != self.slot):
             raise FieldError("slot", f"{self.robot_id} is not slot {self.slot} of {self.team}")
+        if self.look and (not self.goal_id or self.box_id or len(self.team) != 1):
+            raise FieldError("look", "a look is for a goal, with no box_id and a team of one")
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)

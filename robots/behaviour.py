@@ -166,6 +166,20 @@ class Behaviour:
             self._turned = 0.0
             self._go(State.SEARCH, now)
 
+    def search_here(self, now: float, near: tuple[float, float] | None = None,
+                    radius_m: float = 0.0) -> None:
+        """Search afresh from where the robot stands (a look's viewpoint: robots/look.py): a
+        full turn before it moves on, whatever it was doing (unless its sensors are lost). The
+        faces measured within ``radius_m`` of ``near`` (map) may be measured again from here: a
+        box seen only once is not in the map yet (the map forgets it after a minute), and a face
+        seen again from another side is its second sighting."""
+        if near is not None:
+            self.visits = [v for v in self.visits
+                           if math.hypot(v.xy[0] - near[0], v.xy[1] - near[1]) > radius_m]
+        if self.state is not State.STOPPED:
+            self._turned = 0.0
+            self._go(State.SEARCH, now)
+
     def measured(self, now: float, box_xy: tuple[float, float] | None, ok: bool) -> None:
         """The caller's verdict on MEASURE: ``ok`` if a fit was accepted (then REPORT), else the
         face is skipped. ``box_xy`` (map) marks where the face is, to avoid measuring it again."""

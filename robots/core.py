@@ -16,7 +16,10 @@ status). It wires parts that each do one thing, passed in (or built from the con
   the observation in the map frame;
 - a :class:`~robots.tasking.TaskRunner`: the dispatcher's task (push a box to a goal), the
   pusher and the robot's own track of the pushed box; while a job runs it drives the robot
-  instead of the behaviour, and its progress goes out on ``robots/<id>/task``;
+  instead of the behaviour, and its progress goes out on ``robots/<id>/task``. A look for a
+  box the map lacks (robots/look.py) drives to its viewpoints and hands the wheels back to the
+  behaviour at each, which searches afresh there (and measures what it finds) until the look
+  moves on;
 - an :class:`~robots.avoidance.Avoidance`: the other robots' published poses (``on_robot_pose``)
   and whether they push in contact (``on_robot_task``); ORCA slows and steers the command
   while the robot drives (exploring, going to a contact, re-positioning), never while it
@@ -51,6 +54,7 @@ from .gate import Admit, SampleGate
 from .floor_plan import FloorPlan
 from .kinematics import wheel_speeds
 from .localiser import Localiser, LocalisationState
+from .look import Look, LookParams
 from .measurer import BoxMeasurer, Measured, Refused, Target
 from .odometer import Odometer
 from .pusher import Pusher, PushParams
@@ -60,6 +64,7 @@ from .tasking import PUSH_SLIP_VAR_M2_PER_M, TaskRunner
 
 LOOK_AROUND = Command(0.0, 0.4)  # what a lost robot does: turn slowly where it stands
 COMMITTED_PHASES = ("push", "wait")  # a robot in contact with its box keeps its line
+MEASURING = (State.CENTRE, State.MEASURE, State.REPORT)  # a look waits for these to end
 DODGE_CLEAR_M = 0.3  # free corridor ahead (m) it needs to drive off out of a pusher's way
 
 
@@ -100,7 +105,9 @@ class RobotCore:
         self.tasks = tasks or TaskRunner(
             c.robot_id, c.boxes, c.push_force_n,
             lambda: Pusher(PushParams(), c.behaviour.robot_radius_m, plan),
-            lambda: self.measurer.noise.sigma_m, robot_radius_m=c.behaviour.robot_radius_m)
+            lambda: self.measurer.noise.sigma_m, robot_radius_m=c.behaviour.robot_radius_m,
+            make_look=lambda: Look(LookParams(), c.behaviour.robot_radius_m, plan))
+        self._searches = 0  # the look's searches begun, as last seen (a new one: search afresh)
         self.avoidance = avoidance or Avoidance(OrcaParams(), c.behaviour.robot_radius_m,
                                                 c.max_wheel_speed_m_s)
         self._label_m: dict[str, float] = {}  # per colour, the largest label it is printed on
@@ -359,7 +366,13 @@ class RobotCore:
                                            else 0.0)
         job = None
         if self.tasks.task is not None and not faults and not self.localiser.holding:
-            job = self.tasks.step(now, self.pose, self._points_base)
+            job = self.tasks.step(now, self.pose, self._points_base,
+                                  measuring=self.behaviour.state in MEASURING)
+            n = self.tasks.searches
+            if n > self._searches:  # a look's next viewpoint: search afresh from here
+                look = self.tasks.look
+                self.behaviour.search_here(now, tuple(look.place), look.params.ring_m)
+            self._searches = n
         if job is not None:
             cmd = job
         else:

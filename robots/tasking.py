@@ -15,6 +15,10 @@ of the pushed box driven, the robot's :class:`protocol.messages.TaskProgress` ou
   stands where its disc is; one not (yet) sighted, from its last pose on along its heading as
   far as the box estimate leaves free, placed again as the estimate moves until this robot
   pushes.
+* A task with ``look`` (the goal's box not in the map yet) starts a :class:`~robots.look.Look`
+  round the place it names instead (phase ``look``): ``step`` drives to the look's viewpoints
+  and returns None while the robot's behaviour searches from one, and ``searches`` counts the
+  searches begun (the caller starts its behaviour's search afresh on each).
 * ``step``: the command of this control tick, or None when no job runs (the robot explores).
   When the pusher has looked again at the end of a push (``Pusher.looks``: its pose corrected
   by the walls across the push direction), the tracker's covariance is widened to
@@ -36,6 +40,7 @@ from protocol import messages as m
 from .behaviour import STOP, Command
 from .box_path import Rect, rect_signed_distance
 from .config import BoxType
+from .look import Look
 from .push_tracker import PushTracker, TrackParams
 from .pusher import PushJob
 from .scan_match import ScanPoints
@@ -55,8 +60,10 @@ REPORT_AT_REST_S = 1.0  # sim s between the map reports of a box the robot does 
 class TaskRunner:
     def __init__(self, robot_id: str, catalogue: tuple[BoxType, ...], push_force_n: float,
                  make_pusher: Callable[[], object], sigma_r: Callable[[], float],
-                 track: TrackParams = TrackParams(), robot_radius_m: float = 0.2) -> None:
+                 track: TrackParams = TrackParams(), robot_radius_m: float = 0.2,
+                 make_look: Callable[[], Look] | None = None) -> None:
         self.robot_id = robot_id
+        self.make_look = make_look
         self.robot_radius_m = robot_radius_m
         self.catalogue = tuple(catalogue)
         self.push_force_n = float(push_force_n)
@@ -65,6 +72,7 @@ class TaskRunner:
         self.track_params = track
         self.task: m.Task | None = None
         self.pusher = None
+        self.look: Look | None = None
         self.tracker: PushTracker | None = None
         self.phase = "idle"
         self.reason = ""
@@ -74,6 +82,7 @@ class TaskRunner:
         self._looks = 0
         self._wrecks_placed = False  # the wrecks no longer follow the box estimate
         self._sighted: dict[int, tuple[float, float]] = {}  # wreck index -> its disc's centre
+        self._pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the robot's, last tick
 
     @property
     def active(self) -> bool:
@@ -113,9 +122,14 @@ class TaskRunner:
         # the box).
         same = (self.task is not None and self.task.goal_id == task.goal_id
                 and self.task.slot == task.slot and self.task.team == task.team
-                and len(self.task.avoid) == len(task.avoid) and self.phase != "failed")
+                and len(self.task.avoid) == len(task.avoid) and self.task.look == task.look
+                and self.phase != "failed")
         self.task = task
         if same:
+            return
+        self.pusher, self.tracker, self.look = None, None, None
+        if task.look:
+            self._start_look(task, now)
             return
         kind = self.kind_of(task.box_size)
         if kind is None:
@@ -141,6 +155,23 @@ class TaskRunner:
             self._fail(why)
             return
         self.phase, self.reason = "approach", ""
+
+    def _start_look(self, task: m.Task, now: float) -> None:
+        if self.make_look is None:
+            self._fail("this robot cannot look for a box")
+            return
+        self.look = self.make_look()
+        why = self.look.start((task.box_pose.x, task.box_pose.y), self._obstacles(""),
+                              self._pose, now)
+        if why:
+            self._fail(why)
+            return
+        self.phase, self.reason = "look", ""
+
+    @property
+    def searches(self) -> int:
+        """Searches begun by the look of this task (0 without one)."""
+        return self.look.searches if self.look is not None else 0
 
     def on_map_box(self, box: m.FusedBox) -> None:
         self.map_boxes[box.box_id] = box
@@ -180,11 +211,11 @@ class TaskRunner:
                                     k.width_m) > margin_m
 
     def stand_down(self) -> None:
-        self.task, self.pusher, self.tracker = None, None, None
+        self.task, self.pusher, self.tracker, self.look = None, None, None, None
         self.phase, self.reason = "idle", ""
 
     def _fail(self, why: str) -> None:
-        self.pusher = None
+        self.pusher, self.look = None, None
         self.phase, self.reason = "failed", why
 
     def _obstacles(self, box_id: str) -> list[Rect]:
@@ -263,8 +294,12 @@ class TaskRunner:
 
     # --- the control tick -------------------------------------------------------------------
 
-    def step(self, now: float, pose, points_base) -> Command | None:
-        """This tick's command for the job, None when no job runs."""
+    def step(self, now: float, pose, points_base, measuring: bool = False) -> Command | None:
+        """This tick's command for the job, None when no job runs (or a look hands the wheels
+        to the behaviour, which is ``measuring`` while it centres on a label or fits one)."""
+        self._pose = tuple(float(v) for v in pose)
+        if self.look is not None and self.task is not None:
+            return self.look.step(now, self._pose, points_base, measuring)
         if self.pusher is None or self.task is None:
             return None
         if self.phase in ("done", "failed"):

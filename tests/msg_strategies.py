@@ -131,10 +131,13 @@ def goals(draw):
 
 @st.composite
 def tasks(draw):
-    """A task's robot is in its team at its slot (or the task is empty)."""
-    base = draw(_fields(m.Task, exclude={"team", "slot"}))
+    """A task's robot is in its team at its slot (or the task is empty); a look is a goal's,
+    with no box and a team of its robot alone."""
+    base = draw(_fields(m.Task, exclude={"team", "slot", "look"}))
     if not base["goal_id"]:
         return m.Task(**base)
+    if draw(st.booleans()):
+        return m.Task(**{**base, "box_id": ""}, team=(base["robot_id"],), slot=0, look=True)
     team = list(dict.fromkeys(draw(st.lists(NAMES, max_size=3))) )
     team = [r for r in team if r != base["robot_id"]]
     slot = draw(st.integers(0, len(team)))

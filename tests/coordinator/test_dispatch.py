@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -682,3 +683,93 @@ def test_a_team_goal_the_fleet_cannot_fill_holds_nobody():
     w.goal(goal("g2", box_id="m1", x=0, y=8))
     w.step()
     assert w.status["g2"].state == "assigned"
+
+
+# --- looking for a box the map does not have -------------------------------------------------
+
+
+def seen_twice(bid, x, y):
+    """A box the robots have measured twice but not yet confirmed: a goal near it resolves."""
+    return replace(box(bid, x, y, state="tentative"), n_observations=2)
+
+
+def test_a_box_named_by_where_it_is_and_not_found_gets_the_nearest_free_robot_sent_to_look():
+    w = World({"r1": (0, 0), "r2": (6, 4.5), "r3": (9, 9)})
+    w.goal(goal("g1", near=(6.0, 6.0), x=3.0, y=3.0))
+    w.step(n=19)  # 9.5 s: the robots exploring may find it yet
+    assert not any(t.goal_id for t in w.tasks.values())
+    w.step(n=2)
+    t = w.tasks["r2"]
+    assert t.look and t.goal_id == "g1" and t.box_id == "" and t.team == ("r2",)
+    assert (t.box_pose.x, t.box_pose.y) == (6.0, 6.0) and (t.target.x, t.target.y) == (3.0, 3.0)
+    assert [r for r, task in w.tasks.items() if task.goal_id] == ["r2"]
+    s = w.status["g1"]
+    assert s.state == "pending" and s.robots == ()
+    assert s.reason == "no box within 0.5 m of (6, 6); r2 looks for it"
+    w.set("r2", "look")
+    w.step(n=20)
+    assert w.tasks["r2"].look and w.status["g1"].state == "pending"
+    # found (two observations): the looker pushes it at once, without first reporting ready
+    w.map = [seen_twice("m1", 6.1, 6.0)]
+    w.step()
+    t = w.tasks["r2"]
+    assert not t.look and t.box_id == "m1" and t.goal_id == "g1" and t.team == ("r2",)
+    assert w.status["g1"].state == "assigned" and w.status["g1"].robots == ("r2",)
+    assert "g1: m1 found while r2 looked" in w.d.drain_events()
+
+
+def test_a_goal_naming_a_map_id_or_a_box_already_mapped_sends_no_look():
+    w = World({"r1": (0, 0)}, [box("m1", 2, 2)])
+    w.goal(goal("g1", box_id="m9"))
+    w.goal(goal("g2", near=(2.0, 2.0), x=6.0, y=6.0, tolerance_deg=180.0))
+    w.step()
+    w.accept()
+    w.step(dt=1.0, n=15)
+    assert not any(t.look for t in w.tasks.values())
+    assert w.tasks["r1"].goal_id == "g2" and w.tasks["r1"].box_id == "m1"
+
+
+def test_a_look_that_fails_or_runs_out_goes_to_another_robot_then_round_again():
+    p = DispatchParams()
+    w = World({"r1": (5, 5), "r2": (0, 0)})
+    w.goal(goal("g1", near=(6.0, 6.0), x=3.0, y=3.0))
+    w.step(dt=1.0, n=11)
+    assert w.tasks["r1"].look
+    w.set("r1", "failed", reason="no place to look from within 1.3 m of (6, 6)")
+    w.step()
+    assert not w.tasks["r1"].goal_id  # stood down
+    assert w.tasks["r2"].look and w.tasks["r2"].goal_id == "g1"  # the one that has not looked
+    assert any("look ended: r1 failed: no place to look from" in e for e in w.d.drain_events())
+    w.phase["r1"] = ("idle", True, "", "")
+    w.set("r2", "look")
+    w.step(dt=1.0, n=int(p.look_s) - 1)
+    assert w.tasks["r2"].look
+    w.step(dt=1.0, n=2)  # r2 has looked for look_s: every free robot has looked, r1 is nearest
+    assert w.tasks["r1"].look and not w.tasks["r2"].goal_id
+    assert w.status["g1"].state == "pending"
+
+
+def test_a_looker_that_leaves_or_never_takes_the_look_is_replaced():
+    w = World({"r1": (5, 5), "r2": (4, 2), "r3": (9, 0)})
+    w.goal(goal("g1", near=(6.0, 6.0), x=3.0, y=3.0))
+    w.step(dt=1.0, n=11)
+    assert w.tasks["r1"].look
+    w.silent.add("r1")
+    w.d.robot_gone("r1", w.t)
+    w.step()
+    assert w.tasks["r2"].look  # r2 (4.5 m from the place) before r3 (6.7 m)
+    w.step(dt=1.0, n=6)  # r2 keeps reporting idle: it has not taken the look
+    assert w.tasks["r3"].look and not w.tasks["r2"].goal_id
+
+
+def test_a_look_survives_a_restart():
+    w = World({"r1": (5, 5), "r2": (0, 0)})
+    w.goal(goal("g1", near=(6.0, 6.0), x=3.0, y=3.0))
+    w.step(dt=1.0, n=11)
+    w.set("r1", "look")
+    w.step()
+    d2 = Dispatcher.from_doc(json.loads(json.dumps(w.d.to_doc())))
+    w.d = d2
+    w.step()
+    assert w.tasks["r1"].look and w.tasks["r1"].goal_id == "g1"
+    assert [r for r, task in w.tasks.items() if task.goal_id] == ["r1"]

@@ -291,7 +291,7 @@ def test_core_steers_round_a_neighbour_it_heard_and_ignores_its_own_pose():
 def test_core_pushing_in_contact_keeps_its_line():
     c = _core()
     c.tasks.phase = "push"  # as the task runner says while pushing in contact
-    c.tasks.step = lambda *_a: Command(0.25, 0.0)
+    c.tasks.step = lambda *_a, **_k: Command(0.25, 0.0)
     c.tasks.task = object()
     c.tasks.progress = lambda stamp, seq, ready: m.TaskProgress(
         stamp=stamp, seq=seq, source="r1", robot_id="r1", phase="push")

@@ -148,6 +148,29 @@ def test_sensor_loss_stops_and_recovers():
     assert sim.beh.state is State.SEARCH
 
 
+def test_search_here_starts_a_full_turn_afresh_whatever_the_robot_did():
+    sim = Sim(Behaviour())
+    for _ in range(int(2.2 * math.pi / 0.6 / DT)):  # a full turn and a bit: it drives on
+        sim.tick()
+    assert sim.beh.state is State.MOVE_ON
+    sim.beh.search_here(sim.t)  # a look's viewpoint (robots/look.py)
+    assert sim.beh.state is State.SEARCH
+    turned = 0.0
+    while sim.beh.state is State.SEARCH:
+        turned += abs(sim.tick().omega_rad_s) * DT
+    assert turned == pytest.approx(2.0 * math.pi, abs=0.05)  # a whole turn from here
+    sim.beh.sensors_lost(sim.t)
+    sim.beh.search_here(sim.t)  # blind: it stays stopped
+    assert sim.beh.state is State.STOPPED
+
+
+def test_search_here_may_measure_again_the_faces_near_the_place_looked_at():
+    beh = Behaviour()
+    beh.visits = [Visit("red", (8.5, 8.5), 0.0), Visit("blue", (3.0, 3.0), 0.0)]
+    beh.search_here(1.0, near=(8.4, 8.6), radius_m=1.3)
+    assert beh.visits == [Visit("blue", (3.0, 3.0), 0.0)]
+
+
 def test_forward_clearance_corridor():
     pts = np.array([[2.0, 0.1], [0.5, 1.0], [-1.0, 0.0], [1.5, -0.2]])
     assert forward_clearance(pts, 0.25) == 1.5

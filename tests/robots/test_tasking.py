@@ -29,17 +29,20 @@ class LookingPusher:
         return PushStep(STOP, "reposition", "backing off to check the box")
 
 
+def _push_task(k, box_id, box_xy, target_xy, stamp=0.0):
+    """r1's task to push its catalogue's box ``k`` (map ``box_id`` at ``box_xy``) for g1."""
+    return m.Task(stamp=stamp, seq=0, source="coordinator", robot_id="r1", goal_id="g1",
+                  box_id=box_id, box_pose=m.Pose2D(x=box_xy[0], y=box_xy[1], theta=0.0),
+                  box_size=m.BoxSize(box_type=k.name, length_m=k.length_m, width_m=k.width_m),
+                  target=m.Pose2D(x=target_xy[0], y=target_xy[1], theta=0.0), team=("r1",))
+
+
 def _runner():
     sc = scenario.load(scenario.DEFAULT_SCENARIO)
     kinds = describe(sc, "r1").boxes
     pusher = LookingPusher()
     tr = TaskRunner("r1", kinds, 78.0, lambda: pusher, lambda: 0.01)
-    k = kinds[0]
-    tr.on_task(m.Task(stamp=0.0, seq=0, source="coordinator", robot_id="r1", goal_id="g1",
-                      box_id="m1", box_pose=m.Pose2D(x=3.0, y=2.0, theta=0.0),
-                      box_size=m.BoxSize(box_type=k.name, length_m=k.length_m,
-                                         width_m=k.width_m),
-                      target=m.Pose2D(x=3.0, y=4.0, theta=0.0), team=("r1",)), 0.0)
+    tr.on_task(_push_task(kinds[0], "m1", (3.0, 2.0), (3.0, 4.0)), 0.0)
     return tr, pusher
 
 
@@ -167,3 +170,44 @@ def test_a_wreck_seen_by_the_laser_stands_where_its_disc_is():
     (wreck,) = pusher.wrecks
     assert math.hypot(wreck.pose[0] - 2.3, wreck.pose[1] - 2.0) < 0.02, wreck
     assert wreck.length_m == pytest.approx(0.4) and wreck.width_m == pytest.approx(0.4)
+
+
+def _look_task(**kw):
+    return m.Task(stamp=0.0, seq=0, source="coordinator", robot_id="r1", goal_id="g1",
+                  box_pose=m.Pose2D(x=3.0, y=3.0, theta=0.0),
+                  target=m.Pose2D(x=6.0, y=3.0, theta=0.0), team=("r1",), look=True, **kw)
+
+
+def test_a_look_task_looks_round_its_place_then_a_push_task_for_the_goal_replaces_it():
+    from robots.look import Look, LookParams
+    sc = scenario.load(scenario.DEFAULT_SCENARIO)
+    kinds = describe(sc, "r1").boxes
+    tr = TaskRunner("r1", kinds, 78.0, LookingPusher, lambda: 0.01,
+                    make_look=lambda: Look(LookParams(), 0.2, None))
+    pose = np.array([4.3, 3.0, math.pi])  # on the east viewpoint, facing the place
+    tr.step(0.0, pose, None)
+    tr.on_task(_look_task(), 0.0)
+    assert tr.phase == "look" and tr.active and not tr.tracking and tr.searches == 0
+    assert tr.progress(0.0, 1, ready=True).phase == "look"
+    assert tr.step(0.1, pose, None) is None and tr.searches == 1  # the behaviour searches
+    tr.on_task(_look_task(), 2.0)  # the same look again (refreshed): it goes on
+    assert tr.step(2.1, pose, None) is None and tr.searches == 1
+    tr.on_task(_push_task(kinds[0], "m4", (3.0, 3.1), (6.0, 3.0), stamp=3.0), 3.0)
+    assert tr.phase == "approach" and tr.look is None and tr.tracking and tr.searches == 0
+    assert tr.step(3.1, pose, None) == STOP  # the pusher drives now
+
+
+def test_a_look_that_cannot_be_made_fails_with_its_reason():
+    sc = scenario.load(scenario.DEFAULT_SCENARIO)
+    kinds = describe(sc, "r1").boxes
+    tr = TaskRunner("r1", kinds, 78.0, LookingPusher, lambda: 0.01)
+    tr.on_task(_look_task(), 0.0)
+    assert (tr.phase, tr.reason) == ("failed", "this robot cannot look for a box")
+    assert tr.step(0.1, np.zeros(3), None) is None  # the behaviour explores meanwhile
+
+
+def test_a_look_task_must_be_for_one_robot_and_no_box():
+    with pytest.raises(m.FieldError, match="look"):
+        _look_task(box_id="m1")
+    with pytest.raises(m.FieldError, match="look"):
+        m.Task(stamp=0.0, seq=0, source="c", robot_id="r1", look=True)

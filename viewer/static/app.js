@@ -4,8 +4,9 @@
 
 const LOCALISATION = { tracking: "#00a000", dead_reckoning: "#828282", lost: "#dc0000",
                        relocalising: "#ff8c00", ambiguous: "#ff8c00" };
-const PHASE = { idle: "#d9d9d9", approach: "#9ecae1", push: "#3182bd", reposition: "#c6dbef",
-                wait: "#fdd49e", done: "#a1d99b", stalled: "#fc9272", failed: "#de2d26" };
+const PHASE = { idle: "#d9d9d9", look: "#bcbddc", approach: "#9ecae1", push: "#3182bd",
+                reposition: "#c6dbef", wait: "#fdd49e", done: "#a1d99b", stalled: "#fc9272",
+                failed: "#de2d26" };
 const GOAL = { put: "#999999", pending: "#999999", assigned: "#e6850e", pushing: "#1f6fd1",
                delivered: "#18a318", failed: "#d62728", cancelled: "#bbbbbb" };
 const SIGMA = 2;          // ellipses at 2 standard deviations
