@@ -70,6 +70,7 @@ from .behaviour import STOP, Command, forward_clearance
 from .box_path import (ROTATE, BoxPath, BoxPlanner, PathParams, Rect, Refusal, face_frame,
                        face_half_length, rect_signed_distance, team_offsets)
 from .floor_plan import FloorPlan
+from .route import shortest_route
 from .wrecks import moved
 
 APPROACH, PUSH, REPOSITION, WAIT, DONE, STALLED, FAILED = (
@@ -597,10 +598,10 @@ class Pusher:
 
     def _plan_route(self, start, goal, box, clear: float | None = None) -> list[np.ndarray]:
         """Shortest route from ``start`` to ``goal`` (map points) round the box and the other
-        boxes near the way: a visibility graph over the corners of the boxes grown by the
-        robot's radius and more, whose edges keep ``clear`` from every box (``route_margin_m``
-        less 5 cm by default: backing off leaves that much) and the robot's radius from the
-        walls. Without any route: straight to ``goal``."""
+        boxes near the way (robots/route.py): a visibility graph over the corners of the boxes
+        grown by the robot's radius and more, whose edges keep ``clear`` from every box
+        (``route_margin_m`` less 5 cm by default: backing off leaves that much) and the robot's
+        radius from the walls. Without any route: straight to ``goal``."""
         job, p = self.job, self.params
         if clear is None:
             clear = self.r + p.route_margin_m - 0.05
@@ -610,45 +611,14 @@ class Pusher:
         for o in self.obstacles:
             if _point_segment(np.asarray(o.pose[:2]), start, goal) < 0.5 * span + 1.0:
                 rects.append(o)
-        nodes = [start, goal]
         wide, tight = self.r + p.route_margin_m + 0.08, self.r + p.route_margin_m - 0.02
-        for o, grow in [(rects[0], wide), (rects[0], tight)] + [(o, wide) for o in rects[1:]]:
-            c, s_ = math.cos(o.pose[2]), math.sin(o.pose[2])
-            hx, hy = 0.5 * o.length_m + grow, 0.5 * o.width_m + grow
-            for x, y in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy)):
-                q = np.array([o.pose[0] + c * x - s_ * y, o.pose[1] + s_ * x + c * y])
-                if self._free(q[None, :], rects, clear).all():
-                    nodes.append(q)
-
-        def ok(a, b) -> bool:
-            k = max(3, int(np.linalg.norm(b - a) / 0.05) + 1)
-            u = np.linspace(0.0, 1.0, k)[1:-1, None]
-            return bool(self._free(a + u * (b - a), rects, clear).all())
-
-        n = len(nodes)
-        dist = [math.inf] * n
-        prev = [-1] * n
-        dist[0] = 0.0
-        done = [False] * n
-        for _ in range(n):
-            i = min((j for j in range(n) if not done[j]), key=lambda j: dist[j], default=None)
-            if i is None or dist[i] == math.inf or i == 1:
-                break
-            done[i] = True
-            for j in range(n):
-                if not done[j]:
-                    d = dist[i] + float(np.linalg.norm(nodes[j] - nodes[i]))
-                    if d < dist[j] and ok(nodes[i], nodes[j]):
-                        dist[j], prev[j] = d, i
-        if dist[1] == math.inf:
+        rings = [(rects[0], wide), (rects[0], tight)] + [(o, wide) for o in rects[1:]]
+        out = shortest_route(start, goal, rings, lambda pts: self._free(pts, rects, clear))
+        if out is None:
             if clear > self.r:  # squeezed (near a wall?): try again with less room
                 return self._plan_route(start, goal, box, clear - 0.06)
             return [goal]
-        out, i = [], 1
-        while i > 0:
-            out.append(nodes[i])
-            i = prev[i]
-        return out[::-1]
+        return out
 
     def _free(self, pts: np.ndarray, rects, clear: float) -> np.ndarray:
         """Which robot centres ``pts`` (N, 2) keep ``clear`` from every rectangle and the
