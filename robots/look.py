@@ -4,7 +4,8 @@ A goal may name its box by where it is (``Goal.near``). A box the robots have no
 (say, labelled on its end faces only, which a robot exploring at random sees seldom) would keep
 the goal waiting until its find grace ends, so the dispatcher sends a free robot to look
 (``Task.look``: coordinator/dispatch.py). :class:`Look` drives that robot to viewpoints on a
-ring round the place, one after the other round the ring from the one nearest it; at each it
+ring round the place, one after the other round the ring from the one nearest it, each by the
+shortest route round the map's boxes and a box at the place (robots/route.py); at each it
 turns to face the place and then hands the wheels to the robot's behaviour for ``search_s``
 (search, centre, measure: robots/behaviour.py), which measures the labels it sees there and
 reports them as it does any other. Going round the ring shows the box's faces in turn, so a
@@ -33,8 +34,9 @@ import numpy as np
 from protocol.frames import wrap_angle
 
 from .behaviour import Command, forward_clearance
-from .box_path import rect_signed_distance
+from .box_path import BoxPlanner, Rect, rect_signed_distance
 from .floor_plan import FloorPlan
+from .route import shortest_route
 
 DRIVE, FACE, SEARCH = "drive", "face", "search"
 
@@ -47,6 +49,9 @@ class LookParams:
     # is then 0.8-1.1 m away, well inside the 3 m the robot measures to, and the ring clears it
     views: int = 8  # viewpoints round the ring (45 deg apart: chords 1 m long, 1.2 m off centre)
     clear_m: float = 0.15  # a viewpoint keeps the robot's radius plus this from walls and boxes
+    route_clear_m: float = 0.1  # a route keeps the robot's radius plus this from boxes
+    route_grow_m: float = 0.2  # ... through their corners grown by the radius plus this
+    waypoint_m: float = 0.1  # a waypoint on the way is passed this near
     speed_m_s: float = 0.3
     arrive_m: float = 0.15  # a viewpoint is reached this near
     turn_gain_per_s: float = 2.0
@@ -55,7 +60,8 @@ class LookParams:
     face_tol_rad: float = math.radians(10.0)
     search_s: float = 12.0  # the behaviour's search turns 0.6 rad/s: a full turn in 10.5 s
     stop_m: float = 0.35  # nothing in the robot's corridor nearer than this to drive forward
-    blocked_s: float = 8.0  # kept from a viewpoint this long (no way, or not reached): the next
+    blocked_s: float = 8.0  # kept from a viewpoint this long beyond the time its route takes at
+    # speed_m_s (no way, or not reached): the next
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
@@ -94,9 +100,13 @@ class Look:
         self.params = params
         self.r = float(robot_radius_m)
         self.plan = plan
+        self.walls = BoxPlanner(plan, robot_radius_m).wall_field if plan is not None else None
         self.place = np.zeros(2)
         self.views = np.zeros((0, 2))
         self.order: list[int] = []
+        self.rects: list[Rect] = []  # the map's boxes and the one at the place: routed round
+        self.route: list[np.ndarray] = []  # the waypoints left to the viewpoint
+        self._allowed = 0.0  # s to reach it: blocked_s beyond the drive along its route
         self.stage = DRIVE
         self.since = 0.0
         self.searches = 0
@@ -108,10 +118,16 @@ class Look:
         """The viewpoint being made for (None before ``start`` or when there is none)."""
         return self.views[self.order[0]] if self.order else None
 
-    def start(self, place, obstacles=(), robot_pose=(0.0, 0.0, 0.0), now: float = 0.0) -> str:
-        """Plan the look round ``place``: '' , or why it cannot be made."""
+    def start(self, place, obstacles=(), robot_pose=(0.0, 0.0, 0.0), now: float = 0.0,
+              box_side_m: float = 1.2) -> str:
+        """Plan the look round ``place`` among the map's boxes ``obstacles``
+        (:class:`~robots.box_path.Rect`), the box looked for within a square ``box_side_m``
+        across there (any heading: the largest box's diagonal): '' , or why it cannot be made."""
         p = self.params
         self.place = np.asarray(place, float)[:2]
+        self.rects = list(obstacles) + [Rect((float(self.place[0]), float(self.place[1]), 0.0),
+                                             box_side_m, box_side_m)]
+        self.route = []
         self.views = viewpoints(self.place, p.ring_m, p.views, self.r, p.clear_m, self.plan,
                                 obstacles)
         if not len(self.views):
@@ -135,15 +151,21 @@ class Look:
                 return None
             self._next(now)
         if self.stage == DRIVE:
-            d = self.target - pose[:2]
-            dist = float(np.hypot(*d))
-            if dist <= p.arrive_m:
+            if not self.route:
+                self.route = self._plan_route(pose[:2], self.target)
+                legs = np.diff(np.vstack([pose[:2], *self.route]), axis=0)
+                self._allowed = p.blocked_s + float(np.hypot(*legs.T).sum()) / p.speed_m_s
+            if np.hypot(*(self.target - pose[:2])) <= p.arrive_m:
                 self.stage, self.since = FACE, now
-            elif now - self.since > p.blocked_s + dist / p.speed_m_s:
+            elif now - self.since > self._allowed:
                 self._next(now)  # kept from it: the next one round the ring
                 return Command(0.0, 0.0)
             else:
-                return self._drive(math.atan2(d[1], d[0]), dist, pose, points_base)
+                while len(self.route) > 1 and np.hypot(*(self.route[0] - pose[:2])) < p.waypoint_m:
+                    self.route.pop(0)
+                d = self.route[0] - pose[:2]
+                return self._drive(math.atan2(d[1], d[0]), float(np.hypot(*d)), pose,
+                                   points_base)
         # FACE: turn towards the place, then the behaviour searches from here
         e = wrap_angle(math.atan2(*(self.place - pose[:2])[::-1]) - pose[2])
         if abs(e) > p.face_tol_rad and now - self.since < p.blocked_s:
@@ -155,7 +177,25 @@ class Look:
     def _next(self, now: float) -> None:
         self.visited += 1
         self.order = self.order[1:] + self.order[:1]  # round the ring, and round again
-        self.stage, self.since = DRIVE, now
+        self.stage, self.since, self.route = DRIVE, now, []
+
+    def _free(self, pts: np.ndarray) -> np.ndarray:
+        """Which robot centres ``pts`` (N, 2) keep ``route_clear_m`` more than the robot's
+        radius from every box and its radius (plus 3 cm) from the walls."""
+        ok = np.ones(len(pts), bool)
+        for o in self.rects:
+            ok &= (rect_signed_distance(pts, o.pose, o.length_m, o.width_m)
+                   >= self.r + self.params.route_clear_m - 1e-6)
+        if self.walls is not None and ok.any():
+            ok &= self.walls.lookup(pts) >= self.r + 0.03 + self.walls.cell * math.sqrt(0.5)
+        return ok
+
+    def _plan_route(self, start, goal) -> list[np.ndarray]:
+        """The way to ``goal``: the shortest route round the boxes, else straight there (the
+        scan's stop and the blocked time still hold)."""
+        grow = self.r + self.params.route_grow_m
+        route = shortest_route(start, goal, [(o, grow) for o in self.rects], self._free)
+        return route if route else [np.asarray(goal, float)]
 
     def _turn(self, e: float) -> float:
         p = self.params

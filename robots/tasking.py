@@ -161,8 +161,10 @@ class TaskRunner:
             self._fail("this robot cannot look for a box")
             return
         self.look = self.make_look()
+        side = max(math.hypot(k.length_m, k.width_m) for k in self.catalogue) if self.catalogue \
+            else 1.2
         why = self.look.start((task.box_pose.x, task.box_pose.y), self._obstacles(""),
-                              self._pose, now)
+                              self._pose, now, box_side_m=side)
         if why:
             self._fail(why)
             return

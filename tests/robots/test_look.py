@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from robots.behaviour import Command
-from robots.box_path import Rect
+from robots.box_path import Rect, rect_signed_distance
 from robots.config import Outline
 from robots.floor_plan import FloorPlan
 from robots.look import FACE, SEARCH, Look, LookParams, viewpoints
@@ -84,6 +84,32 @@ def test_a_look_goes_to_the_nearest_viewpoint_faces_the_place_and_hands_over(pla
     assert np.allclose(look.target, ring((3.0, 3.0))[1])  # counter-clockwise: the next one
 
 
+def test_a_look_goes_round_a_box_in_its_way():
+    # Just done with a box (b06 of the dense world), the robot stands 0.27 m off its face; the
+    # straight line to the nearest viewpoint runs through that box.
+    box = Rect((11.0, 6.1, 0.0), 1.0, 0.5)
+    look = Look(LookParams(), R, None)
+    start = (10.95, 5.33, 2.17)
+    look.start((8.5, 8.5), [box], start)
+    target = look.target.copy()
+    assert target[0] > 9.0 and target[1] < 8.5  # the south-east one
+    a, b = np.asarray(start[:2]), target
+    u = np.linspace(0.0, 1.0, 50)[:, None]
+    assert (rect_signed_distance(a + u * (b - a), box.pose, 1.0, 0.5) < 0.0).any()
+    track = []
+    pose = np.asarray(start, float)
+    t = 0.0
+    while look.searches == 0 and t < 60.0:
+        cmd = look.step(t, pose, None) or Command(0.0, 0.0)
+        pose = pose + 0.05 * np.array([cmd.v_m_s * math.cos(pose[2]),
+                                       cmd.v_m_s * math.sin(pose[2]), cmd.omega_rad_s])
+        track.append(pose[:2].copy())
+        t += 0.05
+    assert look.searches == 1 and np.hypot(*(pose[:2] - target)) <= LookParams().arrive_m
+    clearance = rect_signed_distance(np.array(track), box.pose, 1.0, 0.5)
+    assert clearance.min() >= R + 0.05, clearance.min()
+
+
 def test_a_look_waits_while_the_behaviour_measures_a_label(plan):
     look = Look(LookParams(), R, plan)
     look.start((3.0, 3.0), (), (4.3, 3.0, math.pi), now=0.0)
@@ -105,7 +131,7 @@ def test_kept_from_a_viewpoint_the_look_goes_on_to_the_next(plan):
         cmd = look.step(t, (4.3, 2.0, math.atan2(first[1] - 2.0, first[0] - 4.3)), wall)
         assert cmd.v_m_s == 0.0
         t += 0.1
-    dist = float(np.hypot(*(first - [4.3, 2.0])))
+    dist = float(np.hypot(*(first - [4.3, 2.0])))  # nothing known in the way: straight there
     assert t == pytest.approx(p.blocked_s + dist / p.speed_m_s, abs=0.15)
     assert look.visited == 1 and look.stage != FACE
 
