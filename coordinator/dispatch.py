@@ -8,9 +8,10 @@ Inputs: users' :class:`Goal` s (``goal``), the robots' :class:`TaskProgress` (``
 :class:`RobotPose` (``robot_pose``), robots that left (``robot_gone``) and the map as it is now
 (``boxes``). ``tick(now)`` does the work: resolves goals against the map, drops team members
 that stopped helping (impatience), sizes teams, assigns free robots optimally
-(``scipy.optimize.linear_sum_assignment``), follows the teams' progress, and returns the
-:class:`Task` s and :class:`GoalStatus` es to publish: those that changed, plus a refresh of
-every live one each ``refresh_s``. Bad input never raises: a goal that cannot be handled becomes
+(``scipy.optimize.linear_sum_assignment``), follows the teams' progress, sends a free robot
+to look for a box named by where it is that the map lacks (a ``Task`` with ``look``), and
+returns the :class:`Task` s and :class:`GoalStatus` es to publish: those that changed, plus a
+refresh of every live one each ``refresh_s``. Bad input never raises: a goal that cannot be handled becomes
 ``failed`` with a reason; a message that cannot be used is counted in ``errors`` and logged in
 ``events``.
 """
