@@ -121,8 +121,8 @@ def _special(cls, rng: np.random.Generator) -> dict:
             return {"box_id": str(rng.choice(NAMES)), "near": (), "cancel": False}
         return {"box_id": "", "near": (float(rng.uniform(-5, 5)), float(rng.uniform(-5, 5))),
                 "cancel": False}
-    if cls is m.Task:
-        return {"goal_id": "", "team": (), "slot": 0}
+    if cls is m.Task:  # a stand-down (a look needs a goal)
+        return {"goal_id": "", "team": (), "slot": 0, "look": False}
     return {}
 
 

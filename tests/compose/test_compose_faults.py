@@ -89,6 +89,7 @@ def _on_a_terminal(argv: list[str], out_path: Path, env: dict):
     """Start ``argv`` in a new session with stdout and stderr on a pseudo-terminal, stdin from
     /dev/null; a thread copies what it prints to ``out_path`` until it closes the terminal.
     Returns the process and the thread."""
+    out_path.write_bytes(b"")  # there from the start: the caller reads it at once
     main, sub = pty.openpty()
     try:
         proc = subprocess.Popen(argv, stdout=sub, stderr=sub, stdin=subprocess.DEVNULL, env=env,
@@ -100,7 +101,7 @@ def _on_a_terminal(argv: list[str], out_path: Path, env: dict):
         os.close(sub)
 
     def copy() -> None:
-        with open(out_path, "wb") as out:
+        with open(out_path, "ab") as out:
             try:
                 while chunk := os.read(main, 65536):
                     out.write(chunk.replace(b"\r\n", b"\n"))
