@@ -107,6 +107,7 @@ class Look:
         self.rects: list[Rect] = []  # the map's boxes and the one at the place: routed round
         self.route: list[np.ndarray] = []  # the waypoints left to the viewpoint
         self._allowed = 0.0  # s to reach it: blocked_s beyond the drive along its route
+        self._nearest_first = False  # the first viewpoint is picked at the first step
         self.stage = DRIVE
         self.since = 0.0
         self.searches = 0
@@ -118,11 +119,13 @@ class Look:
         """The viewpoint being made for (None before ``start`` or when there is none)."""
         return self.views[self.order[0]] if self.order else None
 
-    def start(self, place, obstacles=(), robot_pose=(0.0, 0.0, 0.0), now: float = 0.0,
+    def start(self, place, obstacles=(), robot_pose=None, now: float = 0.0,
               box_side_m: float = 1.2) -> str:
         """Plan the look round ``place`` among the map's boxes ``obstacles``
         (:class:`~robots.box_path.Rect`), the box looked for within a square ``box_side_m``
-        across there (any heading: the largest box's diagonal): '' , or why it cannot be made."""
+        across there (any heading: the largest box's diagonal): '' , or why it cannot be made.
+        The first viewpoint is the one nearest ``robot_pose`` (None: nearest the pose of the
+        first ``step``)."""
         p = self.params
         self.place = np.asarray(place, float)[:2]
         self.rects = list(obstacles) + [Rect((float(self.place[0]), float(self.place[1]), 0.0),
@@ -134,10 +137,18 @@ class Look:
             self.reason = (f"no place to look from within {p.ring_m:g} m of "
                            f"({self.place[0]:g}, {self.place[1]:g})")
             return self.reason
-        first = int(np.argmin(np.hypot(*(self.views - np.asarray(robot_pose, float)[:2]).T)))
-        self.order = [(first + k) % len(self.views) for k in range(len(self.views))]
+        self.order = list(range(len(self.views)))
+        self._nearest_first = True
+        if robot_pose is not None:
+            self._begin_at(robot_pose)
         self.stage, self.since, self.reason = DRIVE, now, ""
         return ""
+
+    def _begin_at(self, pose) -> None:
+        """Round the ring from the viewpoint nearest ``pose``."""
+        first = int(np.argmin(np.hypot(*(self.views - np.asarray(pose, float)[:2]).T)))
+        self.order = [(first + k) % len(self.views) for k in range(len(self.views))]
+        self._nearest_first = False
 
     def step(self, now: float, pose, points_base=None, measuring: bool = False) -> Command | None:
         """This tick's command; None while the behaviour searches from a viewpoint (and on,
@@ -146,6 +157,8 @@ class Look:
             return Command(0.0, 0.0)
         p = self.params
         pose = np.asarray(pose, float)
+        if self._nearest_first:
+            self._begin_at(pose)
         if self.stage == SEARCH:
             if now - self.since < p.search_s or measuring:
                 return None

@@ -82,7 +82,6 @@ class TaskRunner:
         self._looks = 0
         self._wrecks_placed = False  # the wrecks no longer follow the box estimate
         self._sighted: dict[int, tuple[float, float]] = {}  # wreck index -> its disc's centre
-        self._pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the robot's, last tick
 
     @property
     def active(self) -> bool:
@@ -164,7 +163,7 @@ class TaskRunner:
         side = max(math.hypot(k.length_m, k.width_m) for k in self.catalogue) if self.catalogue \
             else 1.2
         why = self.look.start((task.box_pose.x, task.box_pose.y), self._obstacles(""),
-                              self._pose, now, box_side_m=side)
+                              None, now, box_side_m=side)  # nearest where it stands at its step
         if why:
             self._fail(why)
             return
@@ -299,9 +298,8 @@ class TaskRunner:
     def step(self, now: float, pose, points_base, measuring: bool = False) -> Command | None:
         """This tick's command for the job, None when no job runs (or a look hands the wheels
         to the behaviour, which is ``measuring`` while it centres on a label or fits one)."""
-        self._pose = tuple(float(v) for v in pose)
         if self.look is not None and self.task is not None:
-            return self.look.step(now, self._pose, points_base, measuring)
+            return self.look.step(now, pose, points_base, measuring)
         if self.pusher is None or self.task is None:
             return None
         if self.phase in ("done", "failed"):

@@ -84,6 +84,13 @@ def test_a_look_goes_to_the_nearest_viewpoint_faces_the_place_and_hands_over(pla
     assert np.allclose(look.target, ring((3.0, 3.0))[1])  # counter-clockwise: the next one
 
 
+def test_without_a_pose_at_the_start_the_ring_begins_nearest_the_first_step(plan):
+    look = Look(LookParams(), R, plan)
+    look.start((3.0, 3.0), ())
+    look.step(0.0, (3.0, 1.2, 0.0))
+    assert np.allclose(look.target, [3.0, 1.7])  # the south one
+
+
 def test_a_look_goes_round_a_box_in_its_way():
     # Just done with a box (b06 of the dense world), the robot stands 0.27 m off its face; the
     # straight line to the nearest viewpoint runs through that box.

@@ -185,8 +185,7 @@ def test_a_look_task_looks_round_its_place_then_a_push_task_for_the_goal_replace
     tr = TaskRunner("r1", kinds, 78.0, LookingPusher, lambda: 0.01,
                     make_look=lambda: Look(LookParams(), 0.2, None))
     pose = np.array([4.3, 3.0, math.pi])  # on the east viewpoint, facing the place
-    tr.step(0.0, pose, None)
-    tr.on_task(_look_task(), 0.0)
+    tr.on_task(_look_task(), 0.0)  # the ring taken from where it stands at its first step
     assert tr.phase == "look" and tr.active and not tr.tracking and tr.searches == 0
     assert tr.progress(0.0, 1, ready=True).phase == "look"
     assert tr.step(0.1, pose, None) is None and tr.searches == 1  # the behaviour searches
