@@ -528,13 +528,9 @@ class Dispatcher:
         stalled = []
         for rid, r in members.items():
             ph, why = phases[rid]
-            if r.gone:
-                dropped.append((rid, f"{rid} left"))
-            elif self.now_s - r.heard_s > p.silence_s:
-                dropped.append((rid, f"{rid} silent for {self.now_s - r.heard_s:.1f} s"))
-            elif r.bad_since is not None and self.now_s - r.bad_since > p.lost_s:
-                dropped.append((rid, f"{rid} {r.pose.localisation if r.pose else 'lost'} for "
-                                     f"{self.now_s - r.bad_since:.1f} s"))
+            gone = self._unwell(r)
+            if gone:
+                dropped.append((rid, gone))
             elif ph == "stalled":
                 stalled.append(rid)
                 dropped.append((rid, f"{rid} stalled" + (f": {why}" if why else "")))
@@ -817,24 +813,32 @@ class Dispatcher:
             r.heard_s = self.now_s
         m = r.progress
         mine = m is not None and m.goal_id == g.goal.goal_id and m.stamp >= g.look_since
-        why = ""
-        if r.gone:
-            why = f"{rid} left"
-        elif self.now_s - r.heard_s > p.silence_s:
-            why = f"{rid} silent for {self.now_s - r.heard_s:.1f} s"
-        elif r.bad_since is not None and self.now_s - r.bad_since > p.lost_s:
-            why = f"{rid} {r.pose.localisation if r.pose else 'lost'}"
-        elif mine and m.phase == "failed":
-            why = f"{rid} failed" + (f": {m.reason}" if m.reason else "")
-        elif not mine and self.now_s - g.look_since > p.take_s:
-            why = f"{rid} has not taken the look"
-        elif self.now_s - g.look_since >= p.look_s:
-            why = f"{rid} looked for {p.look_s:g} s"
+        why = self._unwell(r)
+        if not why:
+            if mine and m.phase == "failed":
+                why = f"{rid} failed" + (f": {m.reason}" if m.reason else "")
+            elif not mine and self.now_s - g.look_since > p.take_s:
+                why = f"{rid} has not taken the look"
+            elif self.now_s - g.look_since >= p.look_s:
+                why = f"{rid} looked for {p.look_s:g} s"
         if why:
             self.events.append(f"{g.goal.goal_id}: look ended: {why}")
             self._end_look(g)
         else:
             g.reason += f"; {rid} looks for it"
+
+    def _unwell(self, r: _Robot) -> str:
+        """Why robot ``r`` can work on no goal now: it left, is silent for ``silence_s``, or has
+        not known where it is for ``lost_s``; '' when it can."""
+        p = self.params
+        if r.gone:
+            return f"{r.robot_id} left"
+        if self.now_s - r.heard_s > p.silence_s:
+            return f"{r.robot_id} silent for {self.now_s - r.heard_s:.1f} s"
+        if r.bad_since is not None and self.now_s - r.bad_since > p.lost_s:
+            return (f"{r.robot_id} {r.pose.localisation if r.pose else 'lost'} for "
+                    f"{self.now_s - r.bad_since:.1f} s")
+        return ""
 
     def _end_look(self, g: _Goal) -> None:
         if g.looker:
