@@ -36,7 +36,7 @@ from protocol.frames import wrap_angle
 from .behaviour import Command, forward_clearance
 from .box_path import BoxPlanner, Rect, rect_signed_distance
 from .floor_plan import FloorPlan
-from .route import shortest_route
+from .route import clear_of, shortest_route
 
 DRIVE, FACE, SEARCH = "drive", "face", "search"
 
@@ -195,13 +195,7 @@ class Look:
     def _free(self, pts: np.ndarray) -> np.ndarray:
         """Which robot centres ``pts`` (N, 2) keep ``route_clear_m`` more than the robot's
         radius from every box and its radius (plus 3 cm) from the walls."""
-        ok = np.ones(len(pts), bool)
-        for o in self.rects:
-            ok &= (rect_signed_distance(pts, o.pose, o.length_m, o.width_m)
-                   >= self.r + self.params.route_clear_m - 1e-6)
-        if self.walls is not None and ok.any():
-            ok &= self.walls.lookup(pts) >= self.r + 0.03 + self.walls.cell * math.sqrt(0.5)
-        return ok
+        return clear_of(pts, self.rects, self.r + self.params.route_clear_m, self.walls, self.r)
 
     def _plan_route(self, start, goal) -> list[np.ndarray]:
         """The way to ``goal``: the shortest route round the boxes, else straight there (the

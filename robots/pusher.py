@@ -70,7 +70,7 @@ from .behaviour import STOP, Command, forward_clearance
 from .box_path import (ROTATE, BoxPath, BoxPlanner, PathParams, Rect, Refusal, face_frame,
                        face_half_length, rect_signed_distance, team_offsets)
 from .floor_plan import FloorPlan
-from .route import shortest_route
+from .route import clear_of, shortest_route
 from .wrecks import moved
 
 APPROACH, PUSH, REPOSITION, WAIT, DONE, STALLED, FAILED = (
@@ -623,14 +623,9 @@ class Pusher:
     def _free(self, pts: np.ndarray, rects, clear: float) -> np.ndarray:
         """Which robot centres ``pts`` (N, 2) keep ``clear`` from every rectangle and the
         robot's radius (plus 3 cm) from the walls, inside the floor plan."""
-        ok = np.ones(len(pts), bool)
-        for o in rects:
-            ok &= rect_signed_distance(pts, o.pose, o.length_m, o.width_m) >= clear - 1e-6
+        ok = clear_of(pts, rects, clear, self.planner.wall_field, self.r)
         if self._scan_tree is not None and ok.any():
             ok &= self._scan_tree.query(pts)[0] >= self.r + 0.08
-        walls = self.planner.wall_field
-        if walls is not None and ok.any():
-            ok &= walls.lookup(pts) >= self.r + 0.03 + walls.cell * math.sqrt(0.5)
         return ok
 
     # --- wait and push ------------------------------------------------------------------------

@@ -17,7 +17,19 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from .box_path import Rect
+from .box_path import Rect, rect_signed_distance
+
+
+def clear_of(pts: np.ndarray, rects, clear_m: float, walls, robot_radius_m: float) -> np.ndarray:
+    """Which robot centres ``pts`` (N, 2) keep ``clear_m`` from every rectangle of ``rects``
+    and the robot's radius (plus 3 cm, and half a cell's diagonal) from the walls of the
+    signed distance field ``walls`` (robots/box_path.py; None: no walls)."""
+    ok = np.ones(len(pts), bool)
+    for o in rects:
+        ok &= rect_signed_distance(pts, o.pose, o.length_m, o.width_m) >= clear_m - 1e-6
+    if walls is not None and ok.any():
+        ok &= walls.lookup(pts) >= robot_radius_m + 0.03 + walls.cell * math.sqrt(0.5)
+    return ok
 
 
 def grown_corners(rect: Rect, grow_m: float) -> np.ndarray:
