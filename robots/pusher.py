@@ -9,7 +9,10 @@ Phases (:attr:`PushStep.phase`, exact strings):
 * ``approach``: drive to the staging point ``standoff_m`` in front of this robot's contact
   point on the first pushed face, round the box and the other boxes near the way (a visibility
   route over their corners grown by the robot's radius and ``route_margin_m``, off the walls),
-  turn to face it, then creep forward until touching. Forward motion stops while the scan
+  turn to face it, then creep forward until touching. A box estimate off the path's
+  segment as ``reposition`` below says (a path planned from the map's older pose) is planned
+  again first: the contact point, and the room for the robot at it, are where the box is now.
+  Forward motion stops while the scan
   (``points_base``) shows something other than the box in the robot's corridor within
   ``safety_m`` (:func:`robots.behaviour.forward_clearance`); blocked for ``blocked_s`` the route
   is planned again round what the scan shows, for ``give_up_s`` the push has failed.
@@ -424,6 +427,12 @@ class Pusher:
                 and self._stage in ("", "route", "back")):
             cmd = self._replan_or_reposition(now, box, "a wreck seen elsewhere", force=True)
             return PushStep(cmd, self.phase, self.reason)
+        if (self.phase in (APPROACH, REPOSITION) and self._stage not in CHECK_STAGES
+                and self._off_path(box)):
+            # Planned from an older estimate (the map's, or a fit since corrected): the contact
+            # point, and the room for it, are wherever the box is now.
+            cmd = self._replan_or_reposition(now, box, "box not where its path begins")
+            return PushStep(cmd, self.phase, self.reason)
         if self.phase in (APPROACH, REPOSITION):
             cmd = self._approach(now, robot, box, go, points_base)
         elif self.phase == WAIT:
@@ -442,6 +451,21 @@ class Pusher:
             self._best = (left, now)
             return False
         return now - self._best[1] > p.acquiesce_s
+
+    def _off_path(self, box) -> bool:
+        """Whether the box is more than ``replan_lateral_m`` off the current segment (a turn:
+        from where it turns), or, pushed alone along it, ``replan_heading_rad`` off its
+        heading."""
+        p, path = self.params, self.path
+        a, b = path.waypoints[self.seg], path.waypoints[self.seg + 1]
+        rel = np.asarray(box[:2], float) - a[:2]
+        if path.kinds[self.seg] == ROTATE:
+            return float(np.linalg.norm(rel)) > p.replan_lateral_m
+        d = b[:2] - a[:2]
+        u = d / max(float(np.linalg.norm(d)), 1e-9)
+        lat = float(u[0] * rel[1] - u[1] * rel[0])
+        return abs(lat) > p.replan_lateral_m or (
+            self.job.team_size == 1 and abs(wrap_angle(b[2] - box[2])) > p.replan_heading_rad)
 
     def _delivered(self, box) -> bool:
         job, p = self.job, self.params
@@ -696,8 +720,7 @@ class Pusher:
             lat = float(u[0] * rel_b[1] - u[1] * rel_b[0])
             left = seg_len - s
             herr = wrap_angle(b[2] - box[2])
-            if abs(lat) > p.replan_lateral_m or (job.team_size == 1
-                                                 and abs(herr) > p.replan_heading_rad):
+            if self._off_path(box):
                 return self._replan_or_reposition(now, box, "box off its path")
             # The last translation stops on the goal point (well inside the aim: the turn
             # that may follow moves the centre a little too).

@@ -81,6 +81,29 @@ def test_a_wreck_seen_elsewhere_before_docking_is_planned_round_again():
     assert p.path is not None and p.path.faces[0] != 2
 
 
+def test_a_box_fitted_turned_from_where_its_path_began_is_planned_again_before_docking():
+    # Planned from the map's pose (heading 0), the box is fitted on the way at 12 deg (turned
+    # by a pusher that died): the contact point of the old plan is not where the face is, so
+    # the path is planned again from the fit. A few degrees off is no reason to.
+    p = Pusher(PushParams(), 0.2, None)
+    p.start(PushJob(1.0, 0.5, (0.0, 3.0, 0.0)), (0.0, 0.0, 0.0))
+    assert p.path.faces[0] == 3 and p.path.waypoints[0][2] == 0.0
+    near = (0.0, 0.0, math.radians(5.0))
+    assert p.step(0.0, (0.0, -2.0, math.pi / 2), near).reason == ""
+    turned = (0.0, 0.0, math.radians(12.0))
+    held = p.step(0.1, (0.0, -2.0, math.pi / 2), turned)  # within replan_every_s of the plan
+    assert (held.phase, held.reason, held.command.v_m_s) == (
+        "reposition", "box not where its path begins", 0.0)
+    step = p.step(1.1, (0.0, -2.0, math.pi / 2), turned)
+    assert step.reason == "re-planned: box not where its path begins", step
+    assert p.path.waypoints[0][2] == pytest.approx(math.radians(12.0))
+    assert p.step(1.2, (0.0, -2.0, math.pi / 2), turned).reason == step.reason  # once
+    assert p.replans == 1
+    # 15 cm across the way it goes: the same.
+    p.step(3.0, (0.0, -2.0, math.pi / 2), (0.15, 0.0, math.radians(12.0)))
+    assert p.replans == 2 and p.path.waypoints[0][0] == pytest.approx(0.15)
+
+
 def test_a_box_already_at_its_target_is_done():
     p = Pusher(PushParams(), 0.2, None)
     p.start(PushJob(1.0, 0.5, (3.0, 0.0, 0.0)), (3.01, 0.0, 0.01))
