@@ -42,7 +42,9 @@ Phases (:attr:`PushStep.phase`, exact strings):
 * ``stalled``: pushing, but the box has moved less than ``stall_move_m`` in ``stall_s`` (too
   heavy, blocked; ``team_stall_s`` in a team, whose members may arrive one after the other
   while ``go`` stays true); the robot stops.
-* ``failed``: no plan (the reason says why), the way blocked, the box unseen for ``lost_s``, or
+* ``failed``: no plan (the reason says why; a new path refused while the robot has one, it
+  keeps that one and asks again every ``replan_every_s``, failing after ``refused_s``), the way
+  blocked, the box unseen for ``lost_s``, or
   no progress: the box (as estimated) has come no nearer its target (``progress_m``, a radian
   of heading counting ``turn_m_per_rad``) for ``acquiesce_s`` while this robot was not waiting
   for its team (acquiescence in the sense of Parker's ALLIANCE: a robot that makes no headway
@@ -139,6 +141,9 @@ class PushParams:
     replan_lateral_m: float = 0.12
     replan_heading_rad: float = math.radians(8.0)
     replan_every_s: float = 1.0
+    refused_s: float = 10.0  # a new path refused while the robot has one (an estimate at odds
+    # with a wreck sighted since: kill seed 5) keeps the one it has and is asked for again every
+    # replan_every_s; refused this long, the push has failed
     safety_m: float = 0.2  # stop driving forward with something this close ahead (stopping
     # from 0.35 m/s takes about 11 cm with the command lag and a 0.1 s old scan)
     blocked_s: float = 2.0  # blocked this long: route round what the scan shows
@@ -209,6 +214,8 @@ class Pusher:
         self._last_box: np.ndarray | None = None
         self._box_seen = 0.0
         self._last_replan = -math.inf
+        self._refused_since: float | None = None  # new paths refused since, the old one kept
+        self._retry_at: float | None = None  # when to ask for a new path again
         self._progress: deque = deque()
         self._blocked_since: float | None = None
         self._rerouted = -math.inf
@@ -294,6 +301,8 @@ class Pusher:
         never move (the path keeps its clearance from them as from the boxes, and the scan
         stop lets the robot come as near as that: they stop it only on touching)."""
         self.job = job
+        self.path = None
+        self._refused_since = self._retry_at = None
         self._boxes = list(obstacles)
         self.set_wrecks(wrecks)
         self.seg = 0
@@ -333,9 +342,17 @@ class Pusher:
                                 job.box_width_m, self.obstacles, job.team_size,
                                 skip_residual_m=skip)
         if isinstance(out, Refusal):
+            if self.path is not None:  # keep the path in hand a while, and ask again
+                if self._refused_since is None:
+                    self._refused_since = now
+                if now - self._refused_since < p.refused_s:
+                    self._retry_at = now + p.replan_every_s
+                    self.reason = f"a new path was refused ({out.reason}): keeps its own"
+                    return out.reason
             self.path = None
             self._go(FAILED, out.reason)
             return out.reason
+        self._refused_since = self._retry_at = None
         self.plan_ms.append(out.plan_ms)
         self.path = out
         self.seg = 0
@@ -423,6 +440,9 @@ class Pusher:
                 # aim's edge would send the robot back to look again and again.)
                 self._check()
                 return PushStep(STOP, self.phase, self.reason)
+        if self._retry_at is not None and now >= self._retry_at:
+            cmd = self._replan_or_reposition(now, box, "asked again", force=True)
+            return PushStep(cmd, self.phase, self.reason)
         if (self._wrecks_moved and self.phase in (APPROACH, REPOSITION)
                 and self._stage in ("", "route", "back")):
             cmd = self._replan_or_reposition(now, box, "a wreck seen elsewhere", force=True)

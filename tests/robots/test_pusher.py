@@ -81,6 +81,40 @@ def test_a_wreck_seen_elsewhere_before_docking_is_planned_round_again():
     assert p.path is not None and p.path.faces[0] != 2
 
 
+def test_a_new_path_refused_keeps_the_old_one_and_is_asked_for_again_until_refused_s():
+    # A wreck sighted where the box estimate (the map's, stale) says the box is: no path from
+    # that picture, which the next fits of the box will mend. The robot keeps its path and
+    # asks again every replan_every_s; refused for refused_s, the push fails.
+    def job():
+        p = Pusher(PushParams(), 0.2, None)
+        p.start(PushJob(1.0, 0.5, (3.0, 0.0, 0.0)), (0.0, 0.0, 0.0),
+                wrecks=[Rect((-1.6, 1.2, 0.0), 0.4, 0.4)])
+        return p, p.path
+    inside = [Rect((0.0, 0.1, 0.0), 0.4, 0.4)]
+    p, path = job()
+    p.set_wrecks(inside)
+    step = p.step(0.0, (-2.0, 1.5, 0.0), (0.0, 0.0, 0.0))
+    assert step.phase == "approach" and "keeps its own" in step.reason, step
+    assert p.path is path and p.replans == 1
+    t = 0.0
+    while t < PARAMS.refused_s - 0.5:
+        t += 0.25
+        step = p.step(t, (-2.0, 1.5, 0.0), (0.0, 0.0, 0.0))
+        assert step.phase == "approach", (t, step)
+    assert p.replans == 1 + int(PARAMS.refused_s - 0.5)  # asked again once a second
+    step = p.step(PARAMS.refused_s + 0.5, (-2.0, 1.5, 0.0), (0.0, 0.0, 0.0))
+    assert step.phase == "failed" and ("no path" in step.reason or "room" in step.reason), step
+    # The wreck placed again clear of the box: the next ask plans a path from there.
+    p, path = job()
+    p.set_wrecks(inside)
+    p.step(0.0, (-2.0, 1.5, 0.0), (0.0, 0.0, 0.0))
+    p.set_wrecks([Rect((-0.9, 1.5, 0.0), 0.4, 0.4)])
+    step = p.step(1.0, (-2.0, 1.5, 0.0), (0.0, 0.0, 0.0))
+    assert step.phase == "reposition" and step.reason.startswith("re-planned"), step
+    assert p.path is not path
+    assert p.step(30.0, (-2.0, 1.5, 0.0), (0.0, 0.0, 0.0)).phase != "failed"
+
+
 def test_a_box_fitted_turned_from_where_its_path_began_is_planned_again_before_docking():
     # Planned from the map's pose (heading 0), the box is fitted on the way at 12 deg (turned
     # by a pusher that died): the contact point of the old plan is not where the face is, so
