@@ -405,6 +405,23 @@ class Avoidance:
         them (their poses stamped ``delay_s`` or more before it, predicted on)."""
         return [a.position for a in self.agents(now)]
 
+    def _reverse(self, others: list[Agent], pose, P_xy, v_wanted: float,
+                 omega_wanted: float) -> tuple[float, float]:
+        """Backing up (the laser does not see behind, and ORCA here steers forward motion
+        only): no reversing while a neighbour's disc behind the robot is nearer than the
+        reverse covers in ``time_horizon_s``; it turns as it wanted, and waits."""
+        x, y, th = (float(pose[0]), float(pose[1]), float(pose[2]))
+        me = inflated_radius(self.radius_m, P_xy, self.params)
+        reach = -v_wanted * self.params.time_horizon_s
+        for o in others:
+            dx, dy = o.position[0] - x, o.position[1] - y
+            if dx * math.cos(th) + dy * math.sin(th) >= 0.0:  # ahead or beside: backing off
+                continue
+            if math.hypot(dx, dy) - me - o.radius_m < reach:
+                self.changed += 1
+                return 0.0, omega_wanted
+        return v_wanted, omega_wanted
+
     def command(self, now: float, pose, P_xy, linear_m_s: float, v_wanted: float,
                 omega_wanted: float, clear_ahead: bool = False) -> tuple[float, float]:
         """The ``(v, omega)`` to drive: the wanted one, slowed and steered by ORCA among the
@@ -412,13 +429,15 @@ class Avoidance:
         its forward speed now; ``clear_ahead``: its corridor is free, so it may drive off (at
         most ``dodge_m_s``) when staying put would be hit."""
         others = self.agents(now)
+        if v_wanted < 0.0:
+            return self._reverse(others, pose, P_xy, v_wanted, omega_wanted)
         if v_wanted < self.params.standing_m_s:
             # Wanting to stand (turning on the spot, measuring), it is standing to the others:
             # they take it as committed and give it all the way. So it moves for none of
             # them, only out of a committed robot's way (a pusher's, a docked robot's).
             others = [o for o in others if o.committed and not o.standing]
         self.last = None
-        if not others or v_wanted < 0.0:
+        if not others:
             return v_wanted, omega_wanted
         x, y, th = (float(pose[0]), float(pose[1]), float(pose[2]))
         c, s = math.cos(th), math.sin(th)
