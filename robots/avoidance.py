@@ -37,7 +37,9 @@ safe velocity's component along the heading, the wanted turn rate plus a turn to
 slows and steers what the robot wanted (``0 <= v <= v_wanted``), so the laser's stop that came
 before it stays in force; only when standing where it is would be hit (the robot's own velocity
 is forbidden, e.g. a pusher comes at it) may it drive off at up to ``dodge_m_s``, and only with
-its corridor clear (the caller says). A robot that backs up is left as it is. A robot that
+its corridor clear (the caller says). A robot that backs up is not steered (its laser does
+not see behind it): it stops reversing while a neighbour's disc behind it is nearer than
+``time_horizon_s`` of the reverse, turning as it wanted. A robot that
 wants to stand (turning on the spot to search, centring, measuring) is standing to the others,
 which give it all the way (a standing neighbour is committed), so it reacts only to committed
 neighbours: it neither turns the other way nor creeps off for one that avoids it anyway.
