@@ -17,7 +17,12 @@ States (``LocalisationState``):
 
 * ``tracking``: scans fuse. A scan whose fit is consistent with the prediction (innovation
   squared Mahalanobis distance under ``chi2(rank, gate_p)``) is fused; an inconsistent one is
-  not (a match that slid along a weakly seen direction would pull the pose away). A scan with
+  not (a match that slid along a weakly seen direction would pull the pose away), unless the
+  match lies within ``near_m`` and ``near_rad`` of the prediction: nothing that moves a robot
+  unseen (a collision, a kidnap) moves it so little, so such a scan says the filter is surer
+  than it is (beams on a box or a robot not in the plan, a wheel slipping against a box while
+  it docks), and the pose covariance is widened by the deviation's outer product before the
+  scan is fused; it does not count towards ``lost``, even if still inconsistent. A scan with
   too few beams on walls (the view blocked by boxes or robots) is not fused either: the pose
   coasts on odometry and its covariance grows honestly.
 * ``lost``: ``lost_after`` scans in a row inconsistent, or with beams through walls, where the
@@ -84,6 +89,8 @@ class LocaliserParams:
     min_inlier_fraction: float = 0.15  # of the beams with a return, on walls, for a fix
     max_through_fraction: float = 0.04  # of the beams that should meet a wall
     lost_after: int = 3
+    near_m: float = 0.04  # a match this near the prediction (and within near_rad) is no sign
+    near_rad: float = math.radians(1.5)  # of being lost: the covariance is widened instead
     confirm_scans: int = 10  # a second of scans, turning: a wrong pose fails as the view changes
     relocalised_sigma: tuple[float, float, float] = (0.05, 0.05, 0.03)
     prior_widen: float = 3.0
@@ -124,6 +131,17 @@ def fuse(x: np.ndarray, P: np.ndarray, L: np.ndarray, nu: np.ndarray):
     xn[2] = wrap_angle(xn[2])
     A = np.eye(n) - K @ H
     return xn, symmetrize(A @ P @ A.T + K @ K.T), d2
+
+
+def widened(P: np.ndarray, x: np.ndarray, z) -> np.ndarray:
+    """``P`` with the outer product of the deviation of the matched pose ``z`` from the
+    state's pose ``x[:3]`` (map frame, heading wrapped) added to its pose block: the filter
+    was that much surer than it had cause to be, along that deviation."""
+    d = np.asarray(z, float)[:3] - x[:3]
+    d[2] = wrap_angle(d[2])
+    out = P.copy()
+    out[:3, :3] = out[:3, :3] + np.outer(d, d)
+    return symmetrize(out)
 
 
 class Localiser:
@@ -201,9 +219,17 @@ class Localiser:
         L, nu = scan_measurement(mt, x, p.info_scale)
         xn, Pn, d2 = fuse(x, P, L, nu)
         if d2 > _gate(len(L), p.gate_p):
-            self.counters["scans_inconsistent"] += 1
-            self._inconsistent(x, P)
-            return
+            dev = relative(x[:3], mt.pose)
+            if math.hypot(dev[0], dev[1]) > p.near_m or abs(dev[2]) > p.near_rad:
+                self.counters["scans_inconsistent"] += 1
+                self._inconsistent(x, P)
+                return
+            P = widened(P, x, mt.pose)
+            xn, Pn, d2 = fuse(x, P, L, nu)
+            if d2 > _gate(len(L), p.gate_p):
+                self.counters["scans_near_inconsistent"] += 1
+                return
+            self.counters["scans_widened"] += 1
         self._correct(odometer, ts, x, xn, Pn)
         self.counters["scans_fused"] += 1
         if self.noise is not None and mt.n_range > 10:

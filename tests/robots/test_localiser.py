@@ -15,7 +15,8 @@ from protocol.frames import pose_error
 from robots.calibration import CalibrationPrior
 from robots.config import Outline
 from robots.floor_plan import FloorPlan
-from robots.localiser import Localiser, LocalisationState, fuse, scan_measurement
+from robots.localiser import (Localiser, LocaliserParams, LocalisationState, fuse,
+                             scan_measurement)
 from robots.odometer import Odometer
 from robots.odometry import OdometryParams
 from robots.relocalise import GlobalSearch, ties
@@ -208,6 +209,46 @@ def test_a_kidnapped_robot_is_lost_then_found(plan):
     assert states[-1] is LocalisationState.TRACKING
     assert np.hypot(*(o.pose[:2] - true[:2])) < 0.01
     assert len(states) <= 30  # found within 3 s of scans
+
+
+def _stand_still(plan, loc, true, scans=20, seed=11):
+    """An odometer at (1, 1, 0), sure of it to 1 mm and 1 mrad, scanning from ``true``: the
+    states the localiser went through, and the odometer."""
+    rng = np.random.default_rng(seed)
+    o = odometer()
+    o.update(encoders(0.0, 0, 0, 0))
+    states = []
+    for k in range(1, scans + 1):
+        o.update(encoders(0.1 * k, 0, 0, k))
+        pts = ScanPoints.from_scan(scan_at(plan, true, rng), ANGLES, MOUNT, 8.0)
+        loc.update(o, pts, 0.1 * k, 0.01)
+        states.append(loc.state)
+    return states, o
+
+
+def test_a_prediction_surer_than_it_should_be_by_a_centimetre_is_widened_not_lost(plan):
+    # 1.5 cm and 0.7 deg off, with a covariance of 1 mm and 0.06 deg: every scan is
+    # inconsistent with it, but no collision moves a robot so little (a wheel slipping as it
+    # docks on a box does): the covariance is widened and the scan fused.
+    true = np.array([1.012, 0.991, 0.012])
+    loc = Localiser(plan, 0.2, counters=Counter())
+    states, o = _stand_still(plan, loc, true)
+    assert set(states) == {LocalisationState.TRACKING}
+    assert loc.counters["scans_widened"] >= 1
+    assert loc.counters["scans_inconsistent"] == 0
+    e = pose_error(o.pose, true)
+    assert math.hypot(e[0], e[1]) < 0.003 and abs(e[2]) < math.radians(0.1)
+    # The same robot with the rule off is taken for lost.
+    strict = Localiser(plan, 0.2, LocaliserParams(near_m=0.0, near_rad=0.0), Counter())
+    assert LocalisationState.LOST in _stand_still(plan, strict, true)[0]
+
+
+def test_a_prediction_ten_centimetres_off_is_still_lost(plan):
+    true = np.array([1.10, 1.0, 0.0])
+    loc = Localiser(plan, 0.2, counters=Counter())
+    states, _ = _stand_still(plan, loc, true, scans=5)
+    assert LocalisationState.LOST in states
+    assert loc.counters["scans_widened"] == 0
 
 
 def test_a_symmetric_room_is_reported_ambiguous():
