@@ -272,6 +272,12 @@ def _select_inliers(problem: _Problem, pose, P, beams) -> _Inliers | None:
     return _Inliers(beams[inl], f[inl], seen)
 
 
+# A fit's normal matrix this ill-conditioned is singular to working precision (tests/robots:
+# 389 fits, condition median 11, 99 % under 220, the worst accepted 6e8). Exact singularity
+# depends on how LAPACK rounds; the condition number does not.
+MAX_COND = 1e12
+
+
 def _solve(problem: _Problem, pose, inliers: _Inliers, face: str | None) -> BoxFit:
     """Gauss-Newton on the fixed ``inliers``; the covariance at the end. ``face``: the colour
     that fixed the heading, or None."""
@@ -294,6 +300,8 @@ def _solve(problem: _Problem, pose, inliers: _Inliers, face: str | None) -> BoxF
             break  # e and H belong to pose
         pose = new
     rms = float(np.sqrt(np.mean(e * e)))
+    if np.linalg.cond(H) > MAX_COND:  # singular to working precision, however LAPACK rounds it
+        raise np.linalg.LinAlgError("the inliers do not pin the box down")
     P = np.linalg.inv(H)
     dof = max(len(e) - 3, 1)
     chi2 = float(e @ e) / view.sigma_r**2
