@@ -56,7 +56,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from protocol.frames import compose, relative, symmetrize, wrap_angle
+from protocol.frames import compose, pose_error, relative, symmetrize, wrap_angle
 from protocol.stats import quantile
 
 from .floor_plan import FloorPlan
@@ -137,8 +137,7 @@ def widened(P: np.ndarray, x: np.ndarray, z) -> np.ndarray:
     """``P`` with the outer product of the deviation of the matched pose ``z`` from the
     state's pose ``x[:3]`` (map frame, heading wrapped) added to its pose block: the filter
     was that much surer than it had cause to be, along that deviation."""
-    d = np.asarray(z, float)[:3] - x[:3]
-    d[2] = wrap_angle(d[2])
+    d = pose_error(np.asarray(z, float)[:3], x[:3])
     out = P.copy()
     out[:3, :3] = out[:3, :3] + np.outer(d, d)
     return symmetrize(out)
