@@ -272,8 +272,9 @@ def _select_inliers(problem: _Problem, pose, P, beams) -> _Inliers | None:
     return _Inliers(beams[inl], f[inl], seen)
 
 
-# A fit's normal matrix this ill-conditioned is singular to working precision (tests/robots:
-# 389 fits, condition median 11, 99 % under 220, the worst accepted 6e8). Exact singularity
+# A fit's normal matrix this ill-conditioned is singular to working precision (the 389 fits of
+# tests/robots/test_laser_box, test_box_model and test_localisation: condition median 11, 99 %
+# under 220, the worst accepted 6e8). Exact singularity
 # depends on how LAPACK rounds; the condition number does not.
 MAX_COND = 1e12
 
