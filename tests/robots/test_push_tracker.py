@@ -214,9 +214,12 @@ def docked_beside_a_team_mate(mate_known: bool, seconds: float = 5.0):
 
 def test_a_team_mate_beside_the_face_is_not_taken_for_the_box():
     # Told nothing, r1's fits take r3's body, pressed on the same face, for part of the box:
-    # the estimate walks along the face (6 cm in 5 s). Its beams read as misses, it stays.
+    # each such fit either pulls the estimate along the face (6 cm in 5 s with earlier numpy
+    # and scipy) or lands too far from it and is gated (numpy 2.4, scipy 1.17: 3 fits of 50
+    # scans, 22 gated), so the box goes unseen while it is pushed. Its beams read as misses:
+    # the estimate stays, with a fit nearly every scan.
     e, tr = docked_beside_a_team_mate(mate_known=False)
-    assert abs(e[0]) > 0.05, e
+    assert abs(e[0]) > 0.05 or tr.fits < 25, (e, tr.fits, tr.gated)
     e, tr = docked_beside_a_team_mate(mate_known=True)
     assert tr.masked > 0 and tr.fits >= 45  # nearly every scan of 5 s at 10 Hz
     assert np.hypot(*e[:2]) < 0.02 and abs(math.degrees(e[2])) < 2.0, e
