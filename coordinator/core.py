@@ -4,8 +4,9 @@ and a track manager passed in. No Zenoh here: node.py feeds it decoded messages.
 Conventions: map frame, metres, radians; time is simulation time from the observations' stamps.
 The core's clock ``now_s`` is the latest stamp seen. An observation older than a track's last
 update is fused without process noise (boxes are slow; reordering between robots is small). If
-the stamps jump back by more than ``clock_reset_s`` (a restarted world), every track's stamps are
-shifted by the same amount so that ages are kept and nothing times out at once.
+the stamps jump back by more than ``clock_reset_s``, or the node sees the world's clock go back
+(``restart_clock``), the world restarted: every track's stamps are shifted by the same amount so
+that ages are kept and nothing times out at once.
 
 Per batch (one robot, one scan): age the tracks to the batch stamp, predict every track to it,
 associate, update the matched tracks, create tentative tracks for the rest, then merge duplicates
@@ -151,15 +152,23 @@ class Coordinator:
             self.events.append(f"{i} removed")
         return ch
 
+    def restart_clock(self, stamp_s: float) -> None:
+        """The world restarted and its clock says ``stamp_s``, behind ``now_s``: every track's
+        stamps are shifted by the jump, so that ages are kept and nothing times out at once,
+        and ``now_s`` (the map's stamp) follows the new clock."""
+        shift = stamp_s - self.now_s
+        if shift >= 0.0:
+            return
+        self.tracks = {
+            i: replace(t, born_s=t.born_s + shift, stamp_s=t.stamp_s + shift)
+            for i, t in self.tracks.items()
+        }
+        self.events.append(f"sim clock went back {-shift:.1f} s: track ages kept")
+        self.now_s = stamp_s
+
     def _advance_clock(self, stamp_s: float) -> None:
         if stamp_s < self.now_s - self.clock_reset_s:
-            shift = stamp_s - self.now_s
-            self.tracks = {
-                i: replace(t, born_s=t.born_s + shift, stamp_s=t.stamp_s + shift)
-                for i, t in self.tracks.items()
-            }
-            self.events.append(f"sim clock went back {-shift:.1f} s: track ages kept")
-            self.now_s = stamp_s
+            self.restart_clock(stamp_s)
         self.now_s = max(self.now_s, stamp_s)
 
     def _tidy(self, ids: set[str], confirmed_now: set[str]) -> Changes:

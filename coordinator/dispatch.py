@@ -979,22 +979,31 @@ class Dispatcher:
         """The clock moves to ``now``; a jump back of more than ``clock_reset_s`` (a restarted
         world) shifts every time kept by the same amount, so ages and bars are kept."""
         if self._reset(now, self.now_s):
-            shift = now - self.now_s
-            for g in self.goals.values():
-                g.received_s += shift
-                g.formed_s += shift
-                g.ended_s += shift
-                if g.missing_since is not None:
-                    g.missing_since += shift
-                g.barred = {r: t + shift for r, t in g.barred.items()}
-            for r in self.robots.values():
-                r.heard_s += shift
-                if r.bad_since is not None:
-                    r.bad_since += shift
-            self._last_refresh += shift
-            self.events.append(f"sim clock went back {-shift:.1f} s: ages kept")
-            self.now_s = now
+            self.restart_clock(now)
         self.now_s = max(self.now_s, now)
+
+    def restart_clock(self, now: float) -> None:
+        """The world restarted and its clock says ``now``, behind ``now_s``: every time kept
+        is shifted by the jump, so ages and bars are kept, and ``now_s`` follows the clock."""
+        shift = now - self.now_s
+        if shift >= 0.0:
+            return
+        for g in self.goals.values():
+            g.received_s += shift
+            g.formed_s += shift
+            g.ended_s += shift
+            if g.missing_since is not None:
+                g.missing_since += shift
+            if g.done_since is not None:
+                g.done_since += shift
+            g.barred = {r: t + shift for r, t in g.barred.items()}
+        for r in self.robots.values():
+            r.heard_s += shift
+            if r.bad_since is not None:
+                r.bad_since += shift
+        self._last_refresh += shift
+        self.events.append(f"sim clock went back {-shift:.1f} s: ages kept")
+        self.now_s = now
 
     def _next_seq(self) -> int:
         self._seq += 1

@@ -63,6 +63,7 @@ from .fusion import FusionConfig
 from .ordering import ObservationOrder
 from .store import State, StateError, StateStore
 from .tracks import TrackConfig, id_serial
+from .world_clock import WorldClock
 
 log = logging.getLogger("boxpush.coordinator")
 QUEUE_SIZE = 10_000
@@ -79,7 +80,8 @@ class CoordinatorNode:
         self.core, self.store = core, store
         self.map_interval_s, self.save_interval_s = map_interval_s, save_interval_s
         self.order = ObservationOrder()
-        self._clock: float | None = None  # the newest world clock heard
+        self._world = WorldClock(max(core.now_s, 0.0 if dispatcher is None
+                                     else dispatcher.now_s))  # the world's clock heard
         self._aged_to: float | None = None  # the last stamp the core was aged to
         self.errors = ErrorCounter(log)
         self._q: queue.Queue = queue.Queue(QUEUE_SIZE)
@@ -209,7 +211,7 @@ class CoordinatorNode:
             elif item[0] == "ack":
                 self.order.ack(item[1], item[2], item[3], now)
             elif item[0] == "clock":
-                self._clock = item[1]
+                self._world_clock(item[1])
             elif item[0] in ("goal", "progress", "pose"):
                 self._guarded("dispatch", lambda item=item: self._dispatch_input(item))
             else:
@@ -221,13 +223,14 @@ class CoordinatorNode:
         for batch in self.order.release(now):
             self._guarded("boxes", lambda: ch.add(self.core.process_batch(batch)))
             self.n_batches += 1
-        if self._clock is not None:
-            t = min(self._clock, self.order.watermark(now))
+        clock = self._world.now_s
+        if clock is not None:
+            t = min(clock, self.order.watermark(now))
             # Only the world's clock going back is a restarted world. An acking robot far behind
             # it (one that just started or restarted acks 0) holds the aging back until it
             # catches up; taken for a jump back, it would shift every track's stamps by the
             # whole sim time, and they would all go stale as soon as it caught up.
-            behind = t < self.core.now_s - self.core.clock_reset_s <= self._clock
+            behind = t < self.core.now_s - self.core.clock_reset_s <= clock
             if t != self._aged_to and not behind:
                 self._aged_to = t
                 self._guarded("clock", lambda: ch.add(self.core.clock(t)))
@@ -261,7 +264,20 @@ class CoordinatorNode:
             self._log_stats()
 
     def _sim_now(self) -> float:
-        return max(self.core.now_s, self._clock or 0.0)
+        return max(self.core.now_s, self._world.now_s or 0.0)
+
+    def _world_clock(self, stamp_s: float) -> None:
+        """The world's clock says ``stamp_s``; if it went back (world_clock.py), the world
+        restarted: the map and the goals follow its new timeline at once, ages kept."""
+        if self._world.heard(stamp_s):
+            dropped = self.order.drop_after(stamp_s)
+            if dropped:
+                log.info("world restarted at %.2f s: %d observation batches of the world before "
+                         "it dropped", stamp_s, dropped)
+            self.core.restart_clock(stamp_s)
+            if self.dispatch is not None:
+                self.dispatch.dispatcher.restart_clock(stamp_s)
+            self._aged_to = None
 
     def _dispatch_input(self, item) -> None:
         d = self.dispatch.dispatcher

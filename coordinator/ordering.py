@@ -65,6 +65,16 @@ class ObservationOrder:
             out.append(heapq.heappop(self._heap)[-1])
         return out
 
+    def drop_after(self, stamp_s: float) -> int:
+        """Forget the held batches stamped after ``stamp_s`` (observations of a world that has
+        since restarted at ``stamp_s``); returns how many."""
+        keep = [e for e in self._heap if e[0] <= stamp_s]
+        n = len(self._heap) - len(keep)
+        if n:
+            heapq.heapify(keep)
+            self._heap = keep
+        return n
+
     @property
     def pending(self) -> int:
         return len(self._heap)

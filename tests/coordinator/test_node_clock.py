@@ -143,3 +143,75 @@ def test_a_restarted_world_is_saved_at_once(tmp_path):
             assert node2._map_message(0).stamp < 2.0
     finally:
         store2.unlock()
+
+
+def test_a_world_restarted_soon_after_start_is_followed_at_once(tmp_path):
+    # 20 s of sim time, less than clock_reset_s (30 s): the world's clock going back by any
+    # margin is a restarted world, so the map's stamp follows it at once, the box kept.
+    node, store = _node(tmp_path)
+    try:
+        fleet = _Fleet(node)
+        for rid in ROBOTS:
+            fleet.alive(rid)
+        fleet.run_to(0.0, 20.0)
+        (track,) = node.core.tracks.values()
+        age = node.core.now_s - track.stamp_s
+        fleet.run_to(0.0, 1.0, observe=False)
+        assert node.core.now_s == 1.0
+        (after,) = node.core.tracks.values()
+        assert after.state == "confirmed" and abs((1.0 - after.stamp_s) - (age + 1.0)) < 1e-9
+        with node._lock:
+            assert node._map_message(0).stamp == 1.0
+    finally:
+        store.unlock()
+
+
+def test_a_coordinator_restored_after_the_world_restarted_takes_the_new_clock(tmp_path):
+    # The world restarts at 20 s; the coordinator, down meanwhile, is restored from a state
+    # saved at 20 s, and its first world clock says 3 s: the map is stamped 3 s at once, not
+    # 20 s until the new world gets there, and the box it knew is still confirmed.
+    node, store = _node(tmp_path)
+    try:
+        fleet = _Fleet(node)
+        for rid in ROBOTS:
+            fleet.alive(rid)
+        fleet.run_to(0.0, 20.0)
+        node.save()
+    finally:
+        store.unlock()
+    state = StateStore(tmp_path / "state").load()
+    assert state.now_s == 20.0
+    node2, store2 = _node(tmp_path, state=state)
+    try:
+        fleet = _Fleet(node2)
+        for rid in ROBOTS:
+            fleet.alive(rid)
+        fleet.run_to(3.0, 3.5, observe=False)
+        assert node2.core.now_s == 3.5
+        assert [t.state for t in node2.core.tracks.values()] == ["confirmed"]
+        with node2._lock:
+            assert node2._map_message(0).stamp == 3.5
+        assert store2.load().now_s <= 3.5  # saved on the new timeline at once
+    finally:
+        store2.unlock()
+
+
+def test_a_restored_stamp_a_little_ahead_of_the_world_is_not_a_restart(tmp_path):
+    node, store = _node(tmp_path)
+    try:
+        fleet = _Fleet(node)
+        for rid in ROBOTS:
+            fleet.alive(rid)
+        fleet.run_to(0.0, 20.0)
+        node.save()
+    finally:
+        store.unlock()
+    state = StateStore(tmp_path / "state").load()
+    node2, store2 = _node(tmp_path, state=state)
+    try:
+        fleet = _Fleet(node2)
+        fleet.run_to(19.5, 19.5, observe=False)  # the world's clock half a second behind it
+        assert node2.core.now_s == 20.0
+        assert [t.stamp_s for t in node2.core.tracks.values()] == [t.stamp_s for t in state.tracks]
+    finally:
+        store2.unlock()

@@ -255,3 +255,14 @@ def test_pending_counts():
     o.ack("r1", 2, 1.0, 0.0)
     assert len(o.release(0.0)) == 3
     assert o.pending == 0
+
+
+def test_batches_of_a_world_since_restarted_are_dropped_and_the_rest_released_in_order():
+    o = ObservationOrder()
+    o.ack("r1", 0, 0.0, 0.0)
+    for b in (batch("r1", 1, 19.8), batch("r1", 2, 0.4), batch("r1", 3, 20.0), batch("r1", 4, 0.2)):
+        o.push(b)
+    assert o.drop_after(0.5) == 2 and o.pending == 2
+    o.ack("r1", 5, 0.5, 0.1)
+    assert keys(o.release(0.1)) == [(0.2, "r1", 4), (0.4, "r1", 2)]
+    assert o.drop_after(0.5) == 0
