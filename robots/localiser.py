@@ -19,10 +19,11 @@ States (``LocalisationState``):
   squared Mahalanobis distance under ``chi2(rank, gate_p)``) is fused; an inconsistent one is
   not (a match that slid along a weakly seen direction would pull the pose away), unless the
   match lies within ``near_m`` and ``near_rad`` of the prediction: nothing that moves a robot
-  unseen (a collision, a kidnap) moves it so little, so such a scan says the filter is surer
-  than it is (beams on a box or a robot not in the plan, a wheel slipping against a box while
-  it docks), and the pose covariance is widened by the deviation's outer product before the
-  scan is fused; it does not count towards ``lost``, even if still inconsistent. A scan with
+  unseen (a collision, a kidnap) moves it so little. One such scan alone is left out (a match
+  biased by beams on a box or a robot not in the plan); ``near_scans`` in a row say the filter
+  is surer than it is (a wheel slipping against a box while it docks), and the pose covariance
+  is widened by the deviation's outer product before the scan is fused. Near scans do not count
+  towards ``lost``, even if still inconsistent once widened. A scan with
   too few beams on walls (the view blocked by boxes or robots) is not fused either: the pose
   coasts on odometry and its covariance grows honestly.
 * ``lost``: ``lost_after`` scans in a row inconsistent, or with beams through walls, where the
@@ -91,6 +92,7 @@ class LocaliserParams:
     lost_after: int = 3
     near_m: float = 0.04  # a match this near the prediction (and within near_rad) is no sign
     near_rad: float = math.radians(1.5)  # of being lost: the covariance is widened instead
+    near_scans: int = 2  # ... once so many scans in a row say so (one is left out)
     confirm_scans: int = 10  # a second of scans, turning: a wrong pose fails as the view changes
     relocalised_sigma: tuple[float, float, float] = (0.05, 0.05, 0.03)
     prior_widen: float = 3.0
@@ -159,6 +161,7 @@ class Localiser:
                       else LocalisationState.DEAD_RECKONING)
         self._bad = 0
         self._good = 0
+        self._near = 0  # near-miss scans in a row
         self._prior: tuple[np.ndarray, np.ndarray] | None = None
         # the odometry pose the prior is anchored at, and how far (m, rad) it was carried
         self._anchor = np.zeros(3)
@@ -220,8 +223,13 @@ class Localiser:
         if d2 > _gate(len(L), p.gate_p):
             dev = relative(x[:3], mt.pose)
             if math.hypot(dev[0], dev[1]) > p.near_m or abs(dev[2]) > p.near_rad:
+                self._near = 0
                 self.counters["scans_inconsistent"] += 1
                 self._inconsistent(x, P)
+                return
+            self._near += 1
+            if self._near < p.near_scans:
+                self.counters["scans_near_held"] += 1
                 return
             P = widened(P, x, mt.pose)
             xn, Pn, d2 = fuse(x, P, L, nu)
@@ -229,6 +237,8 @@ class Localiser:
                 self.counters["scans_near_inconsistent"] += 1
                 return
             self.counters["scans_widened"] += 1
+        else:
+            self._near = 0
         self._correct(odometer, ts, x, xn, Pn)
         self.counters["scans_fused"] += 1
         if self.noise is not None and mt.n_range > 10:

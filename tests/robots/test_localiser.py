@@ -211,16 +211,18 @@ def test_a_kidnapped_robot_is_lost_then_found(plan):
     assert len(states) <= 30  # found within 3 s of scans
 
 
-def _stand_still(plan, loc, true, scans=20, seed=11):
-    """An odometer at (1, 1, 0), sure of it to 1 mm and 1 mrad, scanning from ``true``: the
-    states the localiser went through, and the odometer."""
+def _stand_still(plan, loc, true, scans=20, seed=11, seen_from=None):
+    """An odometer at (1, 1, 0), sure of it to 1 mm and 1 mrad, scanning from ``true`` (scan
+    ``k`` from ``seen_from(k)`` if given): the states the localiser went through, and the
+    odometer."""
     rng = np.random.default_rng(seed)
     o = odometer()
     o.update(encoders(0.0, 0, 0, 0))
     states = []
     for k in range(1, scans + 1):
         o.update(encoders(0.1 * k, 0, 0, k))
-        pts = ScanPoints.from_scan(scan_at(plan, true, rng), ANGLES, MOUNT, 8.0)
+        at = true if seen_from is None else seen_from(k)
+        pts = ScanPoints.from_scan(scan_at(plan, at, rng), ANGLES, MOUNT, 8.0)
         loc.update(o, pts, 0.1 * k, 0.01)
         states.append(loc.state)
     return states, o
@@ -241,6 +243,28 @@ def test_a_prediction_surer_than_it_should_be_by_a_centimetre_is_widened_not_los
     # The same robot with the rule off is taken for lost.
     strict = Localiser(plan, 0.2, LocaliserParams(near_m=0.0, near_rad=0.0), Counter())
     assert LocalisationState.LOST in _stand_still(plan, strict, true)[0]
+
+
+def test_one_match_near_the_prediction_alone_is_left_out(plan):
+    # The default world, r1 at 16.8 s: one scan's match 1.8 cm off a pose right to 3 mm (beams
+    # on something not in the plan), the scans before and after it consistent. Fused widened,
+    # it put the pose 2.1 cm off for 2 s; one near scan alone is left out, and not lost.
+    true = np.array([1.0, 1.0, 0.0])
+    biased = np.array([1.018, 0.998, -0.002])
+
+    def seen_from(k):
+        return biased if k == 10 else true
+
+    loc = Localiser(plan, 0.2, counters=Counter())
+    states, o = _stand_still(plan, loc, true, seen_from=seen_from, scans=11)
+    assert set(states) == {LocalisationState.TRACKING}
+    assert loc.counters["scans_near_held"] == 1 and loc.counters["scans_widened"] == 0
+    assert np.hypot(*(o.pose[:2] - true[:2])) < 0.003
+    # Widened at the first near scan, as before, the pose follows the biased match.
+    eager = Localiser(plan, 0.2, LocaliserParams(near_scans=1), Counter())
+    _, o = _stand_still(plan, eager, true, seen_from=seen_from, scans=10)
+    assert eager.counters["scans_widened"] == 1
+    assert np.hypot(*(o.pose[:2] - true[:2])) > 0.01
 
 
 def test_a_prediction_ten_centimetres_off_is_still_lost(plan):
