@@ -10,7 +10,7 @@ import numpy as np
 from bench.synthetic import batch, observation
 from coordinator.core import assemble
 from coordinator.node import CoordinatorNode
-from coordinator.store import StateStore
+from coordinator.store import State, StateStore
 from protocol import codec
 from protocol import frames as F
 from protocol import keys
@@ -57,9 +57,11 @@ def _scan(rid, stamp, seq):
 class _Fleet:
     """Feeds a node what its subscribers would: liveliness, acks, observations, the clock."""
 
-    def __init__(self, node):
+    def __init__(self, node, alive=True):
         self.node = node
         self.seq = {r: 0 for r in ROBOTS}
+        for rid in ROBOTS if alive else ():
+            self.alive(rid)
 
     def alive(self, rid, up=True):
         self.node._enqueue(("alive", rid, up))
@@ -99,8 +101,6 @@ def test_a_restarted_robot_is_not_a_restarted_world(tmp_path, caplog):
     node, store = _node(tmp_path)
     try:
         fleet = _Fleet(node)
-        for rid in ROBOTS:
-            fleet.alive(rid)
         fleet.run_to(0.0, 45.0)
         assert [t.state for t in node.core.tracks.values()] == ["confirmed"]
         caplog.clear()
@@ -119,8 +119,6 @@ def test_a_restarted_world_is_saved_at_once(tmp_path):
     node, store = _node(tmp_path)
     try:
         fleet = _Fleet(node)
-        for rid in ROBOTS:
-            fleet.alive(rid)
         fleet.run_to(0.0, 45.0)
         node.save()
         assert store.load().now_s == 45.0
@@ -151,8 +149,6 @@ def test_a_world_restarted_soon_after_start_is_followed_at_once(tmp_path):
     node, store = _node(tmp_path)
     try:
         fleet = _Fleet(node)
-        for rid in ROBOTS:
-            fleet.alive(rid)
         fleet.run_to(0.0, 20.0)
         (track,) = node.core.tracks.values()
         age = node.core.now_s - track.stamp_s
@@ -166,26 +162,27 @@ def test_a_world_restarted_soon_after_start_is_followed_at_once(tmp_path):
         store.unlock()
 
 
-def test_a_coordinator_restored_after_the_world_restarted_takes_the_new_clock(tmp_path):
-    # The world restarts at 20 s; the coordinator, down meanwhile, is restored from a state
-    # saved at 20 s, and its first world clock says 3 s: the map is stamped 3 s at once, not
-    # 20 s until the new world gets there, and the box it knew is still confirmed.
+def _saved_after_20_s(tmp_path) -> State:
+    """A coordinator that followed the world (one box) for 20 s and saved; its state."""
     node, store = _node(tmp_path)
     try:
         fleet = _Fleet(node)
-        for rid in ROBOTS:
-            fleet.alive(rid)
         fleet.run_to(0.0, 20.0)
         node.save()
     finally:
         store.unlock()
-    state = StateStore(tmp_path / "state").load()
+    return StateStore(tmp_path / "state").load()
+
+
+def test_a_coordinator_restored_after_the_world_restarted_takes_the_new_clock(tmp_path):
+    # The world restarts at 20 s; the coordinator, down meanwhile, is restored from a state
+    # saved at 20 s, and its first world clock says 3 s: the map is stamped 3 s at once, not
+    # 20 s until the new world gets there, and the box it knew is still confirmed.
+    state = _saved_after_20_s(tmp_path)
     assert state.now_s == 20.0
     node2, store2 = _node(tmp_path, state=state)
     try:
         fleet = _Fleet(node2)
-        for rid in ROBOTS:
-            fleet.alive(rid)
         fleet.run_to(3.0, 3.5, observe=False)
         assert node2.core.now_s == 3.5
         assert [t.state for t in node2.core.tracks.values()] == ["confirmed"]
@@ -197,19 +194,10 @@ def test_a_coordinator_restored_after_the_world_restarted_takes_the_new_clock(tm
 
 
 def test_a_restored_stamp_a_little_ahead_of_the_world_is_not_a_restart(tmp_path):
-    node, store = _node(tmp_path)
-    try:
-        fleet = _Fleet(node)
-        for rid in ROBOTS:
-            fleet.alive(rid)
-        fleet.run_to(0.0, 20.0)
-        node.save()
-    finally:
-        store.unlock()
-    state = StateStore(tmp_path / "state").load()
+    state = _saved_after_20_s(tmp_path)
     node2, store2 = _node(tmp_path, state=state)
     try:
-        fleet = _Fleet(node2)
+        fleet = _Fleet(node2, alive=False)
         fleet.run_to(19.5, 19.5, observe=False)  # the world's clock half a second behind it
         assert node2.core.now_s == 20.0
         assert [t.stamp_s for t in node2.core.tracks.values()] == [t.stamp_s for t in state.tracks]
