@@ -296,9 +296,19 @@ class TrackManager:
         """Two confirmed tracks closer than two boxes can be, whose estimates disagree (one robot's
         error beyond its covariance, or a bad fit): one box, so one track. ``keep``'s id stays;
         the estimate (and what it was built from) of the more informative track is kept, the
-        other is dropped rather than fused, so the result stays consistent."""
+        other is dropped rather than fused, so the result stays consistent. The face votes of
+        both count, on the kept estimate's branch: a heading either knew stays known."""
         best = min((keep, drop), key=lambda t: float(np.linalg.det(t.covariance)))
+        other = drop if best is keep else keep
+        # The face votes of both count: the same box's labels, whichever fit was better (a
+        # track for the box a pushing robot saw 1 cm off had none, and took the heading
+        # known from the map with it).
+        o_for, o_against = _votes_on(best.mean[2], other)
+        est, agree, conflict, known, _ = self._vote(
+            best.estimate, best.face_agree + o_for, best.face_conflict + o_against)
         return replace(best, track_id=keep.track_id, born_s=min(keep.born_s, drop.born_s),
+                       estimate=est, faces=sorted_faces(set(best.faces) | set(other.faces)),
+                       heading_known=known, face_agree=agree, face_conflict=conflict,
                        state=keep.state if keep.state != "tentative" else best.state)
 
     def find_duplicates(self, tracks: dict[str, Track], ids) -> list[tuple[str, str, bool]]:
@@ -352,9 +362,7 @@ class TrackManager:
         is discarded rather than fused."""
         # A push seldom turns a box by more than 90 deg: old's face votes still count, on the
         # branch of new nearer old's heading.
-        opposite = abs(wrap_angle(new.mean[2] - old.mean[2])) > math.pi / 2
-        o_for, o_against = (old.face_conflict, old.face_agree) if opposite else (
-            old.face_agree, old.face_conflict)
+        o_for, o_against = _votes_on(new.mean[2], old)
         est, agree, conflict, known, _ = self._vote(
             new.estimate, new.face_agree + o_for, new.face_conflict + o_against)
         robots = tuple(sorted(set(old.robots) | set(new.robots)))
@@ -364,6 +372,14 @@ class TrackManager:
             state="confirmed", heading_known=known, face_agree=agree, face_conflict=conflict,
             size=new.size.combine(old.size),
         )
+
+
+def _votes_on(theta: float, t: Track) -> tuple[int, int]:
+    """``t``'s face votes (for, against) counted on the branch of a heading ``theta``: swapped
+    when ``t``'s heading is more than 90 deg from it."""
+    if abs(wrap_angle(theta - t.mean[2])) > math.pi / 2:
+        return t.face_conflict, t.face_agree
+    return t.face_agree, t.face_conflict
 
 
 def _seniority(t: Track) -> tuple[int, int]:

@@ -169,6 +169,28 @@ def test_confirmed_tracks_too_close_for_two_boxes_become_one_keeping_the_better_
     assert any("absorbed by" in e for e in c.drain_events())
 
 
+def test_the_better_track_of_a_box_that_saw_no_face_keeps_the_heading_the_other_knew():
+    """r2 and r3 see the box's labels (heading 0.3 known); r1, pressed against it, fits it
+    0.2 m off and far surer, but sees no label, and its arbitrary branch is the other one:
+    the track kept has r1's estimate and the heading the labels fixed, still known."""
+    c = make(TrackConfig(confirm_hits=3, heading_votes=2))
+    for k in range(2):
+        feed(c, "r2", k, m(2, 2, 0.3, robot="r2", stamp=k, face="red"))
+        feed(c, "r3", k + 0.5, m(2, 2, 0.3, robot="r3", stamp=k + 0.5, face="green"))
+    (known,) = c.tracks
+    assert c.tracks[known].heading_known
+    for k in range(3):
+        feed(c, "r2", 4.5 + k, m(2, 2, 0.3, robot="r2", stamp=4.5 + k, face="red"))
+        feed(c, "r1", 5 + k, m(2.2, 2, 0.3 - math.pi, robot="r1", stamp=5 + k, face="",
+                               sd=0.005))
+    assert any("absorbed by" in e for e in c.drain_events())
+    assert list(c.tracks) == [known]
+    t = c.tracks[known]
+    assert abs(t.mean[0] - 2.2) < 0.005 and t.robots == ("r1",)
+    assert t.heading_known and abs(math.remainder(t.mean[2] - 0.3, math.tau)) < 0.01
+    assert (t.face_agree, t.face_conflict) == (7, 0) and set(t.faces) == {"red", "green"}
+
+
 def test_a_disagreeing_tentative_track_near_a_box_is_left_to_time_out():
     c = make(TrackConfig(confirm_hits=3, tentative_timeout_s=5.0))
     for k in range(3):
