@@ -38,8 +38,8 @@ slows and steers what the robot wanted (``0 <= v <= v_wanted``), so the laser's 
 before it stays in force; only when standing where it is would be hit (the robot's own velocity
 is forbidden, e.g. a pusher comes at it) may it drive off at up to ``dodge_m_s``, and only with
 its corridor clear (the caller says). A robot that backs up is not steered (its laser does
-not see behind it): it stops reversing while a neighbour's disc behind it is nearer than
-``time_horizon_s`` of the reverse, turning as it wanted. A robot that
+not see behind it): it stops reversing while a neighbour's disc lies in the strip its own
+sweeps over ``time_horizon_s`` of the reverse, turning as it wanted. A robot that
 wants to stand (turning on the spot to search, centring, measuring) is standing to the others,
 which give it all the way (a standing neighbour is committed), so it reacts only to committed
 neighbours: it neither turns the other way nor creeps off for one that avoids it anyway.
@@ -410,16 +410,22 @@ class Avoidance:
     def _reverse(self, others: list[Agent], pose, P_xy, v_wanted: float,
                  omega_wanted: float) -> tuple[float, float]:
         """Backing up (the laser does not see behind, and ORCA here steers forward motion
-        only): no reversing while a neighbour's disc behind the robot is nearer than the
-        reverse covers in ``time_horizon_s``; it turns as it wanted, and waits."""
+        only): no reversing while a neighbour's disc lies in the strip the robot's disc
+        sweeps over what the reverse covers in ``time_horizon_s``; it turns as it wanted, and
+        waits. A neighbour beside it, however little behind, is not in the strip (two
+        pushers side by side on one face: the one backing off to look at the box waited for
+        the other, which waited for it)."""
         x, y, th = (float(pose[0]), float(pose[1]), float(pose[2]))
         me = inflated_radius(self.radius_m, P_xy, self.params)
         reach = -v_wanted * self.params.time_horizon_s
+        hx, hy = math.cos(th), math.sin(th)
         for o in others:
             dx, dy = o.position[0] - x, o.position[1] - y
-            if dx * math.cos(th) + dy * math.sin(th) >= 0.0:  # ahead or beside: backing off
+            behind = -(dx * hx + dy * hy)
+            if behind <= 0.0:  # ahead or level: backing away from it
                 continue
-            if math.hypot(dx, dy) - me - o.radius_m < reach:
+            u = min(behind, reach)  # the sweep's point nearest the neighbour
+            if math.hypot(dx + u * hx, dy + u * hy) < me + o.radius_m:
                 self.changed += 1
                 return 0.0, omega_wanted
         return v_wanted, omega_wanted
