@@ -39,7 +39,8 @@ before it stays in force; only when standing where it is would be hit (the robot
 is forbidden, e.g. a pusher comes at it) may it drive off at up to ``dodge_m_s``, and only with
 its corridor clear (the caller says). A robot that backs up is not steered (its laser does
 not see behind it): it stops reversing while a neighbour's disc lies in the strip its own
-sweeps over ``time_horizon_s`` of the reverse, turning as it wanted. A robot that
+sweeps over ``time_horizon_s`` of the reverse and the reverse would bring it nearer,
+turning as it wanted. A robot that
 wants to stand (turning on the spot to search, centring, measuring) is standing to the others,
 which give it all the way (a standing neighbour is committed), so it reacts only to committed
 neighbours: it neither turns the other way nor creeps off for one that avoids it anyway.
@@ -411,10 +412,11 @@ class Avoidance:
                  omega_wanted: float) -> tuple[float, float]:
         """Backing up (the laser does not see behind, and ORCA here steers forward motion
         only): no reversing while a neighbour's disc lies in the strip the robot's disc
-        sweeps over what the reverse covers in ``time_horizon_s``; it turns as it wanted, and
-        waits. A neighbour beside it, however little behind, is not in the strip (two
-        pushers side by side on one face: the one backing off to look at the box waited for
-        the other, which waited for it)."""
+        sweeps over what the reverse covers in ``time_horizon_s`` and the reverse would bring
+        it nearer by more than ``margin_m``; it turns as it wanted, and waits. A neighbour
+        beside it, however little behind, is neither (two pushers side by side on one face,
+        their discs grown by their poses' uncertainty until they overlapped: each backing
+        off to look at the box waited for the other)."""
         x, y, th = (float(pose[0]), float(pose[1]), float(pose[2]))
         me = inflated_radius(self.radius_m, P_xy, self.params)
         reach = -v_wanted * self.params.time_horizon_s
@@ -425,7 +427,9 @@ class Avoidance:
             if behind <= 0.0:  # ahead or level: backing away from it
                 continue
             u = min(behind, reach)  # the sweep's point nearest the neighbour
-            if math.hypot(dx + u * hx, dy + u * hy) < me + o.radius_m:
+            nearest = math.hypot(dx + u * hx, dy + u * hy)
+            if (nearest < me + o.radius_m
+                    and nearest < math.hypot(dx, dy) - self.params.margin_m):
                 self.changed += 1
                 return 0.0, omega_wanted
         return v_wanted, omega_wanted

@@ -219,16 +219,20 @@ def test_backing_up_waits_for_a_neighbour_behind_and_not_for_one_ahead():
     # within what 2 s of reversing covers (0.24 m between the inflated discs): r1 waits,
     # turning as it wanted; so does one behind it to the side, in the strip it sweeps. Ahead
     # of it, 1.2 m behind, or beside it a hair behind (a team mate on the same face of a box:
-    # waiting for it, each waited for the other), b does not stop it.
-    def cmd(bx, by=0.05):
+    # waiting for it, each waited for the other), b does not stop it, not even with both
+    # discs grown by uncertain poses (sigma 5 cm: 0.33 m each) until they overlap.
+    def cmd(bx, by=0.05, var=1e-4):
+        P = ((var, 0.0), (0.0, var))
         a = Avoidance(OrcaParams(), R, 0.5)
-        a.neighbour("b", Neighbour(0.0, (bx, by, 1.0), ((0.0, 0.0), (0.0, 0.0)), 0.0))
-        return a.command(0.1, (0.0, 0.0, 0.0), ((1e-4, 0.0), (0.0, 1e-4)), -0.12, -0.12, 0.1)
+        a.neighbour("b", Neighbour(0.0, (bx, by, 1.0), P, 0.0))
+        return a.command(0.1, (0.0, 0.0, 0.0), P, -0.12, -0.12, 0.1)
     assert cmd(-0.6) == (0.0, 0.1)
     assert cmd(-0.3, 0.4) == (0.0, 0.1)
+    assert cmd(-0.6, var=0.05**2) == (0.0, 0.1)
     assert cmd(0.6) == (-0.12, 0.1)
     assert cmd(-1.2) == (-0.12, 0.1)
     assert cmd(-0.02, 0.6) == (-0.12, 0.1)
+    assert cmd(-0.05, 0.6, var=0.05**2) == (-0.12, 0.1)
 
 
 def test_stale_neighbours_are_dropped():
