@@ -300,9 +300,8 @@ class TrackManager:
         both count, on the kept estimate's branch: a heading either knew stays known."""
         best = min((keep, drop), key=lambda t: float(np.linalg.det(t.covariance)))
         other = drop if best is keep else keep
-        # The face votes of both count: the same box's labels, whichever fit was better (a
-        # track for the box a pushing robot saw 1 cm off had none, and took the heading
-        # known from the map with it).
+        # (A track of a pushing robot's fit 1 cm off, without a label, once took the box over
+        # and the map's known heading with it.)
         o_for, o_against = _votes_on(best.mean[2], other)
         est, agree, conflict, known, _ = self._vote(
             best.estimate, best.face_agree + o_for, best.face_conflict + o_against)
